@@ -1,0 +1,1 @@
+"""FBG strain to guidewire shape reconstruction."""

@@ -1,0 +1,1 @@
+"""3D vessel motion from a single fluoroscopy frame."""

@@ -1,0 +1,1 @@
+"""ROS-free core of fluoro_motion (numpy/torch only; never imports rclpy or message types)."""

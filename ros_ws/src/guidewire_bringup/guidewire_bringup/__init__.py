@@ -1,0 +1,1 @@
+"""Run scripts, parameters, bag and topic tools, and the gwnav command."""

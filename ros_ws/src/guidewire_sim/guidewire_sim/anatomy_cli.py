@@ -1,0 +1,118 @@
+"""``gwnav anatomy``: build the test anatomies (ybif, heart, liver) and render anatomy files.
+
+``register_anatomy(subparsers)`` adds the group to the top-level ``gwnav`` parser; each leaf sets
+``func`` (``args.func(args)`` returns the exit code). ``main(argv)`` runs the group on its own.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from .core.anatomy import AnatomyError, VesselTree
+from .core.ct_anatomy import ANATOMY_NAMES
+
+ORGANS = ('liver', 'heart', 'none')
+
+
+def _fail(message: str) -> int:
+    """One-line error on stderr, exit status 2 (bad input)."""
+    print(f'gwnav: error: {" ".join(str(message).split())}', file=sys.stderr)
+    raise SystemExit(2)
+
+
+def _summary(tree: VesselTree) -> list[dict]:
+    return [{'name': t.name, 'branch': t.branch, 'bifurcations': tree.bifurcations_to(t.name)} for t in tree.targets]
+
+
+def cmd_build(args: argparse.Namespace) -> int:
+    from .core.ct_anatomy import build_anatomy
+    if args.name not in ANATOMY_NAMES:
+        return _fail(f'unknown anatomy {args.name!r} (choose from {", ".join(ANATOMY_NAMES)})')
+    t0 = time.perf_counter()
+    try:
+        tree = build_anatomy(args.name, seed=args.seed)
+    except AnatomyError as exc:
+        return _fail(str(exc))
+    out = Path(args.out)
+    json_path = tree.save(out / f'{args.name}.json')
+    mesh_path = out / f'{args.name}.stl'
+    tree.to_mesh().export(str(mesh_path))
+    seconds = time.perf_counter() - t0
+    baseline = tree.random_baseline() if tree.targets else None
+    if args.json:
+        print(json.dumps({'name': args.name, 'json': str(json_path), 'mesh': str(mesh_path),
+                          'branches': len(tree.branches), 'targets': _summary(tree),
+                          'random_baseline': baseline, 'seconds': round(seconds, 3)}))
+    else:
+        print(f'{args.name}: {len(tree.branches)} branches, {len(tree.targets)} targets, built in {seconds:.1f} s')
+        for t in _summary(tree):
+            print(f'  {t["name"]}: branch {t["branch"]}, {t["bifurcations"]} bifurcations')
+        if baseline is not None:
+            print(f'  random baseline (1/N) sum 2^-b = {baseline:.4f}')
+        print(f'  wrote {json_path} and {mesh_path}')
+    return 0
+
+
+def cmd_show(args: argparse.Namespace) -> int:
+    from .core.anatomy_render import render_tree_png
+    try:
+        tree = VesselTree.load(args.file)
+    except AnatomyError as exc:
+        return _fail(str(exc))
+    organ = args.organ
+    if organ is None:
+        low = tree.name.lower()
+        organ = 'heart' if 'heart' in low else 'liver' if 'liver' in low else 'none'
+    png = Path(args.out) if args.out else Path(args.file).with_suffix('.png')
+    render_tree_png(tree, png, organ=None if organ == 'none' else organ)
+    if args.json:
+        print(json.dumps({'file': str(args.file), 'png': str(png), 'organ': organ, 'branches': len(tree.branches),
+                          'targets': _summary(tree)}))
+    else:
+        print(f'wrote {png}')
+    return 0
+
+
+def register_anatomy(subparsers) -> argparse.ArgumentParser:
+    """Add ``anatomy build`` / ``anatomy show`` to the ``gwnav`` subparsers; returns the group parser."""
+    parser = subparsers.add_parser('anatomy', help='build and render vessel-tree anatomies',
+                                   description='Build the test anatomies and render guidewire-anatomy/1 files.')
+    sub = parser.add_subparsers(dest='anatomy_command', metavar='COMMAND')
+    sub.required = True
+    b = sub.add_parser('build', help='build ybif, heart or liver and write NAME.json and NAME.stl',
+                       description='Build an anatomy and write DIR/NAME.json (guidewire-anatomy/1) and DIR/NAME.stl.')
+    b.add_argument('name', metavar='NAME', help=f'one of {", ".join(ANATOMY_NAMES)}')
+    b.add_argument('--seed', type=int, default=0, help='random seed of the tree growth (default 0)')
+    b.add_argument('--out', default='anatomies', metavar='DIR', help='output folder (default ./anatomies)')
+    b.add_argument('--json', action='store_true', help='print one JSON object instead of text')
+    b.set_defaults(func=cmd_build)
+    s = sub.add_parser('show', help='render an anatomy file to PNG',
+                       description='Render orthogonal views of an anatomy file (insertion, targets, paths).')
+    s.add_argument('file', metavar='FILE', help='guidewire-anatomy/1 JSON file')
+    s.add_argument('--out', metavar='PNG', help='output image (default FILE with .png)')
+    s.add_argument('--organ', choices=ORGANS, default=None,
+                   help='CT organ outline to draw (default: from the anatomy name, else none)')
+    s.add_argument('--json', action='store_true', help='print one JSON object instead of text')
+    s.set_defaults(func=cmd_show)
+    return parser
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):   # one line, exit 2, like the gwnav dispatcher
+        _fail(message)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = _Parser(prog='gwnav')
+    subparsers = parser.add_subparsers(dest='command', metavar='GROUP', parser_class=_Parser)
+    subparsers.required = True
+    register_anatomy(subparsers)
+    args = parser.parse_args(argv)
+    return args.func(args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,443 @@
+"""Shared helpers for the CT-derived test anatomies (``liver_anatomy``, ``heart_anatomy``).
+
+Distance fields on a cropped CT grid (looked up in patient mm), centerline growth helpers
+(bounded turning, smoothing, spline resampling), territory splitting and the geometric checks
+(bifurcation angles, branch lengths, tube clearance) that both builders and the tests use.
+All lengths in millimetres, points in the ``patient`` frame.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+from scipy import ndimage as ndi
+from scipy.interpolate import make_interp_spline
+from scipy.spatial import cKDTree
+
+from .anatomy import VesselTree
+from .ct import CTVolume
+
+
+@dataclass(frozen=True)
+class DistanceField:
+    """A scalar field (mm) on a cropped voxel grid of the CT, trilinear lookup in patient mm.
+
+    ``values`` (I, J, K) float32, ``origin_ijk`` (3,) full-volume voxel index of ``values[0, 0, 0]``,
+    ``inv_affine`` (4, 4) patient -> full-volume voxel.
+    """
+
+    values: np.ndarray
+    origin_ijk: np.ndarray
+    inv_affine: np.ndarray
+
+    def __call__(self, xyz: np.ndarray) -> np.ndarray:
+        """(N, 3) or (3,) patient mm -> (N,) or scalar field value (edge value outside the crop)."""
+        xyz = np.asarray(xyz, float)
+        single = xyz.ndim == 1
+        pts = np.atleast_2d(xyz)
+        ijk = pts @ self.inv_affine[:3, :3].T + self.inv_affine[:3, 3] - self.origin_ijk
+        out = ndi.map_coordinates(self.values, ijk.T, order=1, mode='nearest')
+        return float(out[0]) if single else out
+
+    def gradient(self, xyz: np.ndarray, h_mm: float = 0.6) -> np.ndarray:
+        """Central-difference gradient (3,) of the field at one point (per mm)."""
+        p = np.asarray(xyz, float)
+        offs = np.vstack([np.eye(3) * h_mm, -np.eye(3) * h_mm]) + p
+        v = self(offs)
+        return (v[:3] - v[3:]) / (2 * h_mm)
+
+
+def crop_slices(mask: np.ndarray, ct: CTVolume, margin_mm: float) -> tuple[slice, slice, slice]:
+    """Bounding box of ``mask`` (I, J, K) grown by ``margin_mm``, clipped to the volume."""
+    idx = np.argwhere(mask)
+    if len(idx) == 0:
+        raise ValueError('empty mask')
+    pad = np.ceil(margin_mm / ct.spacing_mm).astype(int)
+    lo = np.maximum(idx.min(0) - pad, 0)
+    hi = np.minimum(idx.max(0) + pad + 1, np.array(mask.shape))
+    return tuple(slice(int(a), int(b)) for a, b in zip(lo, hi))
+
+
+def make_field(values: np.ndarray, box: tuple[slice, slice, slice], ct: CTVolume) -> DistanceField:
+    origin = np.array([s.start for s in box], float)
+    return DistanceField(np.ascontiguousarray(values, np.float32), origin, np.linalg.inv(ct.affine))
+
+
+def inside_distance(mask: np.ndarray, spacing_mm: np.ndarray) -> np.ndarray:
+    """Distance (mm) from each voxel inside ``mask`` to the nearest voxel outside (0 outside)."""
+    return ndi.distance_transform_edt(mask, sampling=spacing_mm)
+
+
+def signed_distance(mask: np.ndarray, spacing_mm: np.ndarray) -> np.ndarray:
+    """Signed distance (mm) to the mask surface: positive outside, negative inside.
+
+    Half a voxel is removed on both sides so that the zero level lies between voxel centres.
+    """
+    out = ndi.distance_transform_edt(~mask, sampling=spacing_mm)
+    inn = ndi.distance_transform_edt(mask, sampling=spacing_mm)
+    half = 0.5 * float(np.min(spacing_mm))
+    return np.where(mask, -(inn - half), out - half)
+
+
+def smooth_mask(mask: np.ndarray, spacing_mm: np.ndarray, sigma_mm: float) -> np.ndarray:
+    """Gaussian-smoothed, re-thresholded mask: removes the 2.5 mm slice staircase from surfaces."""
+    blurred = ndi.gaussian_filter(mask.astype(np.float32), sigma=sigma_mm / np.asarray(spacing_mm))
+    return blurred > 0.5
+
+
+def unit(v: np.ndarray) -> np.ndarray:
+    n = np.linalg.norm(v)
+    if n < 1e-12:
+        raise ValueError('zero vector')
+    return v / n
+
+
+def rotate_towards(d: np.ndarray, want: np.ndarray, max_angle: float) -> np.ndarray:
+    """Unit ``d`` turned towards unit ``want`` by at most ``max_angle`` rad (bounded curvature)."""
+    c = float(np.clip(np.dot(d, want), -1.0, 1.0))
+    ang = math.acos(c)
+    if ang <= max_angle:
+        return want
+    axis = want - c * d
+    if np.linalg.norm(axis) < 1e-12:
+        return d
+    axis = unit(axis)
+    return math.cos(max_angle) * d + math.sin(max_angle) * axis
+
+
+def smooth_polyline(points: np.ndarray, sigma_pts: float) -> np.ndarray:
+    """Gaussian-smoothed polyline (K, 3) with its first point kept exactly (it is the junction).
+
+    The offsets from the first point are smoothed with the start mirrored oddly (``p0 - (p_i - p0)``),
+    so that the smoothed curve still leaves the junction along its original tangent.
+    """
+    pts = np.asarray(points, float)
+    rel = pts - pts[0]
+    pad = min(len(pts) - 1, int(math.ceil(3 * sigma_pts)))
+    ext = np.vstack([-rel[pad:0:-1], rel])
+    sm = ndi.gaussian_filter1d(ext, sigma_pts, axis=0, mode='nearest')[pad:]
+    sm -= sm[0]
+    return sm + pts[0]
+
+
+def resample(points: np.ndarray, spacing_mm: float = 1.0) -> np.ndarray:
+    """Cubic-spline resampling (K', 3) at ~``spacing_mm`` along the chord length, ends kept."""
+    pts = np.asarray(points, float)
+    seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    keep = np.concatenate([[True], seg > 1e-6])
+    pts = pts[keep]
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
+    k = min(3, len(pts) - 1)
+    spline = make_interp_spline(s, pts, k=k)
+    n = max(2, int(round(s[-1] / spacing_mm)) + 1)
+    return spline(np.linspace(0.0, s[-1], n))
+
+
+def split_territory(points: np.ndarray, iters: int = 12) -> tuple[np.ndarray, np.ndarray]:
+    """Split a point cloud (N, 3) in two by 2-means started from its principal axis (deterministic)."""
+    c = points.mean(0)
+    _, _, vt = np.linalg.svd(points - c, full_matrices=False)
+    proj = (points - c) @ vt[0]
+    lab = proj > 0
+    for _ in range(iters):
+        if lab.all() or not lab.any():
+            break
+        c1, c0 = points[lab].mean(0), points[~lab].mean(0)
+        new = np.linalg.norm(points - c1, axis=1) < np.linalg.norm(points - c0, axis=1)
+        if np.array_equal(new, lab):
+            break
+        lab = new
+    return points[lab], points[~lab]
+
+
+def end_tangent(points: np.ndarray, chord_mm: float = 3.0) -> np.ndarray:
+    """Unit direction of the last ``chord_mm`` of a polyline."""
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
+    i = int(np.searchsorted(s, s[-1] - chord_mm))
+    i = min(max(i, 0), len(points) - 2)
+    return unit(points[-1] - points[i])
+
+
+def start_tangent(points: np.ndarray, chord_mm: float = 3.0) -> np.ndarray:
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
+    i = int(np.searchsorted(s, chord_mm))
+    i = min(max(i, 1), len(points) - 1)
+    return unit(points[i] - points[0])
+
+
+def point_at_arc(points: np.ndarray, s_mm: float) -> np.ndarray:
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
+    return np.array([np.interp(s_mm, s, points[:, a]) for a in range(3)])
+
+
+# ----------------------------------------------------------------------------------------- checks
+def bifurcation_angles(tree: VesselTree, chord_mm: float = 3.0) -> list[tuple[int, int, float]]:
+    """(parent, child, angle in degrees) between the parent tangent at the junction and the child start."""
+    out = []
+    for j in tree.junctions:
+        par = tree.branch(j.parent).points
+        upto = np.vstack([par[:j.index + 1], j.point[None]])
+        d_par = end_tangent(upto, chord_mm)
+        d_child = start_tangent(tree.branch(j.child).points, chord_mm)
+        out.append((j.parent, j.child, math.degrees(math.acos(float(np.clip(d_par @ d_child, -1, 1))))))
+    return out
+
+
+def _dense(points: np.ndarray, radius: np.ndarray, step_mm: float) -> tuple[np.ndarray, np.ndarray]:
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
+    n = max(2, int(math.ceil(s[-1] / step_mm)) + 1)
+    q = np.linspace(0, s[-1], n)
+    pts = np.stack([np.interp(q, s, points[:, a]) for a in range(3)], axis=1)
+    return pts, np.interp(q, s, radius)
+
+
+def tube_clearance(tree: VesselTree, junction_zone_mm: float, step_mm: float = 0.5) -> tuple[float, tuple[int, int]]:
+    """Smallest gap (mm) between the tube surfaces of two branches, and that pair of branch ids.
+
+    Gaps are measured between centerline samples (``step_mm`` apart) minus both radii. Adjacent
+    branches (parent and child, or siblings) necessarily overlap at their junction, so for them
+    samples closer than ``junction_zone_mm`` to the junction point are ignored.
+    """
+    pts, rad, bid = [], [], []
+    for b in tree.branches:
+        p, r = _dense(b.points, b.radius, step_mm)
+        pts.append(p)
+        rad.append(r)
+        bid.append(np.full(len(p), b.id))
+    pts, rad, bid = np.concatenate(pts), np.concatenate(rad), np.concatenate(bid)
+    parent = {b.id: b.parent for b in tree.branches}
+    start = {b.id: b.points[0] for b in tree.branches}
+    parent_of = np.array([-1 if parent[i] is None else parent[i] for i in bid])
+    kd = cKDTree(pts)
+    pairs = kd.query_pairs(2 * float(rad.max()) + 5.0, output_type='ndarray')
+    if len(pairs) == 0:
+        return math.inf, (-1, -1)
+    pairs = pairs[bid[pairs[:, 0]] != bid[pairs[:, 1]]]
+    if len(pairs) == 0:
+        return math.inf, (-1, -1)
+    a, b = pairs[:, 0], pairs[:, 1]
+    gap = np.linalg.norm(pts[a] - pts[b], axis=1) - rad[a] - rad[b]
+    ba, bb = bid[a], bid[b]
+    a_child_of_b = parent_of[a] == bb
+    b_child_of_a = parent_of[b] == ba
+    siblings = (parent_of[a] == parent_of[b]) & (parent_of[a] >= 0)
+    child = np.where(b_child_of_a, bb, ba)
+    jp = np.stack([start[int(c)] for c in child]) if len(child) else np.zeros((0, 3))
+    near = np.minimum(np.linalg.norm(pts[a] - jp, axis=1), np.linalg.norm(pts[b] - jp, axis=1)) < junction_zone_mm
+    keep = ~((a_child_of_b | b_child_of_a | siblings) & near)
+    if not keep.any():
+        return math.inf, (-1, -1)
+    k = int(np.argmin(np.where(keep, gap, np.inf)))
+    return float(gap[k]), (int(ba[k]), int(bb[k]))
+
+
+@dataclass(frozen=True)
+class GrowthParams:
+    """How a centerline is grown: ``step_mm`` per step, turning bounded by ``max_curvature_per_mm``.
+
+    ``goal_gain`` pulls towards the goal, ``avoid_gap_mm``/``avoid_gain`` push away from other
+    vessels whose tube surface comes closer than that gap, ``smooth_sigma_pts`` smooths the result.
+    """
+
+    step_mm: float = 1.0
+    max_curvature_per_mm: float = 0.04
+    goal_gain: float = 0.25
+    avoid_gap_mm: float = 3.0
+    avoid_gain: float = 1.5
+    smooth_sigma_pts: float = 2.0
+
+
+def grow_centerline(start: np.ndarray, direction: np.ndarray, length_mm: float, goal: np.ndarray,
+                    radius_mm: tuple[float, float], params: GrowthParams,
+                    wall: Callable[[np.ndarray, float], np.ndarray] | None = None,
+                    normal: Callable[[np.ndarray], np.ndarray] | None = None,
+                    project: Callable[[np.ndarray, float], np.ndarray] | None = None,
+                    obstacles: tuple[cKDTree, np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+    """Grow a centerline (K, 3) from ``start`` along ``direction`` for ``length_mm``, steered to ``goal``.
+
+    ``wall(p, r)`` returns a push (3,) away from a wall; ``normal(p)`` a unit surface normal (the
+    steering is then kept in the tangent plane) and ``project(p, r)`` moves a point back onto the
+    surface at offset ``r`` (surface-following growth). ``obstacles`` = (kd-tree, points (M, 3),
+    radii (M,)) of vessels to keep clear of. The result is smoothed and resampled at 1 mm.
+    """
+    p = np.asarray(start, float).copy()
+    d = unit(np.asarray(direction, float))
+    n = max(2, int(round(length_mm / params.step_mm)))
+    pts = [p.copy()]
+    max_turn = params.max_curvature_per_mm * params.step_mm
+    for i in range(n):
+        r = radius_mm[0] + (radius_mm[1] - radius_mm[0]) * i / n
+        to_goal = goal - p
+        want = d + params.goal_gain * unit(to_goal) if np.linalg.norm(to_goal) > 1e-6 else d.copy()
+        if wall is not None:
+            want = want + wall(p, r)
+        if obstacles is not None:
+            kd, opts, orad = obstacles
+            dist, k = kd.query(p)
+            gap = dist - r - orad[k]
+            if gap < params.avoid_gap_mm and dist > 1e-9:
+                want = want + params.avoid_gain * (1 - gap / params.avoid_gap_mm) * (p - opts[k]) / dist
+        if normal is not None:
+            nv = normal(p)
+            want = want - (want @ nv) * nv
+            d = unit(d - (d @ nv) * nv)
+        d = rotate_towards(d, unit(want), max_turn)
+        q = p + params.step_mm * d
+        if project is not None:
+            q = project(q, r)
+            d = unit(q - p)
+        p = q
+        pts.append(p.copy())
+    out = smooth_polyline(np.array(pts), params.smooth_sigma_pts)
+    if project is not None:
+        # smoothing pulls a surface curve inwards: put it back (all but the junction point)
+        rr = np.linspace(radius_mm[0], radius_mm[1], len(out))
+        out[1:] = np.array([project(q, r) for q, r in zip(out[1:], rr[1:])])
+        out = smooth_polyline(out, 1.0)
+    return resample(out, 1.0)
+
+
+@dataclass(frozen=True)
+class TreeReport:
+    """Geometric summary of a built tree (what the report and tests look at)."""
+
+    entry_diameter_mm: float
+    min_radius_mm: float
+    min_branch_length_mm: float
+    angle_range_deg: tuple[float, float]
+    min_clearance_mm: float
+    clearance_pair: tuple[int, int]
+    depths: dict[str, int]
+    random_baseline: float
+
+
+def tree_report(tree: VesselTree, junction_zone_mm: float) -> TreeReport:
+    root = tree.branch(0)
+    ins = tree.closest(tree.insertion.point, branches=[0])
+    angles = [a for _, _, a in bifurcation_angles(tree)]
+    clear, pair = tube_clearance(tree, junction_zone_mm)
+    return TreeReport(
+        entry_diameter_mm=2.0 * float(np.interp(ins.index + ins.t, np.arange(len(root.points)), root.radius)),
+        min_radius_mm=min(float(b.radius.min()) for b in tree.branches),
+        min_branch_length_mm=min(b.length for b in tree.branches),
+        angle_range_deg=(min(angles), max(angles)),
+        min_clearance_mm=clear,
+        clearance_pair=pair,
+        depths={t.name: tree.bifurcations_to(t.name) for t in tree.targets},
+        random_baseline=tree.random_baseline(),
+    )
+
+
+# ------------------------------------------------------------------------------- tree growth
+class GrowthRejected(Exception):
+    """A branch could not be grown within its attempts (the caller restarts the whole tree)."""
+
+
+@dataclass(frozen=True)
+class TreeRules:
+    """Limits shared by the recursive builders (mm, degrees)."""
+
+    angle_range_deg: tuple[float, float]
+    check_angle_deg: tuple[float, float]
+    min_clearance_mm: float
+    junction_zone_mm: float
+    min_radius_mm: float
+    child_radius_factor: float
+    branch_taper: float
+    max_attempts: int
+    target_before_end_mm: float
+    twist_deg: float = 20.0
+
+
+@dataclass(frozen=True)
+class GrowthHooks:
+    """Organ-specific parts of :func:`grow_plan_tree`.
+
+    ``length(parent_id, rng)`` -> mm; ``grow(start, d0, length, goal, (r0, r1), obstacles)`` -> (K, 3);
+    ``check(points, radius)`` -> reason or None; ``side(p_end, d_parent, centroid_a, centroid_b)`` ->
+    unit vector towards child a, perpendicular to ``d_parent``; ``split(parent_id, territory (N, 3),
+    p_end)`` -> (territory a, territory b).
+    """
+
+    length: Callable
+    grow: Callable
+    check: Callable
+    side: Callable
+    split: Callable
+
+
+def _obstacles(branches: list, junction: np.ndarray, zone_mm: float) -> tuple | None:
+    """Kd-tree over the existing centerline points, except those near the new branch's junction."""
+    pts = np.concatenate([b.points for b in branches])
+    rad = np.concatenate([b.radius for b in branches])
+    keep = np.linalg.norm(pts - junction, axis=1) >= zone_mm
+    if not keep.any():
+        return None
+    return cKDTree(pts[keep]), pts[keep], rad[keep]
+
+
+def grow_plan_tree(name: str, insertion, root, plan: tuple, territory: np.ndarray, rng: np.random.Generator,
+                   rules: TreeRules, hooks: GrowthHooks) -> VesselTree:
+    """Grow the binary tree ``plan`` (pairs of children; leaves 'T' = target, None) from ``root``.
+
+    Breadth first: each parent's end gets two children, child a towards the centroid of its half of
+    the parent's territory, bifurcation angle drawn from ``rules.angle_range_deg``. Each child is
+    regrown up to ``rules.max_attempts`` times until ``hooks.check`` passes, its angle is within
+    ``rules.check_angle_deg`` and it is clear of every other branch; else :class:`GrowthRejected`.
+    Targets sit ``target_before_end_mm`` before the end of the 'T' leaves, named T1.. by depth.
+    """
+    from .anatomy import Branch, Target
+    branches = [root]
+    leaves: list[tuple[int, bool]] = []
+    queue = [(0, plan, territory)]
+    why = ''
+    while queue:
+        pid, node, terr = queue.pop(0)
+        parent = branches[pid]
+        p_end = parent.points[-1]
+        d_par = end_tangent(parent.points)
+        t_a, t_b = hooks.split(pid, terr, p_end)
+        if len(t_a) < 5 or len(t_b) < 5:
+            raise GrowthRejected(f'territory of branch {pid} exhausted')
+        side = hooks.side(p_end, d_par, t_a.mean(0), t_b.mean(0))
+        r_start = max(rules.min_radius_mm, float(parent.radius[-1]) * rules.child_radius_factor)
+        r_end = max(rules.min_radius_mm, r_start * rules.branch_taper)
+        for sign, sub, terr_c in ((1.0, node[0], t_a), (-1.0, node[1], t_b)):
+            goal = terr_c.mean(0)
+            cid = len(branches)
+            for _ in range(rules.max_attempts):
+                ang = math.radians(rng.uniform(*rules.angle_range_deg))
+                twist = math.radians(rng.uniform(-rules.twist_deg, rules.twist_deg))
+                s_rot = math.cos(twist) * side + math.sin(twist) * np.cross(d_par, side)
+                d0 = math.cos(ang) * d_par + sign * math.sin(ang) * s_rot
+                length = hooks.length(pid, rng)
+                pts = hooks.grow(p_end, d0, length, goal, (r_start, r_end),
+                                 _obstacles(branches, p_end, rules.junction_zone_mm))
+                rad = np.linspace(r_start, r_end, len(pts))
+                why = hooks.check(pts, rad)
+                if why is None:
+                    cand = Branch(cid, pid, pts, rad)
+                    part = VesselTree(name, insertion, tuple(branches) + (cand,))
+                    gap, pair = tube_clearance(part, rules.junction_zone_mm)
+                    angles = [a for _, c, a in bifurcation_angles(part) if c == cid]
+                    ang_ok = all(rules.check_angle_deg[0] <= a <= rules.check_angle_deg[1] for a in angles)
+                    if gap >= rules.min_clearance_mm + 0.2 and ang_ok:
+                        break
+                    why = f'clearance {gap:.2f} mm {pair}' if ang_ok else f'angle {angles}'
+            else:
+                raise GrowthRejected(f'branch {cid} (parent {pid}) failed {rules.max_attempts} attempts: {why}')
+            branches.append(cand)
+            if isinstance(sub, tuple):
+                queue.append((cid, sub, terr_c))
+            else:
+                leaves.append((cid, sub == 'T'))
+    # name targets by depth (then branch id) so T1 is the shallowest
+    tmp = VesselTree(name, insertion, tuple(branches),
+                     tuple(Target(f'L{bid}', bid, branches[bid].points[-1]) for bid, is_t in leaves if is_t))
+    order = sorted((tmp.bifurcations_to(t.name), t.branch) for t in tmp.targets)
+    targets = tuple(Target(f'T{i + 1}', bid, point_at_arc(branches[bid].points,
+                                                          branches[bid].length - rules.target_before_end_mm))
+                    for i, (_, bid) in enumerate(order))
+    return VesselTree(name, insertion, tuple(branches), targets)

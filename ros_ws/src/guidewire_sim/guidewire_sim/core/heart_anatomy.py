@@ -1,0 +1,261 @@
+"""Coronary-like test tree lying on the real CT's epicardial surface (heart label 51).
+
+Every centerline follows the surface of heart ∪ aorta (labels 51, 52; the aorta is included so
+that no vessel cuts through the aortic root) at an offset of its own radius, from a mask smoothed
+with a 2 mm Gaussian (the 2.5 mm slices otherwise make a staircase). Branch 0 is a 3.8 mm
+ostium segment running down the front of the ascending aorta to the aortic root; it splits into a
+left system (left main -> LAD-like and circumflex-like, each branching twice more) and a right
+coronary-like branch (one marginal). Each child heads for its half of the parent's territory on the
+heart surface (left/right of the root for the first split, 2-means after), bifurcation angles
+35-55 degrees, segments 15-28 mm, radius 1.9 -> 1.5 mm. 4 targets T1..T4, 2-4 bifurcations deep.
+"""
+from __future__ import annotations
+
+import functools
+import logging
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import ndimage as ndi
+
+from .anatomy import AnatomyError, Branch, Insertion, VesselTree
+from .anatomy_growth import (
+    DistanceField,
+    GrowthHooks,
+    GrowthParams,
+    GrowthRejected,
+    TreeRules,
+    bifurcation_angles,
+    crop_slices,
+    grow_centerline,
+    grow_plan_tree,
+    make_field,
+    point_at_arc,
+    signed_distance,
+    smooth_mask,
+    split_territory,
+    start_tangent,
+    tube_clearance,
+    unit,
+)
+from .ct import load_ct
+
+log = logging.getLogger(__name__)
+
+#: root -> (left main -> (LAD -> (D1 'T', LAD mid -> (D2, LAD distal 'T')),
+#:                        LCx -> (OM1, LCx mid -> (OM2 'T', LCx distal))),
+#:          RCA -> (acute marginal, RCA distal 'T')). Target depths 2, 3, 4, 4.
+HEART_PLAN = ((('T', (None, 'T')), (None, ('T', None))), (None, 'T'))
+
+
+@dataclass(frozen=True)
+class HeartConfig:
+    """Parameters of :func:`build_heart` (mm, degrees)."""
+
+    entry_radius_mm: float = 1.9
+    min_radius_mm: float = 1.5
+    child_radius_factor: float = 0.95
+    branch_taper: float = 0.98
+    root_start_z_mm: float = -158.0
+    root_length_mm: float = 24.0
+    insertion_offset_mm: float = 3.0
+    length_range_mm: tuple[float, float] = (15.0, 28.0)
+    #: left main and right coronary: long enough to leave the crease around the aortic root
+    trunk_length_range_mm: tuple[float, float] = (15.0, 28.0)
+    angle_range_deg: tuple[float, float] = (35.0, 55.0)
+    check_angle_deg: tuple[float, float] = (25.0, 70.0)
+    min_length_mm: float = 12.0
+    min_clearance_mm: float = 0.5
+    #: centerline distance from the (raw) surface must be radius +- this (half a 2.5 mm slice + interpolation)
+    surface_tolerance_mm: float = 1.5
+    surface_smoothing_mm: float = 2.0
+    target_before_end_mm: float = 3.0
+    max_attempts: int = 25
+    max_restarts: int = 6
+    growth: GrowthParams = field(default_factory=lambda: GrowthParams(max_curvature_per_mm=0.07, goal_gain=0.5,
+                                                                      avoid_gap_mm=2.5))
+
+    def __post_init__(self) -> None:
+        if not 0 < self.min_radius_mm <= self.entry_radius_mm:
+            raise ValueError('need 0 < min_radius_mm <= entry_radius_mm')
+        if not (0 < self.child_radius_factor <= 1 and 0 < self.branch_taper <= 1):
+            raise ValueError('child_radius_factor and branch_taper must be in (0, 1]')
+        lo, hi = self.length_range_mm
+        if not self.min_length_mm <= lo <= hi:
+            raise ValueError('need min_length_mm <= length_range_mm[0] <= length_range_mm[1]')
+        a, b = self.angle_range_deg
+        if not self.check_angle_deg[0] <= a <= b <= self.check_angle_deg[1]:
+            raise ValueError('angle_range_deg must lie inside check_angle_deg')
+        if self.root_length_mm <= self.insertion_offset_mm or self.max_attempts < 1 or self.max_restarts < 1:
+            raise ValueError('root_length_mm > insertion_offset_mm and positive attempt counts needed')
+        if self.surface_tolerance_mm <= 0:
+            raise ValueError('surface_tolerance_mm must be > 0')
+
+    @property
+    def junction_zone_mm(self) -> float:
+        return 3.0 * self.entry_radius_mm
+
+    @property
+    def rules(self) -> TreeRules:
+        return TreeRules(self.angle_range_deg, self.check_angle_deg, self.min_clearance_mm, self.junction_zone_mm,
+                         self.min_radius_mm, self.child_radius_factor, self.branch_taper, self.max_attempts,
+                         self.target_before_end_mm)
+
+
+@dataclass(frozen=True)
+class HeartFields:
+    """Signed distances (mm, + outside) to heart ∪ aorta: ``smooth`` (growth), ``raw`` (checks).
+
+    ``territory`` (N, 3): heart surface points away from the aorta; ``aorta_slices`` (M, 3) the
+    centroids of the ascending aorta per slice.
+    """
+
+    smooth: DistanceField
+    raw: DistanceField
+    territory: np.ndarray
+    aorta_centroids: np.ndarray
+
+
+@functools.lru_cache(maxsize=1)
+def heart_fields(smoothing_mm: float = 2.0) -> HeartFields:
+    ct = load_ct()
+    heart, aorta = ct.mask('heart'), ct.mask('aorta')
+    box = crop_slices(heart, ct, 25.0)
+    sp = ct.spacing_mm
+    body = heart[box] | aorta[box]
+    raw = signed_distance(body, sp)
+    smooth = signed_distance(smooth_mask(body, sp, smoothing_mm), sp)
+    h = heart[box]
+    surf = h & ~ndi.binary_erosion(h)
+    far_from_aorta = ndi.distance_transform_edt(~aorta[box], sampling=sp) > 8.0
+    sel = np.zeros_like(surf)
+    sel[::2, ::2, :] = (surf & far_from_aorta)[::2, ::2, :]
+    origin = np.array([s.start for s in box])
+    territory = ct.voxel_to_patient(np.argwhere(sel) + origin)
+    # ascending aorta: the aorta component in front of the spine (y > 0) in each slice above the root
+    cents = []
+    for k in range(aorta.shape[2]):
+        lab, n = ndi.label(aorta[:, :, k])
+        for c in range(1, n + 1):
+            ij = np.argwhere(lab == c)
+            if len(ij) < 100:
+                continue
+            p = ct.voxel_to_patient(np.array([[*ij.mean(0), k]]))[0]
+            if p[1] > 0 and p[2] < -100:
+                cents.append(p)
+    return HeartFields(make_field(smooth, box, ct), make_field(raw, box, ct), territory, np.array(cents))
+
+
+def _projector(field: DistanceField):
+    def normal(p: np.ndarray) -> np.ndarray:
+        g = field.gradient(p)
+        return g / max(np.linalg.norm(g), 1e-9)
+
+    def project(p: np.ndarray, r: float) -> np.ndarray:
+        """Move ``p`` along the field gradient onto the level set ``sdf = r`` (3 Newton steps)."""
+        q = np.asarray(p, float).copy()
+        for _ in range(3):
+            q = q - (field(q) - r) * normal(q)
+        return q
+    return normal, project
+
+
+def _root(fields: HeartFields, cfg: HeartConfig) -> np.ndarray:
+    """Branch 0 (K, 3): down the front of the ascending aorta to the aortic root, on the surface."""
+    normal, project = _projector(fields.smooth)
+    c = fields.aorta_centroids
+    k = int(np.argmin(np.abs(c[:, 2] - cfg.root_start_z_mm)))
+    start = project(c[k] + np.array([0.0, 30.0, 0.0]), cfg.entry_radius_mm)
+    goal = start + np.array([0.0, 0.0, -60.0])
+    params = GrowthParams(max_curvature_per_mm=0.05, goal_gain=0.5, avoid_gap_mm=0.0, avoid_gain=0.0)
+    return grow_centerline(start, np.array([0.0, 0.0, -1.0]), cfg.root_length_mm, goal,
+                           (cfg.entry_radius_mm, cfg.entry_radius_mm), params, normal=normal, project=project)
+
+
+def surface_offset_error(fields: HeartFields, pts: np.ndarray, rad: np.ndarray) -> np.ndarray:
+    """(K,) |distance of each centerline point from the raw heart ∪ aorta surface - its radius| (mm)."""
+    return np.abs(fields.raw(pts) - rad)
+
+
+def build_heart(seed: int = 0, config: HeartConfig = HeartConfig()) -> VesselTree:
+    """Coronary-like tree on the CT heart surface (4 targets T1..T4, 2-4 bifurcations deep), validated."""
+    t0 = time.perf_counter()
+    fields = heart_fields(config.surface_smoothing_mm)
+    rng = np.random.default_rng(seed)
+    for restart in range(config.max_restarts):
+        try:
+            tree = _grow_heart(fields, rng, config, f'heart-coronaries-s{seed}')
+        except GrowthRejected as exc:
+            log.info('heart seed %d restart %d: %s', seed, restart, exc)
+            continue
+        problems = validate_heart(tree, config, fields)
+        if problems:
+            log.info('heart seed %d restart %d rejected: %s', seed, restart, problems[0])
+            continue
+        log.info('heart seed %d built in %.1f s (%d branches)', seed, time.perf_counter() - t0, len(tree.branches))
+        return tree
+    raise AnatomyError(f'could not grow a valid heart tree for seed {seed} in {config.max_restarts} tries')
+
+
+def _grow_heart(fields: HeartFields, rng: np.random.Generator, cfg: HeartConfig, name: str) -> VesselTree:
+    normal, project = _projector(fields.smooth)
+    root_pts = _root(fields, cfg)
+    insertion = Insertion(point_at_arc(root_pts, cfg.insertion_offset_mm),
+                          start_tangent(root_pts, cfg.insertion_offset_mm + 2.0))
+    root = Branch(0, None, root_pts, np.full(len(root_pts), cfg.entry_radius_mm))
+
+    def check(pts: np.ndarray, rad: np.ndarray) -> str | None:
+        length = float(np.sum(np.linalg.norm(np.diff(pts, axis=0), axis=1)))
+        if length < cfg.min_length_mm:
+            return f'too short ({length:.1f} mm)'
+        err = surface_offset_error(fields, pts, rad)
+        if err.max() > cfg.surface_tolerance_mm - 0.2:
+            return f'off the surface by {err.max():.2f} mm'
+        return None
+
+    def side(p_end, d_par, c_a, c_b):
+        # in the tangent plane, so that both children start along the surface
+        s = unit(np.cross(normal(p_end), d_par))
+        return s if (c_a - c_b) @ s >= 0 else -s
+
+    def split(pid, terr, p_end):
+        if pid == 0:   # left system (patient left is -x in RAS+) and right coronary
+            left = terr[:, 0] < p_end[0]
+            return terr[left], terr[~left]
+        return split_territory(terr)
+
+    hooks = GrowthHooks(
+        length=lambda pid, g: g.uniform(*(cfg.trunk_length_range_mm if pid == 0 else cfg.length_range_mm)),
+        grow=lambda p0, d0, length, goal, radii, obst: grow_centerline(
+            p0, d0, length, goal, radii, cfg.growth, normal=normal, project=project, obstacles=obst),
+        check=check, side=side, split=split)
+    return grow_plan_tree(name, insertion, root, HEART_PLAN, fields.territory, rng, cfg.rules, hooks)
+
+
+def validate_heart(tree: VesselTree, cfg: HeartConfig = HeartConfig(), fields: HeartFields | None = None) -> list[str]:
+    """Every rule the heart tree must satisfy; returns the violated ones (empty list: valid)."""
+    fields = fields or heart_fields(cfg.surface_smoothing_mm)
+    problems = []
+    if len(tree.targets) != 4:
+        problems.append(f'{len(tree.targets)} targets, want 4')
+    for t in tree.targets:
+        if not 2 <= tree.bifurcations_to(t.name) <= 4:
+            problems.append(f'target {t.name} is {tree.bifurcations_to(t.name)} bifurcations deep')
+    for b in tree.branches:
+        if b.length < cfg.min_length_mm:
+            problems.append(f'branch {b.id} is {b.length:.1f} mm long')
+        if b.radius.min() < cfg.min_radius_mm - 1e-9:
+            problems.append(f'branch {b.id} radius {b.radius.min():.2f} mm')
+        err = surface_offset_error(fields, b.points, b.radius).max()
+        if err > cfg.surface_tolerance_mm:
+            problems.append(f'branch {b.id} is {err:.2f} mm off the epicardial offset surface')
+        if b.parent is not None and b.radius[0] > tree.branch(b.parent).radius[-1] + 1e-9:
+            problems.append(f'branch {b.id} is wider than its parent')
+    for p, c, a in bifurcation_angles(tree):
+        if not cfg.check_angle_deg[0] <= a <= cfg.check_angle_deg[1]:
+            problems.append(f'bifurcation {p}->{c} angle {a:.1f} deg')
+    gap, pair = tube_clearance(tree, cfg.junction_zone_mm)
+    if gap <= cfg.min_clearance_mm:
+        problems.append(f'branches {pair} only {gap:.2f} mm apart')
+    return problems

@@ -1,0 +1,349 @@
+"""Incremental-potential evaluation and banded Newton solve of one quasi-static rod step (numba).
+
+See :mod:`guidewire_sim.core.rod_kernels` for the DOF layout and the energy terms. The free system
+starts at global DOF ``g0 = 4 c + 3`` (material angle of edge c, the edge leaving the clamp): nodes
+0..c and edges 0..c-1 are prescribed (inside the introducer, or the clamp of a verification case).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from .rod_kernels import (
+    BW,
+    band_add_block,
+    band_cholesky_solve,
+    bending_hessian_terms,
+    compute_frames,
+    dot,
+    lumen_distance,
+    node_strains,
+    strain_gradients,
+    v3,
+)
+
+# indices of the float parameter vector ``prm`` passed to the kernels
+P_DRAG_X, P_DRAG_TH, P_KC, P_MU, P_EPS, P_RW, P_FX, P_FY, P_FZ, P_TTIP, P_CONTACT, P_TAU = range(12)
+N_PRM = 12
+# indices of the stats vector filled by newton()
+S_ITERS, S_CONVERGED, S_GRAD, S_ENERGY, S_FAIL, S_BACKTRACKS, S_GN_FALLBACKS = range(7)
+N_STATS = 7
+
+
+@njit(cache=True)
+def evaluate(x, theta, c, x0, theta0, a1_old, t_old, lbar, vor, EI, GJ, EA, kbar, prm,
+             seg_a, seg_b, seg_r, cell_start, cell_items, grid_origin, grid_h, grid_dims,
+             normal_force0, wall_disp, want_grad, grad, band,
+             tang, length, a1, m1, m2, sd, nrm, seg, segt, exact):
+    """Incremental potential of the step at (x, theta); optionally its gradient and GN band Hessian
+    over the free DOFs (``grad`` (nfree,), ``band`` (nfree, BW+1), zeroed here). Also fills per-node
+    signed lumen distance ``sd``, outward normal ``nrm``, closest segment ``seg`` and fraction ``segt``."""
+    n = theta.shape[0]
+    g0 = 4 * c + 3
+    if want_grad:
+        grad[:] = 0.0
+        band[:, :] = 0.0
+    first_edge = max(c - 1, 0)
+    compute_frames(x, theta, a1_old, t_old, first_edge, tang, length, a1, m1, m2)
+    E = 0.0
+    g1 = np.empty(11)
+    g2 = np.empty(11)
+    gt = np.empty(11)
+    H = np.empty((11, 11))
+    # ---- bending and twist at interior nodes touching a free DOF
+    for i in range(max(c, 1), n):
+        kb, chi, k1, k2, mtw = node_strains(i, tang, length, a1, m1, m2, theta)
+        d1 = k1 - kbar[i, 0]
+        d2 = k2 - kbar[i, 1]
+        # the clamp ends at node c: its turning is spread over the free half-edge only
+        V = vor[i] if i != c else 0.5 * lbar[c]
+        wb = EI[i] / V
+        wt = GJ[i] / V
+        E += 0.5 * wb * (d1 * d1 + d2 * d2) + 0.5 * wt * mtw * mtw
+        if want_grad:
+            strain_gradients(i, tang, length, m1, m2, kb, chi, k1, k2, g1, g2, gt)
+            base = 4 * (i - 1)
+            for a in range(11):
+                ga = base + a - g0
+                if ga >= 0:
+                    grad[ga] += wb * (d1 * g1[a] + d2 * g2[a]) + wt * mtw * gt[a]
+                for b in range(11):
+                    H[a, b] = wb * (g1[a] * g1[b] + g2[a] * g2[b]) + wt * gt[a] * gt[b]
+            if exact:
+                bending_hessian_terms(i, tang, length, m1, m2, kb, chi, k1, k2, wb * d1, wb * d2, H)
+                for a in range(11):
+                    for b in range(a):
+                        H[a, b] = 0.5 * (H[a, b] + H[b, a])
+            band_add_block(band, g0, base, H, 11)
+    # ---- stretch of free edges
+    for j in range(c, n):
+        le = length[j]
+        eps = le / lbar[j] - 1.0
+        E += 0.5 * EA[j] * lbar[j] * eps * eps
+        if want_grad:
+            t = v3(tang, j)
+            f = EA[j] * eps
+            geo = EA[j] * max(eps, 0.0) / le
+            base = 4 * j
+            for k in range(3):
+                if base + k - g0 >= 0:
+                    grad[base + k - g0] -= f * t[k]
+                grad[base + 4 + k - g0] += f * t[k]
+            # block over x_j (0..2), th_j (3, zero), x_{j+1} (4..6)
+            for a in range(7):
+                for b in range(a + 1):
+                    H[a, b] = 0.0
+            for p in range(3):
+                for q in range(p + 1):
+                    kpq = EA[j] / lbar[j] * t[p] * t[q] + geo * ((1.0 if p == q else 0.0) - t[p] * t[q])
+                    H[p, q] = kpq
+                    H[4 + p, 4 + q] = kpq
+                for q in range(3):
+                    kpq = EA[j] / lbar[j] * t[p] * t[q] + geo * ((1.0 if p == q else 0.0) - t[p] * t[q])
+                    H[4 + p, q] = -kpq
+            band_add_block(band, g0, base, H, 7)
+    # ---- per-node drag, contact, friction, tip load
+    drag_x, drag_th, kc, mu, eps_s, rw = prm[P_DRAG_X], prm[P_DRAG_TH], prm[P_KC], prm[P_MU], prm[P_EPS], prm[P_RW]
+    use_contact = prm[P_CONTACT] > 0.5
+    for i in range(c + 1, n + 1):
+        base = 4 * i - g0
+        dx = (x[i, 0] - x0[i, 0], x[i, 1] - x0[i, 1], x[i, 2] - x0[i, 2])
+        E += 0.5 * drag_x * dot(dx, dx)
+        if want_grad:
+            for k in range(3):
+                grad[base + k] += drag_x * dx[k]
+                band[base + k, 0] += drag_x
+        if not use_contact:
+            continue
+        p = v3(x, i)
+        s, nv, sg, st = lumen_distance(p, seg_a, seg_b, seg_r, cell_start, cell_items, grid_origin, grid_h,
+                                       grid_dims, prm[P_TAU])
+        sd[i] = s
+        seg[i] = sg
+        segt[i] = st
+        for k in range(3):
+            nrm[i, k] = nv[k]
+        if s > 0.0:
+            E += 0.5 * kc * s * s
+            if want_grad:
+                dist = s + (1.0 - st) * seg_r[sg, 0] + st * seg_r[sg, 1]
+                curv = kc * s / max(dist, 1e-9)
+                for k in range(3):
+                    grad[base + k] += kc * s * nv[k]
+                for a in range(3):
+                    for b in range(a + 1):
+                        eye = 1.0 if a == b else 0.0
+                        band[base + b, a - b] += kc * nv[a] * nv[b] + curv * (eye - nv[a] * nv[b])
+        N = normal_force0[i]
+        if N > 0.0 and mu > 0.0:
+            # sliding friction against the (moving) wall, tangential slip u = P_t (dx - w)
+            r = (dx[0] - wall_disp[i, 0], dx[1] - wall_disp[i, 1], dx[2] - wall_disp[i, 2])
+            nl = math.sqrt(dot(nv, nv))
+            nv = (nv[0] / nl, nv[1] / nl, nv[2] / nl)
+            rn = dot(r, nv)
+            u = (r[0] - rn * nv[0], r[1] - rn * nv[1], r[2] - rn * nv[2])
+            um = math.sqrt(dot(u, u))
+            if um < eps_s:
+                E += mu * N * um * um / (2.0 * eps_s)
+                fs = mu * N / eps_s
+            else:
+                E += mu * N * (um - 0.5 * eps_s)
+                fs = mu * N / um
+            if want_grad:
+                for k in range(3):
+                    grad[base + k] += fs * u[k]
+                for a in range(3):
+                    for b in range(a + 1):
+                        eye = 1.0 if a == b else 0.0
+                        band[base + b, a - b] += fs * (eye - nv[a] * nv[b])
+            # torsional friction: spin of the wire surface against the wall
+            if i < n:
+                dth = 0.5 * ((theta[i - 1] - theta0[i - 1]) + (theta[i] - theta0[i]))
+                wgt = 0.5
+            else:
+                dth = theta[i - 1] - theta0[i - 1]
+                wgt = 1.0
+            us = rw * abs(dth)
+            if us < eps_s:
+                E += mu * N * us * us / (2.0 * eps_s)
+                ft = mu * N * rw * rw / eps_s
+            else:
+                E += mu * N * (us - 0.5 * eps_s)
+                ft = mu * N * rw * rw / us
+            if want_grad:
+                ga = 4 * (i - 1) + 3 - g0
+                gb = 4 * i + 3 - g0
+                if ga >= 0:
+                    grad[ga] += ft * dth * wgt
+                    band[ga, 0] += ft * wgt * wgt
+                if i < n:
+                    grad[gb] += ft * dth * wgt
+                    band[gb, 0] += ft * wgt * wgt
+                    if ga >= 0:
+                        band[ga, gb - ga] += ft * wgt * wgt
+    # ---- drag on free material angles, tip load
+    for j in range(c, n):
+        dth = theta[j] - theta0[j]
+        E += 0.5 * drag_th * dth * dth
+        if want_grad:
+            gj = 4 * j + 3 - g0
+            grad[gj] += drag_th * dth
+            band[gj, 0] += drag_th
+    E -= prm[P_FX] * x[n, 0] + prm[P_FY] * x[n, 1] + prm[P_FZ] * x[n, 2] + prm[P_TTIP] * theta[n - 1]
+    if want_grad:
+        gtip = 4 * n - g0
+        grad[gtip] -= prm[P_FX]
+        grad[gtip + 1] -= prm[P_FY]
+        grad[gtip + 2] -= prm[P_FZ]
+        grad[4 * (n - 1) + 3 - g0] -= prm[P_TTIP]
+    return E
+
+
+@njit(cache=True)
+def _apply(x, theta, xs, ths, g0, step, alpha):
+    n = theta.shape[0]
+    nfree = 4 * n + 3 - g0
+    for q in range(nfree):
+        g = g0 + q
+        i, k = g // 4, g % 4
+        if k == 3:
+            theta[i] = ths[i] + alpha * step[q]
+        else:
+            x[i, k] = xs[i, k] + alpha * step[q]
+
+
+@njit(cache=True)
+def newton(x, theta, c, x0, theta0, a1_old, t_old, lbar, vor, EI, GJ, EA, kbar, prm,
+           seg_a, seg_b, seg_r, cell_start, cell_items, grid_origin, grid_h, grid_dims,
+           normal_force0, wall_disp, max_iter, tol_grad, max_dx_mm, max_dth_rad, stats,
+           tang, length, a1, m1, m2, sd, nrm, seg, segt):
+    """Minimise the step's incremental potential over the free DOFs, in place on (x, theta).
+
+    Damped Newton: exact bending Hessian (Gauss-Newton where that is not positive definite), banded
+    Cholesky, Armijo backtracking, per-iteration move limits. ``stats`` gets iterations, converged
+    flag, final max |gradient|, energy, failure code (0 ok, 1 not SPD, 2 line search failed, 3 non-finite)."""
+    n = theta.shape[0]
+    g0 = 4 * c + 3
+    nfree = 4 * n + 3 - g0
+    grad = np.zeros(nfree)
+    band = np.zeros((nfree, BW + 1))
+    gsave = np.zeros(nfree)
+    sd_start = np.zeros(n + 1)
+    contact_tol_mm = 1e-4
+    step = np.empty(nfree)
+    xs = x.copy()
+    ths = theta.copy()
+    stats[S_FAIL] = 0.0
+    stats[S_CONVERGED] = 0.0
+    stats[S_BACKTRACKS] = 0.0
+    stats[S_GN_FALLBACKS] = 0.0
+    E = evaluate(x, theta, c, x0, theta0, a1_old, t_old, lbar, vor, EI, GJ, EA, kbar, prm,
+                 seg_a, seg_b, seg_r, cell_start, cell_items, grid_origin, grid_h, grid_dims,
+                 normal_force0, wall_disp, True, grad, band, tang, length, a1, m1, m2, sd, nrm, seg, segt, True)
+    it = 0
+    gmax = 0.0
+    while True:
+        gmax = 0.0
+        for q in range(nfree):
+            gmax = max(gmax, abs(grad[q]))
+        if not math.isfinite(gmax) or not math.isfinite(E):
+            stats[S_FAIL] = 3.0
+            break
+        if gmax < tol_grad:
+            stats[S_CONVERGED] = 1.0
+            break
+        if it >= max_iter:
+            break
+        it += 1
+        gsave[:] = grad
+        for q in range(nfree):
+            step[q] = -grad[q]
+        if not band_cholesky_solve(band, step, nfree):
+            # exact Hessian indefinite (e.g. compression): fall back to the PSD Gauss-Newton one
+            stats[S_GN_FALLBACKS] += 1.0
+            evaluate(x, theta, c, x0, theta0, a1_old, t_old, lbar, vor, EI, GJ, EA, kbar, prm,
+                     seg_a, seg_b, seg_r, cell_start, cell_items, grid_origin, grid_h, grid_dims,
+                     normal_force0, wall_disp, True, grad, band, tang, length, a1, m1, m2, sd, nrm, seg, segt,
+                     False)
+            for q in range(nfree):
+                step[q] = -grad[q]
+            if not band_cholesky_solve(band, step, nfree):
+                stats[S_FAIL] = 1.0
+                break
+        # move limits: keep each iteration local (no jumping across thin walls)
+        smax_x = 0.0
+        smax_t = 0.0
+        slope = 0.0
+        for q in range(nfree):
+            slope += step[q] * gsave[q]
+            if (g0 + q) % 4 == 3:
+                smax_t = max(smax_t, abs(step[q]))
+            else:
+                smax_x = max(smax_x, abs(step[q]))
+        alpha = 1.0
+        if smax_x > max_dx_mm:
+            alpha = max_dx_mm / smax_x
+        if smax_t * alpha > max_dth_rad:
+            alpha = max_dth_rad / smax_t
+        xs[:, :] = x
+        ths[:] = theta
+        sd_start[:] = sd
+        accepted = False
+        cut_done = False
+        for ls in range(30):
+            _apply(x, theta, xs, ths, g0, step, alpha)
+            # the first trial also assembles the next Hessian: one evaluation per accepted iteration
+            Et = evaluate(x, theta, c, x0, theta0, a1_old, t_old, lbar, vor, EI, GJ, EA, kbar, prm,
+                          seg_a, seg_b, seg_r, cell_start, cell_items, grid_origin, grid_h, grid_dims,
+                          normal_force0, wall_disp, ls == 0, grad, band, tang, length, a1, m1, m2, sd, nrm,
+                          seg, segt, True)
+            if not cut_done and prm[P_CONTACT] > 0.5:
+                # active-set step truncation: stop where the first new contact just touches the wall,
+                # so the next iteration sees that contact in its Hessian (instead of halving blindly)
+                cut_done = True
+                a_cut = 1.0
+                for i in range(c + 1, n + 1):
+                    if sd_start[i] < 0.0 and sd[i] > contact_tol_mm:
+                        a_cut = min(a_cut, (contact_tol_mm - sd_start[i]) / (sd[i] - sd_start[i]))
+                if a_cut < 1.0:
+                    alpha *= max(a_cut, 1e-3)
+                    stats[S_BACKTRACKS] += 1.0
+                    continue
+            if math.isfinite(Et) and Et <= E + 1e-4 * alpha * slope + 1e-12 * abs(E):
+                accepted = True
+                break
+            alpha *= 0.5
+            stats[S_BACKTRACKS] += 1.0
+        if accepted:
+            # re-base the reference frames on the new iterate: the DER gradients are exact at the
+            # reference configuration, so Newton keeps its quadratic convergence (frames unchanged)
+            for j in range(max(c - 1, 0), n):
+                for k in range(3):
+                    a1_old[j, k] = a1[j, k]
+                    t_old[j, k] = tang[j, k]
+            if ls > 0:
+                Et = evaluate(x, theta, c, x0, theta0, a1_old, t_old, lbar, vor, EI, GJ, EA, kbar, prm,
+                              seg_a, seg_b, seg_r, cell_start, cell_items, grid_origin, grid_h, grid_dims,
+                              normal_force0, wall_disp, True, grad, band, tang, length, a1, m1, m2, sd, nrm,
+                              seg, segt, True)
+            E = Et
+            continue
+        x[:, :] = xs
+        theta[:] = ths
+        stats[S_FAIL] = 2.0
+        E = evaluate(x, theta, c, x0, theta0, a1_old, t_old, lbar, vor, EI, GJ, EA, kbar, prm,
+                     seg_a, seg_b, seg_r, cell_start, cell_items, grid_origin, grid_h, grid_dims,
+                     normal_force0, wall_disp, True, grad, band, tang, length, a1, m1, m2, sd, nrm, seg, segt, True)
+        gmax = 0.0
+        for q in range(nfree):
+            gmax = max(gmax, abs(grad[q]))
+        # no descent left means we sit at the minimum up to round-off: accept only a tiny gradient
+        if gmax < 100.0 * tol_grad:
+            stats[S_CONVERGED] = 1.0
+        break
+    stats[S_ITERS] = it
+    stats[S_GRAD] = gmax
+    stats[S_ENERGY] = E
+    return E

@@ -1,0 +1,358 @@
+"""The guidewire simulator: a discrete elastic rod pushed and turned through an introducer into a
+(moving) vessel tree, with wall contact and Coulomb friction. One :meth:`Simulator.step` is one control
+step of ``dt_s`` (0.01 s in the paper).
+
+This is the API the gymnasium environment and the ROS node share::
+
+    sim = Simulator(motion_or_tree, wire=HEART_WIRE)
+    state = sim.reset(initial_rotation_rad=0.3)
+    result = sim.step(insertion_mm_s=20.0, rotation_rad_s=1.0)
+    result.state.positions_mm, result.state.curvature_per_mm, sim.vessels_now()
+
+Units: mm, N, N mm, rad, s (the ROS node converts to SI at its boundary).
+"""
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from .anatomy import VesselTree, _closest_on_polyline
+from .contact import LumenGrid
+from .rod import Rod, SolverConfig
+from .rod_kernels import hard_wall_distance, transport
+from .wire import HEART_WIRE, GuidewireConfig
+
+log = logging.getLogger(__name__)
+
+
+class TreeMotionLike(Protocol):
+    tree: VesselTree
+    max_displacement_mm: float
+
+    def points_at(self, t_s: float) -> np.ndarray: ...
+
+
+class _Static:
+    def __init__(self, tree: VesselTree) -> None:
+        self.tree = tree
+        self.max_displacement_mm = 0.0
+        self._points = tree.all_points()
+
+    def points_at(self, t_s: float) -> np.ndarray:
+        return self._points
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    dt_s: float = 0.01
+    max_insertion_mm_s: float = 50.0       # commands beyond +-this are clamped (and reported)
+    max_rotation_rad_s: float = 3.0 * math.pi
+    substeps_on_failure: tuple[int, ...] = (4, 16)  # retry a non-converged step with these substeps
+    out_of_vessel_mm: float = 0.3          # a node this far outside the lumen: the wire left the vessel
+    friction: bool = True
+    min_free_length_mm: float = 0.5       # at least this much wire beyond the introducer
+
+    def __post_init__(self) -> None:
+        if not (self.dt_s > 0 and self.max_insertion_mm_s > 0 and self.max_rotation_rad_s > 0):
+            raise ValueError('SimConfig: dt_s, max_insertion_mm_s, max_rotation_rad_s must be > 0')
+        if any(k < 2 for k in self.substeps_on_failure):
+            raise ValueError('SimConfig.substeps_on_failure entries must be >= 2')
+
+
+@dataclass(frozen=True)
+class WireState:
+    """Snapshot of the wire. Arrays cover the whole modelled wire (n+1 nodes, n edges); nodes
+    ``first_free_node..n`` are beyond the introducer (``inserted`` selects them)."""
+
+    time_s: float
+    insertion_mm: float
+    rotation_rad: float
+    first_free_node: int
+    arc_length_mm: np.ndarray      # (n+1,) from the proximal end
+    positions_mm: np.ndarray       # (n+1, 3)
+    frames: np.ndarray             # (n, 3, 3) columns m1, m2, tangent
+    curvature_per_mm: np.ndarray   # (n+1, 2) material curvature (m1, m2 components)
+    twist_per_mm: np.ndarray       # (n+1,)
+    contact_force_n: np.ndarray    # (n+1,) wall normal force per node
+    wall_distance_mm: np.ndarray   # (n+1,) signed distance outside the allowed lumen (> 0: penetration)
+    proximal_force_n: float        # axial force the driver applies at the introducer (push > 0)
+    proximal_torque_nmm: float     # torque transmitted at the introducer
+    penetration_mm: float
+    out_of_vessel: bool
+
+    @property
+    def inserted(self) -> slice:
+        return slice(self.first_free_node, None)
+
+    @property
+    def tip_mm(self) -> np.ndarray:
+        return self.positions_mm[-1]
+
+    @property
+    def tip_tangent(self) -> np.ndarray:
+        return self.frames[-1, :, 2]
+
+
+@dataclass(frozen=True)
+class StepResult:
+    state: WireState
+    converged: bool
+    iterations: int
+    substeps: int
+    clamped: bool
+    commanded: tuple[float, float]
+    applied: tuple[float, float]
+    info: dict = field(default_factory=dict)
+
+
+class Simulator:
+    """Guidewire in a (moving) vessel tree. ``motion``: a VesselTree (static) or a TreeMotion
+    (``tree``, ``max_displacement_mm``, ``points_at(t_s)``)."""
+
+    def __init__(self, motion: TreeMotionLike | VesselTree, wire: GuidewireConfig = HEART_WIRE,
+                 solver: SolverConfig = SolverConfig(), config: SimConfig = SimConfig()) -> None:
+        self.motion = _Static(motion) if isinstance(motion, VesselTree) else motion
+        self.tree = self.motion.tree
+        self.wire = wire
+        self.config = config
+        self.rod = Rod(wire, solver)
+        self.grid = LumenGrid.build(self.tree, wire.radius_mm, float(self.motion.max_displacement_mm))
+        root = self.tree.branch(0).points
+        k, t, _, p = _closest_on_polyline(root, self.tree.insertion.point)
+        self._ins_k, self._ins_t = k, t
+        self._ins_offset = self.tree.insertion.point - p
+        self._ins_dir_rest = self.tree.insertion.direction.copy()
+        seg = root[k + 1] - root[k]
+        self._root_dir_rest = seg / np.linalg.norm(seg)
+        ref = np.array([1.0, 0.0, 0.0]) if abs(self._ins_dir_rest[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+        a = ref - np.dot(ref, self._ins_dir_rest) * self._ins_dir_rest
+        self._ins_a1_rest = a / np.linalg.norm(a)
+        self._tip_start_mm = self.rod.disc.s[-1] - wire.tip_length_mm - 2 * wire.fine_element_mm
+        self._points = self.motion.points_at(0.0).copy()
+        self.time_s = 0.0
+        self.insertion_mm = 0.0
+        self.rotation_rad = 0.0
+        self.failed_steps = 0
+        self.steps = 0
+        self._state: WireState | None = None
+        self.reset()
+
+    # ------------------------------------------------------------------ introducer
+    def _introducer(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Introducer point, direction and reference director, following the root vessel's motion."""
+        off = 0  # branch 0 comes first in all_points()
+        k, t = self._ins_k, self._ins_t
+        p = (1 - t) * points[off + k] + t * points[off + k + 1]
+        seg = points[off + k + 1] - points[off + k]
+        seg = seg / np.linalg.norm(seg)
+        if self.motion.max_displacement_mm == 0.0:
+            return p + self._ins_offset, self._ins_dir_rest, self._ins_a1_rest
+        d = np.array(transport(tuple(self._ins_dir_rest), tuple(self._root_dir_rest), tuple(seg)))
+        a1 = np.array(transport(tuple(self._ins_a1_rest), tuple(self._root_dir_rest), tuple(seg)))
+        off_now = np.array(transport(tuple(self._ins_offset), tuple(self._root_dir_rest), tuple(seg)))
+        return p + off_now, d, a1
+
+    def _clamp_index(self, insertion_mm: float) -> int:
+        s_star = self.rod.disc.s[-1] - insertion_mm
+        c = int(np.searchsorted(self.rod.disc.s, s_star, side='right') - 1)
+        return int(np.clip(c, 1, self.rod.n - 1))
+
+    def _place_prescribed(self, c: int, insertion_mm: float, rotation_rad: float, p, d, a1) -> None:
+        rod = self.rod
+        s_star = rod.disc.s[-1] - insertion_mm
+        rod.x[:c + 1] = p + (rod.disc.s[:c + 1, None] - s_star) * d
+        rod.theta[:c] = rotation_rad
+        rod.a1_ref[:c] = a1
+        rod.t_ref[:c] = d
+
+    # ------------------------------------------------------------------ API
+    def reset(self, initial_rotation_rad: float = 0.0, time_s: float = 0.0,
+              insertion_mm: float | None = None) -> WireState:
+        """Wire straight in the introducer with its tip ``insertion_mm`` (default: one element)
+        beyond the insertion point, turned by ``initial_rotation_rad``."""
+        rod = self.rod
+        ins = float(insertion_mm) if insertion_mm is not None else max(rod.disc.lbar[-1],
+                                                                       self.config.min_free_length_mm)
+        self.time_s = float(time_s)
+        self.insertion_mm = ins
+        self.rotation_rad = float(initial_rotation_rad)
+        self._points = self.motion.points_at(self.time_s).copy()
+        self.grid.update_points(self._points)
+        p, d, a1 = self._introducer(self._points)
+        s_star = rod.disc.s[-1] - ins
+        x = p + (rod.disc.s[:, None] - s_star) * d
+        rod.set_configuration(x, np.full(rod.n, self.rotation_rad), a1)
+        rod.normal_force[:] = 0.0
+        rod.c = self._clamp_index(ins)
+        # let the emerged part relax to its rest shape (quasi-static)
+        self._solve_to(ins, self.rotation_rad, self.time_s, self._points, self._points)
+        self.steps = 0
+        self.failed_steps = 0
+        self._state = self._snapshot()
+        return self._state
+
+    @property
+    def state(self) -> WireState:
+        return self._state
+
+    def vessels_now(self) -> VesselTree:
+        """The current (moved) vessel tree."""
+        return self.tree.with_points(self._points)
+
+    def centerline_points_now(self) -> np.ndarray:
+        return self._points
+
+    def step(self, insertion_mm_s: float, rotation_rad_s: float) -> StepResult:
+        """Advance one control step with proximal insertion and rotation velocities (clamped)."""
+        cfg = self.config
+        cmd = (float(insertion_mm_s), float(rotation_rad_s))
+        if not all(math.isfinite(v) for v in cmd):
+            raise ValueError(f'non-finite command {cmd}')
+        v = float(np.clip(cmd[0], -cfg.max_insertion_mm_s, cfg.max_insertion_mm_s))
+        w = float(np.clip(cmd[1], -cfg.max_rotation_rad_s, cfg.max_rotation_rad_s))
+        clamped = (v, w) != cmd
+        if clamped:
+            log.debug('command %s clamped to %s', cmd, (v, w))
+        ins_max = self.rod.disc.s[-1] - self.rod.disc.s[2]
+        ins_min = max(self.rod.disc.lbar[-1], cfg.min_free_length_mm)
+        target_ins = float(np.clip(self.insertion_mm + v * cfg.dt_s, ins_min, ins_max))
+        target_rot = self.rotation_rad + w * cfg.dt_s
+        target_t = self.time_s + cfg.dt_s
+        start = self._save()
+        converged, iters, substeps = self._advance(start, target_ins, target_rot, target_t)
+        stalled = False
+        if not converged and target_ins != start['ins']:
+            # the wire cannot go further (e.g. jammed against a branch end): the driver stalls, the
+            # insertion is not applied, rotation and vessel motion still are (a force-limited robot)
+            converged, it2, substeps = self._advance(start, start['ins'], target_rot, target_t)
+            iters += it2
+            stalled = converged
+        if not converged:
+            # never accept a non-converged state: keep the last converged configuration
+            self._restore(start)
+            self.time_s = target_t
+            new_pts = self.motion.points_at(target_t).copy()
+            self._points = new_pts
+            self.grid.update_points(new_pts)
+            self.failed_steps += 1
+            # throttled: a wire jammed against a branch end can fail many steps in a row
+            if self.failed_steps == 1 or self.failed_steps % 100 == 0:
+                log.warning('step at t=%.3f s did not converge; command not applied (%d such steps so far)',
+                            target_t, self.failed_steps)
+        self.steps += 1
+        self._state = self._snapshot()
+        applied = ((self.insertion_mm - start['ins']) / cfg.dt_s, (self.rotation_rad - start['rot']) / cfg.dt_s)
+        return StepResult(self._state, converged, iters, substeps, clamped, cmd, applied, {'stalled': stalled})
+
+    def _advance(self, start: dict, target_ins: float, target_rot: float, target_t: float) -> tuple[bool, int, int]:
+        """Solve the step from ``start`` to the targets, in 1 substep or, failing that, more."""
+        iters, n_sub = 0, 1
+        for n_sub in (1,) + tuple(self.config.substeps_on_failure):
+            self._restore(start)
+            ins0, rot0, t0 = self.insertion_mm, self.rotation_rad, self.time_s
+            ok = True
+            for k in range(1, n_sub + 1):
+                f = k / n_sub
+                tk = t0 + f * (target_t - t0)
+                pts_old = self._points
+                pts_new = self.motion.points_at(tk).copy() if self.motion.max_displacement_mm else pts_old
+                ok, it = self._solve_to(ins0 + f * (target_ins - ins0), rot0 + f * (target_rot - rot0), tk,
+                                        pts_old, pts_new)
+                iters += it
+                if not ok:
+                    break
+            if ok:
+                return True, iters, n_sub
+        return False, iters, n_sub
+
+    # ------------------------------------------------------------------ internals
+    def _save(self) -> dict:
+        r = self.rod
+        return {'x': r.x.copy(), 'theta': r.theta.copy(), 'a1': r.a1_ref.copy(), 't': r.t_ref.copy(),
+                'c': r.c, 'N': r.normal_force.copy(), 'seg': r.seg.copy(), 'segt': r.segt.copy(),
+                'sd': r.sd.copy(), 'nrm': r.nrm.copy(), 'ins': self.insertion_mm, 'rot': self.rotation_rad,
+                'time': self.time_s, 'points': self._points}
+
+    def _restore(self, s: dict) -> None:
+        r = self.rod
+        r.x[:] = s['x']
+        r.theta[:] = s['theta']
+        r.a1_ref[:] = s['a1']
+        r.t_ref[:] = s['t']
+        r.c = s['c']
+        r.normal_force[:] = s['N']
+        r.seg[:] = s['seg']
+        r.segt[:] = s['segt']
+        r.sd[:] = s['sd']
+        r.nrm[:] = s['nrm']
+        self.insertion_mm, self.rotation_rad, self.time_s = s['ins'], s['rot'], s['time']
+        self._points = s['points']
+        self.grid.update_points(self._points)
+        r.refresh_frames()
+
+    def _solve_to(self, insertion_mm: float, rotation_rad: float, time_s: float, pts_old: np.ndarray,
+                  pts_new: np.ndarray) -> tuple[bool, int]:
+        rod = self.rod
+        x0 = rod.x.copy()
+        th0 = rod.theta.copy()
+        d_ins = insertion_mm - self.insertion_mm
+        d_rot = rotation_rad - self.rotation_rad
+        wall = np.zeros((rod.n + 1, 3))
+        if pts_new is not pts_old:
+            # wall displacement at each node's last contact point (friction acts on relative slip)
+            idx = rod.seg >= 0
+            pi = self.grid.point_index[rod.seg[idx]]
+            t = rod.segt[idx, None]
+            wall[idx] = ((1 - t) * (pts_new[pi[:, 0]] - pts_old[pi[:, 0]])
+                         + t * (pts_new[pi[:, 1]] - pts_old[pi[:, 1]]))
+            self.grid.update_points(pts_new)
+        # predictor: each free edge of the shaft takes the direction the wire had d_ins further along
+        # (follow the leader), the pre-curved tip keeps its own shape, and the nodes are re-marched from
+        # the clamp with unchanged edge lengths, so the stiff stretch modes start at equilibrium
+        c_old = rod.c
+        c = self._clamp_index(insertion_mm)
+        p, d, a1 = self._introducer(pts_new)
+        self._place_prescribed(c, insertion_mm, rotation_rad, p, d, a1)
+        if d_ins != 0.0:
+            disc = rod.disc
+            s_mid = 0.5 * (disc.s[:-1] + disc.s[1:])
+            q = s_mid[c:] + d_ins
+            tang = rod.tang.copy()
+            tang[:c_old] = d
+            j = np.clip(np.searchsorted(s_mid, q) - 1, 0, rod.n - 2)
+            f = np.clip((q - s_mid[j]) / (s_mid[j + 1] - s_mid[j]), 0.0, 1.0)[:, None]
+            dirs = (1 - f) * tang[j] + f * tang[j + 1]
+            dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+            keep = s_mid[c:] > self._tip_start_mm
+            dirs[keep] = tang[c:][keep]
+            rod.x[c + 1:] = rod.x[c] + np.cumsum(rod.length[c:, None] * dirs, axis=0)
+        rod.theta[c_old:] += d_rot
+        rod.c = c
+        ok = rod.solve(x0, th0, self.grid, wall, friction=self.config.friction)
+        if ok:
+            rod.accept_frames()
+            rod.update_contact_forces()
+            self.insertion_mm, self.rotation_rad, self.time_s = insertion_mm, rotation_rad, time_s
+            self._points = pts_new
+        return ok, int(rod.stats[0])
+
+    def _snapshot(self) -> WireState:
+        rod = self.rod
+        c = rod.c
+        g = self.grid
+        hard = np.zeros(rod.n + 1)
+        hard_wall_distance(rod.x, c + 1, g.seg_a, g.seg_b, g.seg_r, g.cell_start, g.cell_items, g.origin, g.h,
+                           g.dims, hard)
+        pen = float(max(0.0, hard[c + 1:].max()))
+        kappa, twist = rod.strains()
+        return WireState(
+            time_s=self.time_s, insertion_mm=self.insertion_mm, rotation_rad=self.rotation_rad,
+            first_free_node=c, arc_length_mm=rod.disc.s.copy(), positions_mm=rod.x.copy(), frames=rod.frames(),
+            curvature_per_mm=kappa, twist_per_mm=twist,
+            contact_force_n=rod.normal_force.copy(), wall_distance_mm=hard,
+            proximal_force_n=-rod.axial_force_n(c), proximal_torque_nmm=rod.twist_moment_nmm(c) if c >= 1 else 0.0,
+            penetration_mm=pen, out_of_vessel=pen > self.config.out_of_vessel_mm)

@@ -1,0 +1,215 @@
+"""Pure conversions between the simulator's numpy state (mm, N, N mm) and ROS messages (SI: m, N, N m).
+
+Nothing here touches a node or the graph: numpy in, messages out (and the command message back to numbers), so
+everything is unit-testable without DDS. Frames: everything geometric is in ``patient`` (ARCHITECTURE.md).
+"""
+from __future__ import annotations
+
+import math
+from typing import Iterable, Mapping, Sequence
+
+import numpy as np
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import Point, PointStamped, Pose, PoseStamped
+from nav_msgs.msg import Path
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import ColorRGBA, Header
+from visualization_msgs.msg import Marker, MarkerArray
+
+MM = 1e-3                     # metres per millimetre
+PATIENT_FRAME = 'patient'
+JOINT_NAMES = ('insertion', 'rotation')
+CENTERLINE_NS = 'centerlines'
+
+OUTCOMES = ('running', 'success', 'failure', 'timeout')
+EPISODE_STATUS_NAME = 'guidewire_sim: episode'
+
+
+class CommandError(ValueError):
+    """A malformed ``guidewire_controller/commands`` message (the message says what is wrong)."""
+
+
+# ------------------------------------------------------------------------------------------------ time
+def stamp(t_s: float) -> Time:
+    """``builtin_interfaces/Time`` for ``t_s`` seconds (>= 0), rounded to the nanosecond."""
+    ns = int(round(float(t_s) * 1e9))
+    if ns < 0:
+        raise ValueError(f'negative time {t_s}')
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def to_seconds(t: Time) -> float:
+    return t.sec + t.nanosec * 1e-9
+
+
+def header(t_s: float, frame_id: str = '') -> Header:
+    return Header(stamp=stamp(t_s), frame_id=frame_id)
+
+
+def clock(t_s: float) -> Clock:
+    return Clock(clock=stamp(t_s))
+
+
+# ------------------------------------------------------------------------------------------------ commands
+def parse_command(msg) -> tuple[float, float]:
+    """``std_msgs/Float64MultiArray`` ``[insertion m/s, rotation rad/s]`` -> ``(insertion mm/s, rotation rad/s)``.
+
+    Raises :class:`CommandError` unless it holds exactly two finite numbers.
+    """
+    data = list(msg.data)
+    if len(data) != 2:
+        raise CommandError(f'expected 2 values [insertion m/s, rotation rad/s], got {len(data)}')
+    v, w = float(data[0]), float(data[1])
+    if not (math.isfinite(v) and math.isfinite(w)):
+        raise CommandError(f'non-finite command [{v}, {w}]')
+    return v / MM, w
+
+
+# ------------------------------------------------------------------------------------------------ joints
+def joint_state(t_s: float, insertion_mm: float, rotation_rad: float, velocity: Sequence[float],
+                proximal_force_n: float, proximal_torque_nmm: float) -> JointState:
+    """``/joint_states``: joints ``insertion`` (m) and ``rotation`` (rad); ``velocity`` = (insertion mm/s,
+    rotation rad/s) as applied; effort = (proximal force N, torque N m). All three arrays are always filled."""
+    msg = JointState(header=header(t_s, ''))
+    msg.name = list(JOINT_NAMES)
+    msg.position = [float(insertion_mm) * MM, float(rotation_rad)]
+    msg.velocity = [float(velocity[0]) * MM, float(velocity[1])]
+    msg.effort = [float(proximal_force_n), float(proximal_torque_nmm) * MM]
+    return msg
+
+
+# ------------------------------------------------------------------------------------------------ geometry
+def quaternions_from_frames(frames: np.ndarray) -> np.ndarray:
+    """Unit quaternions ``(x, y, z, w)`` (N, 4), ``w >= 0``, of rotation matrices (N, 3, 3) whose columns are
+    the material frame (m1, m2, tangent): the rotation takes the ``patient`` axes to (m1, m2, t).
+
+    Shepperd's method (branch on the largest diagonal term), so it is stable for every rotation; a slightly
+    non-orthonormal input gives the nearest-ish rotation after normalisation.
+    """
+    r = np.asarray(frames, dtype=float)
+    single = r.ndim == 2
+    r = r.reshape(-1, 3, 3)
+    q = np.empty((len(r), 4))
+    tr = r[:, 0, 0] + r[:, 1, 1] + r[:, 2, 2]
+    diag = np.stack([r[:, 0, 0], r[:, 1, 1], r[:, 2, 2], tr], axis=1)
+    pick = np.argmax(diag, axis=1)
+    for k in range(4):
+        m = pick == k
+        if not np.any(m):
+            continue
+        a = r[m]
+        if k == 3:   # trace largest
+            s = 2.0 * np.sqrt(1.0 + tr[m])
+            q[m] = np.stack([(a[:, 2, 1] - a[:, 1, 2]) / s, (a[:, 0, 2] - a[:, 2, 0]) / s,
+                             (a[:, 1, 0] - a[:, 0, 1]) / s, 0.25 * s], axis=1)
+        else:
+            i, j, kk = k, (k + 1) % 3, (k + 2) % 3
+            s = 2.0 * np.sqrt(np.maximum(1.0 + a[:, i, i] - a[:, j, j] - a[:, kk, kk], 1e-300))
+            qq = np.empty((len(a), 4))
+            qq[:, i] = 0.25 * s
+            qq[:, j] = (a[:, j, i] + a[:, i, j]) / s
+            qq[:, kk] = (a[:, kk, i] + a[:, i, kk]) / s
+            qq[:, 3] = (a[:, kk, j] - a[:, j, kk]) / s
+            q[m] = qq
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    q[q[:, 3] < 0] *= -1.0
+    return q[0] if single else q
+
+
+def rotation_from_quaternion(q: Sequence[float]) -> np.ndarray:
+    """Inverse of :func:`quaternions_from_frames` for one ``(x, y, z, w)`` quaternion (for tests and consumers)."""
+    x, y, z, w = (float(v) for v in q)
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def node_frames(frames: np.ndarray) -> np.ndarray:
+    """Per-node frames (n+1, 3, 3) from per-edge frames (n, 3, 3): node i takes edge i's frame, the tip node the
+    last edge's."""
+    frames = np.asarray(frames, dtype=float)
+    return np.concatenate([frames, frames[-1:]], axis=0)
+
+
+def shape_path(t_s: float, positions_mm: np.ndarray, frames: np.ndarray, first_free_node: int = 0,
+               frame_id: str = PATIENT_FRAME) -> Path:
+    """``nav_msgs/Path`` of the inserted wire: one pose per node ``first_free_node..n`` (proximal to tip), position
+    in metres, orientation = the material frame (m1, m2, t) of the edge leaving the node (the tip node takes the
+    last edge's frame)."""
+    positions_mm = np.asarray(positions_mm, dtype=float)
+    if positions_mm.ndim != 2 or positions_mm.shape[1] != 3:
+        raise ValueError(f'positions_mm must be (n+1, 3), got {positions_mm.shape}')
+    frames = np.asarray(frames, dtype=float)
+    if frames.shape != (len(positions_mm) - 1, 3, 3):
+        raise ValueError(f'frames must be ({len(positions_mm) - 1}, 3, 3), got {frames.shape}')
+    first = int(np.clip(first_free_node, 0, len(positions_mm) - 1))
+    pos_m = (positions_mm[first:] * MM).tolist()
+    quats = quaternions_from_frames(node_frames(frames)[first:]).tolist()
+    hdr = header(t_s, frame_id)
+    poses = []
+    for (x, y, z), (qx, qy, qz, qw) in zip(pos_m, quats):
+        ps = PoseStamped(header=hdr)
+        p, o = ps.pose.position, ps.pose.orientation
+        p.x, p.y, p.z = x, y, z
+        o.x, o.y, o.z, o.w = qx, qy, qz, qw
+        poses.append(ps)
+    return Path(header=hdr, poses=poses)
+
+
+def path_positions_m(path: Path) -> np.ndarray:
+    """Positions (N, 3) in metres of a ``nav_msgs/Path`` (for consumers and tests)."""
+    return np.array([[p.pose.position.x, p.pose.position.y, p.pose.position.z] for p in path.poses]).reshape(-1, 3)
+
+
+def point_stamped(t_s: float, point_mm: Sequence[float], frame_id: str = PATIENT_FRAME) -> PointStamped:
+    x, y, z = (float(v) * MM for v in point_mm)
+    return PointStamped(header=header(t_s, frame_id), point=Point(x=x, y=y, z=z))
+
+
+def centerline_markers(t_s: float, branches: Iterable, frame_id: str = PATIENT_FRAME,
+                       color: Sequence[float] = (0.85, 0.15, 0.15, 1.0)) -> MarkerArray:
+    """``visualization_msgs/MarkerArray``: one ``LINE_STRIP`` per branch (``id`` = branch id, namespace
+    ``centerlines``), points in metres; ``scale.x`` = the branch's mean diameter in metres (so RViz draws the
+    lumen's width). ``branches``: objects with ``id``, ``points`` (K, 3) mm and ``radius`` (K,) mm."""
+    hdr = header(t_s, frame_id)
+    out = MarkerArray()
+    rgba = ColorRGBA(r=float(color[0]), g=float(color[1]), b=float(color[2]), a=float(color[3]))
+    for b in branches:
+        m = Marker(header=hdr, ns=CENTERLINE_NS, id=int(b.id), type=Marker.LINE_STRIP, action=Marker.ADD)
+        m.pose = Pose()
+        m.pose.orientation.w = 1.0
+        m.scale.x = 2.0 * float(np.mean(b.radius)) * MM
+        m.color = rgba
+        m.frame_locked = False
+        m.points = [Point(x=x, y=y, z=z) for x, y, z in (np.asarray(b.points, float) * MM).tolist()]
+        out.markers.append(m)
+    return out
+
+
+# ------------------------------------------------------------------------------------------------ episode
+def episode_status(t_s: float, episode: int, target: str, outcome: str, *, reason: str = '',
+                   anatomy: str = '', extra: Mapping[str, object] | None = None) -> DiagnosticArray:
+    """``navigation/episode``: a ``diagnostic_msgs/DiagnosticArray`` (stamped with sim time) holding one
+    ``DiagnosticStatus`` named ``guidewire_sim: episode``; ``message`` = the outcome; ``values`` carry
+    ``episode`` (index from 0), ``target``, ``outcome`` (running|success|failure|timeout), ``reason`` and any
+    ``extra`` keys (as strings). Level: OK for running/success, WARN for failure/timeout."""
+    if outcome not in OUTCOMES:
+        raise ValueError(f'outcome must be one of {OUTCOMES}, got {outcome!r}')
+    level = DiagnosticStatus.OK if outcome in ('running', 'success') else DiagnosticStatus.WARN
+    values = {'episode': str(int(episode)), 'target': str(target), 'outcome': outcome, 'reason': reason}
+    values.update({str(k): str(v) for k, v in (extra or {}).items()})
+    status = DiagnosticStatus(level=level, name=EPISODE_STATUS_NAME, message=outcome, hardware_id=str(anatomy),
+                              values=[KeyValue(key=k, value=v) for k, v in values.items()])
+    return DiagnosticArray(header=header(t_s, ''), status=[status])
+
+
+def episode_fields(msg: DiagnosticArray) -> dict[str, str]:
+    """The key/value pairs of a ``navigation/episode`` message (for consumers and tests)."""
+    for st in msg.status:
+        if st.name == EPISODE_STATUS_NAME:
+            return {kv.key: kv.value for kv in st.values}
+    raise ValueError('not a navigation/episode message')

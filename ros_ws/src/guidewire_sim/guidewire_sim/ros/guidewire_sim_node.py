@@ -1,0 +1,451 @@
+"""``guidewire_sim_node``: the guidewire physics (:class:`guidewire_sim.core.simulator.Simulator`) on the ROS graph.
+
+The node steps the simulator on a wall (steady) timer of ``dt / rate_factor`` seconds, so ``rate_factor`` 1.0 is
+real time and 4.0 four times faster, and publishes the simulated time on ``/clock``; every header stamp is that
+sim time (it keeps running across episodes, so it is monotonic). Everything else in the graph runs with
+``use_sim_time:=true``. This node itself always times on the steady clock (it is the clock's source).
+Scope: physics only; ``fluoro/*`` and ``fbg/strain`` come later (nothing fake is published on them).
+
+Parameters (read-only after start):
+
+======================  =========  ==========================================================================
+name                    default    meaning
+======================  =========  ==========================================================================
+``anatomy``             ``ybif``   ``ybif`` | ``heart`` | ``liver`` or a path to a ``guidewire-anatomy/1`` JSON
+``motion``              ``none``   ``none`` | ``heart`` (beating heart field) | ``breathing`` (respiratory field)
+``wire``                ``auto``   ``heart`` | ``liver`` | ``auto`` (the liver wire for ``liver``, else heart)
+``dt``                  0.01       control step, s of sim time [1e-4, 0.1]
+``rate_factor``         1.0        sim seconds per wall second [0.01, 100]
+``target``              ``''``     target name; ``''`` = the anatomy's first target; ``random`` = one per episode
+``seed``                0          seeds the generator of initial rotations (and random targets)
+``initial_rotation``    NaN        rad; NaN = random in [-pi, pi) per episode from the seeded generator
+``max_episode_time``    0.0        s of sim time; 0 = derived from the path length: 0.15 s per mm from the
+                                   insertion point to the target (3x the time at 20 mm/s), at least 5 s
+``command_timeout``     0.5        s of sim time without a command -> zero velocities [0, 60]
+======================  =========  ==========================================================================
+
+Topics (QoS in :mod:`guidewire_sim.ros.qos`; SI units; geometry in frame ``patient``):
+
+- subscribes ``guidewire_controller/commands`` (``std_msgs/Float64MultiArray`` ``[insertion m/s, rotation
+  rad/s]``, reliable keep-last 10): anything but two finite numbers gets a throttled warning and is ignored; the
+  last valid command is held until ``command_timeout`` of sim time passes without one, then zero.
+- ``/clock`` (``rosgraph_msgs/Clock``, reliable keep-last 1) every step.
+- ``/joint_states`` (``sensor_msgs/JointState``, reliable keep-last 10) every step: joints ``insertion`` (m of
+  wire beyond the insertion point) and ``rotation`` (rad); velocity = the applied velocities (m/s, rad/s);
+  effort = proximal axial force (N, push > 0) and torque (N m). All three arrays are always filled.
+- ``guidewire/shape_truth`` (``nav_msgs/Path``, best effort keep-last 5) every step: one pose per inserted node,
+  proximal to tip, metres, orientation = the material frame (m1, m2, tangent) as a quaternion.
+- ``vessels/centerlines_truth`` (``visualization_msgs/MarkerArray``, transient local): one ``LINE_STRIP`` per
+  branch, ``id`` = branch id, metres, ``scale.x`` = mean diameter; published at start and again only when the
+  vessels have moved by more than 0.05 mm (at most every 0.05 s of sim time).
+- ``navigation/target`` (``geometry_msgs/PointStamped``, transient local): the episode's target point, at every
+  episode start (and with the centerlines while the vessels move).
+- ``navigation/episode``: **``diagnostic_msgs/DiagnosticArray``** (a standard stamped status type; transient
+  local, keep-last 10) with one ``DiagnosticStatus`` named ``guidewire_sim: episode``; ``message`` = outcome and
+  ``values`` = ``episode`` (index from 0), ``target``, ``outcome`` (``running`` | ``success`` | ``failure`` |
+  ``timeout``), ``reason``, ``time_s`` (episode duration), ``insertion_m``. Published when an episode starts
+  (``running``) and when it ends (the outcome); the next episode starts at once.
+
+Episode outcome (ARCHITECTURE.md): **success** when the tip is within the vessel radius of the target point while
+inside the target's branch; **failure** when the tip is more than one vessel diameter (of the wrong branch, at its
+start) past a bifurcation into a branch not on the path to the target (the continuation of a path branch beyond
+the junction of the next path branch counts as such a branch), or the wire leaves the vessel
+(``state.out_of_vessel``); **timeout** after ``max_episode_time``. After an outcome the wire is reset to the
+insertion point with a new initial rotation (sim time keeps running, so the vessels' motion stays continuous).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import rclpy
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
+from rclpy.clock import Clock, ClockType
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from std_msgs.msg import Float64MultiArray
+
+from guidewire_sim.ros import conversions as conv
+from guidewire_sim.ros import qos
+
+ANATOMY_NAMES = ('ybif', 'heart', 'liver')
+MOTIONS = ('none', 'heart', 'breathing')
+WIRES = ('auto', 'heart', 'liver')
+TIMEOUT_S_PER_MM = 0.15
+MIN_TIMEOUT_S = 5.0
+CENTERLINE_MOVE_MM = 0.05
+CENTERLINE_MIN_PERIOD_S = 0.05
+THROTTLE_S = 2.0
+
+
+# ------------------------------------------------------------------------------------------------ episode logic
+def _closest_on_polyline(points: np.ndarray, q: np.ndarray) -> tuple[int, float, float]:
+    """(segment index, fraction, distance) of the point of polyline ``points`` closest to ``q``."""
+    a = points[:-1]
+    ab = points[1:] - a
+    t = np.clip(np.einsum('ij,ij->i', q - a, ab) / np.einsum('ij,ij->i', ab, ab), 0.0, 1.0)
+    d = np.linalg.norm(a + ab * t[:, None] - q, axis=1)
+    k = int(np.argmin(d))
+    return k, float(t[k]), float(d[k])
+
+
+@dataclass(frozen=True)
+class Verdict:
+    outcome: str     # running | success | failure | timeout
+    reason: str = ''
+
+
+class EpisodeJudge:
+    """The episode outcome of ARCHITECTURE.md for one target, evaluated on (possibly moved) centerline points.
+
+    ROS-free: takes the rest :class:`~guidewire_sim.core.anatomy.VesselTree` for topology and radii, and at each
+    evaluation the current centerline points in ``all_points()`` order (the simulator's moving vessels).
+    """
+
+    def __init__(self, tree, target: str | None, time_limit_s: float = 0.0) -> None:
+        self.tree = tree
+        self.ids = [b.id for b in tree.branches]
+        sizes = [len(b.points) for b in tree.branches]
+        self._splits = np.cumsum(sizes)[:-1]
+        self._radius = {b.id: b.radius for b in tree.branches}
+        self._parent = {b.id: b.parent for b in tree.branches}
+        self._junction = {j.child: j for j in tree.junctions}
+        self.target = tree.target(target) if target else None
+        if self.target is not None:
+            self.path = tree.target_path(self.target.name)
+            b = tree.branch(self.target.branch)
+            k, t, _ = _closest_on_polyline(b.points, self.target.point)
+            self._target_kt = (k, t, self.target.point - ((1 - t) * b.points[k] + t * b.points[k + 1]))
+            self.target_radius_mm = float((1 - t) * b.radius[k] + t * b.radius[k + 1])
+            self.path_length_mm = self._path_length()
+        else:
+            self.path = [0]
+            self.target_radius_mm = float('nan')
+            self.path_length_mm = float(sum(b.length for b in tree.branches))
+        self.time_limit_s = float(time_limit_s) if time_limit_s > 0 else max(
+            MIN_TIMEOUT_S, TIMEOUT_S_PER_MM * self.path_length_mm)
+
+    def _path_length(self) -> float:
+        total = 0.0
+        for pos, bid in enumerate(self.path):
+            b = self.tree.branch(bid)
+            arc = b.arc_length
+            if pos == 0:
+                k, t, _ = _closest_on_polyline(b.points, self.tree.insertion.point)
+                s0 = arc[k] + t * (arc[k + 1] - arc[k])
+            else:
+                s0 = 0.0
+            if pos + 1 < len(self.path):
+                j = self._junction[self.path[pos + 1]]
+                s1 = arc[j.index] + j.t * (arc[j.index + 1] - arc[j.index])
+            else:
+                k, t, _ = _closest_on_polyline(b.points, self.target.point)
+                s1 = arc[k] + t * (arc[k + 1] - arc[k])
+            total += max(0.0, s1 - s0)
+        return float(total)
+
+    def branches_at(self, points: np.ndarray) -> dict[int, np.ndarray]:
+        return dict(zip(self.ids, np.split(np.asarray(points, float), self._splits)))
+
+    def target_point_mm(self, points: np.ndarray | None = None) -> np.ndarray | None:
+        """The target point moved with its branch (same segment and fraction, same offset)."""
+        if self.target is None:
+            return None
+        if points is None:
+            return np.asarray(self.target.point, float)
+        pts = self.branches_at(points)[self.target.branch]
+        k, t, off = self._target_kt
+        return (1 - t) * pts[k] + t * pts[k + 1] + off
+
+    def _junction_point(self, child: int, by_id: dict[int, np.ndarray]) -> np.ndarray:
+        j = self._junction[child]
+        par = by_id[j.parent]
+        return (1 - j.t) * par[j.index] + j.t * par[j.index + 1]
+
+    def evaluate(self, tip_mm: np.ndarray, out_of_vessel: bool, elapsed_s: float,
+                 points: np.ndarray | None = None) -> Verdict:
+        """Outcome now; ``points``: current centerline points (None: the rest tree)."""
+        tip = np.asarray(tip_mm, float)
+        by_id = self.branches_at(self.tree.all_points() if points is None else points)
+        if out_of_vessel:
+            return Verdict('failure', 'the wire left the vessel')
+        closest = {}
+        for bid, pts in by_id.items():
+            k, t, d = _closest_on_polyline(pts, tip)
+            closest[bid] = (k, t, d)
+        if self.target is not None:
+            k, t, d = closest[self.target.branch]
+            rad = self._radius[self.target.branch]
+            inside = d <= (1 - t) * rad[k] + t * rad[k + 1]
+            if inside and np.linalg.norm(tip - self.target_point_mm(points)) <= self.target_radius_mm:
+                return Verdict('success', f'tip within {self.target_radius_mm:.2f} mm of target {self.target.name}')
+            bid = min(closest, key=lambda b: closest[b][2])
+            if bid not in self.path:
+                wrong = bid
+                while self._parent[wrong] not in self.path:
+                    wrong = self._parent[wrong]
+                past = float(np.linalg.norm(tip - self._junction_point(wrong, by_id)))
+                diameter = 2.0 * float(self._radius[wrong][0])
+                if past > diameter:
+                    return Verdict('failure', f'tip {past:.1f} mm into branch {bid} (off the path to '
+                                              f'{self.target.name}; limit {diameter:.1f} mm)')
+            else:
+                pos = self.path.index(bid)
+                if pos + 1 < len(self.path):
+                    j = self._junction[self.path[pos + 1]]
+                    k, t, _ = closest[bid]
+                    if k + t > j.index + j.t + 1e-9:
+                        past = float(np.linalg.norm(tip - self._junction_point(j.child, by_id)))
+                        diameter = 2.0 * float(self._radius[bid][min(j.index + 1, len(self._radius[bid]) - 1)])
+                        if past > diameter:
+                            return Verdict('failure', f'tip {past:.1f} mm along branch {bid} past the junction of '
+                                                      f'branch {j.child} (limit {diameter:.1f} mm)')
+        if elapsed_s >= self.time_limit_s:
+            return Verdict('timeout', f'no outcome within {self.time_limit_s:.1f} s')
+        return Verdict('running')
+
+
+# ------------------------------------------------------------------------------------------------ node
+def _descriptor(description: str, ptype: int, *, fp_range=None, int_range=None,
+                choices: tuple[str, ...] = ()) -> ParameterDescriptor:
+    d = ParameterDescriptor(description=description, type=ptype, read_only=True)
+    if choices:
+        d.additional_constraints = 'one of: ' + ', '.join(choices)
+    if fp_range is not None:
+        d.floating_point_range = [FloatingPointRange(from_value=float(fp_range[0]), to_value=float(fp_range[1]),
+                                                     step=0.0)]
+    if int_range is not None:
+        d.integer_range = [IntegerRange(from_value=int(int_range[0]), to_value=int(int_range[1]), step=1)]
+    return d
+
+
+def load_tree(anatomy: str, seed: int):
+    """A :class:`VesselTree` for a name in :data:`ANATOMY_NAMES` or a ``guidewire-anatomy/1`` file path."""
+    from guidewire_sim.core.anatomy import VesselTree
+    if anatomy in ANATOMY_NAMES:
+        from guidewire_sim.core.ct_anatomy import build_anatomy  # heavy (CT) for heart/liver: import lazily
+        return build_anatomy(anatomy, seed)
+    return VesselTree.load(anatomy)
+
+
+def make_motion(tree, motion: str):
+    if motion == 'none':
+        return tree
+    from guidewire_sim.core.motion import FieldMotion
+    from guidewire_sim.core.motion_models import BeatingHeartField, BreathingField
+    field = BeatingHeartField.from_ct() if motion == 'heart' else BreathingField.from_ct()
+    return FieldMotion(tree, field)
+
+
+class GuidewireSimNode(Node):
+    """The simulator node (see the module docstring for parameters, topics and episode rules)."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__('guidewire_sim_node', **kwargs)
+        S, D, N = ParameterType.PARAMETER_STRING, ParameterType.PARAMETER_DOUBLE, ParameterType.PARAMETER_INTEGER
+        self.declare_parameter('anatomy', 'ybif', _descriptor(
+            'ybif | heart | liver, or a path to a guidewire-anatomy/1 JSON file (mm, patient frame)', S,
+            choices=ANATOMY_NAMES + ('FILE',)))
+        self.declare_parameter('motion', 'none', _descriptor('vessel motion: none | heart | breathing', S,
+                                                             choices=MOTIONS))
+        self.declare_parameter('wire', 'auto', _descriptor('guidewire: heart | liver | auto (by anatomy)', S,
+                                                           choices=WIRES))
+        self.declare_parameter('dt', 0.01, _descriptor('control step (s of sim time)', D, fp_range=(1e-4, 0.1)))
+        self.declare_parameter('rate_factor', 1.0, _descriptor(
+            'sim seconds per wall second (1.0 = real time); the node steps every dt/rate_factor wall seconds', D,
+            fp_range=(0.01, 100.0)))
+        self.declare_parameter('target', '', _descriptor(
+            "target name; '' = the anatomy's first target; 'random' = a random target per episode", S))
+        self.declare_parameter('seed', 0, _descriptor('seed of the initial-rotation (and random-target) generator',
+                                                      N, int_range=(0, 2 ** 31 - 1)))
+        self.declare_parameter('initial_rotation', float('nan'), _descriptor(
+            'initial wire rotation (rad); NaN = random in [-pi, pi) per episode from the seeded generator', D))
+        self.declare_parameter('max_episode_time', 0.0, _descriptor(
+            'episode time limit (s of sim time); 0 = 0.15 s per mm of path to the target, at least 5 s', D,
+            fp_range=(0.0, 3600.0)))
+        self.declare_parameter('command_timeout', 0.5, _descriptor(
+            'sim seconds without a command after which the velocities are zeroed', D, fp_range=(0.0, 60.0)))
+
+        p = {name: self.get_parameter(name).value for name in (
+            'anatomy', 'motion', 'wire', 'dt', 'rate_factor', 'target', 'seed', 'initial_rotation',
+            'max_episode_time', 'command_timeout')}
+        if p['motion'] not in MOTIONS:
+            raise ValueError(f"motion must be one of {', '.join(MOTIONS)}, got {p['motion']!r}")
+        if p['wire'] not in WIRES:
+            raise ValueError(f"wire must be one of {', '.join(WIRES)}, got {p['wire']!r}")
+        self.params = p
+
+        from guidewire_sim.core.simulator import SimConfig, Simulator
+        from guidewire_sim.core.wire import HEART_WIRE, LIVER_WIRE
+        self.tree = load_tree(p['anatomy'], int(p['seed']))
+        wire_name = p['wire'] if p['wire'] != 'auto' else ('liver' if p['anatomy'] == 'liver' else 'heart')
+        names = [t.name for t in self.tree.targets]
+        if p['target'] not in ('', 'random') and p['target'] not in names:
+            raise ValueError(f"target {p['target']!r} is not in the anatomy (targets: {names})")
+        self.rng = np.random.default_rng(int(p['seed']))
+        self.sim = Simulator(make_motion(self.tree, p['motion']), wire=LIVER_WIRE if wire_name == 'liver'
+                             else HEART_WIRE, config=SimConfig(dt_s=float(p['dt'])))
+        self.moving = float(self.sim.motion.max_displacement_mm) > 0.0
+
+        self.pub_clock = self.create_publisher(conv.Clock, '/clock', qos.CLOCK)
+        self.pub_joints = self.create_publisher(conv.JointState, '/joint_states', qos.JOINT_STATES)
+        self.pub_shape = self.create_publisher(conv.Path, 'guidewire/shape_truth', qos.SHAPE)
+        self.pub_centerlines = self.create_publisher(conv.MarkerArray, 'vessels/centerlines_truth', qos.CENTERLINES)
+        self.pub_target = self.create_publisher(conv.PointStamped, 'navigation/target', qos.TARGET)
+        self.pub_episode = self.create_publisher(conv.DiagnosticArray, 'navigation/episode', qos.EPISODE)
+        self.sub_commands = self.create_subscription(Float64MultiArray, 'guidewire_controller/commands',
+                                                     self._on_command, qos.COMMANDS)
+
+        self.command = (0.0, 0.0)           # mm/s, rad/s
+        self.command_time_s = -math.inf     # sim time of the last valid command
+        self.timed_out = True
+        self.bad_commands = 0
+        self.episode = -1
+        self.judge: EpisodeJudge | None = None
+        self.episode_start_s = 0.0
+        self._centerlines_points = None
+        self._centerlines_time_s = -math.inf
+        self._start_episode(reset=False)
+
+        period = float(p['dt']) / float(p['rate_factor'])
+        self.timer = self.create_timer(period, self._on_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.get_logger().info(
+            f"guidewire_sim_node ready: anatomy={self.tree.name} ({len(self.tree.branches)} branches), "
+            f"motion={p['motion']}, wire={wire_name}, dt={p['dt']} s, rate_factor={p['rate_factor']}, "
+            f"step period {period * 1e3:.2f} ms wall")
+
+    # ---------------------------------------------------------------------------------- episodes
+    def _pick_target(self) -> str | None:
+        names = [t.name for t in self.tree.targets]
+        if not names:
+            return None
+        if self.params['target'] == 'random':
+            return names[int(self.rng.integers(len(names)))]
+        return self.params['target'] or names[0]
+
+    def _start_episode(self, reset: bool = True) -> None:
+        rot = float(self.params['initial_rotation'])
+        if not math.isfinite(rot):
+            rot = float(self.rng.uniform(-math.pi, math.pi))
+        target = self._pick_target()
+        self.judge = EpisodeJudge(self.tree, target, float(self.params['max_episode_time']))
+        state = self.sim.reset(initial_rotation_rad=rot, time_s=self.sim.time_s) if reset else \
+            self.sim.reset(initial_rotation_rad=rot)
+        self.episode += 1
+        self.episode_start_s = self.sim.time_s
+        t = self.sim.time_s
+        self._publish_centerlines(t, force=True)
+        self._publish_target(t)
+        self.pub_episode.publish(conv.episode_status(
+            t, self.episode, target or '', 'running', anatomy=self.tree.name,
+            extra={'time_s': 0.0, 'insertion_m': state.insertion_mm * conv.MM, 'initial_rotation': rot,
+                   'time_limit_s': self.judge.time_limit_s}))
+        self.get_logger().info(f'episode {self.episode}: target {target}, initial rotation {rot:.3f} rad, '
+                               f'time limit {self.judge.time_limit_s:.1f} s')
+
+    def _publish_target(self, t_s: float) -> None:
+        point = self.judge.target_point_mm(self.sim.centerline_points_now() if self.moving else None)
+        if point is not None:
+            self.pub_target.publish(conv.point_stamped(t_s, point))
+
+    def _publish_centerlines(self, t_s: float, force: bool = False) -> bool:
+        pts = self.sim.centerline_points_now()
+        if not force:
+            if t_s - self._centerlines_time_s < CENTERLINE_MIN_PERIOD_S:
+                return False
+            if float(np.abs(pts - self._centerlines_points).max()) <= CENTERLINE_MOVE_MM:
+                return False
+        by_id = self.judge.branches_at(pts)
+        branches = [_BranchView(b.id, by_id[b.id], b.radius) for b in self.tree.branches]
+        self.pub_centerlines.publish(conv.centerline_markers(t_s, branches))
+        self._centerlines_points = np.array(pts, copy=True)
+        self._centerlines_time_s = t_s
+        return True
+
+    # ---------------------------------------------------------------------------------- callbacks
+    def _on_command(self, msg: Float64MultiArray) -> None:
+        try:
+            self.command = conv.parse_command(msg)
+        except (conv.CommandError, TypeError, ValueError) as exc:
+            self.bad_commands += 1
+            self.get_logger().warning(f'ignoring command on guidewire_controller/commands: {exc} '
+                                      f'({self.bad_commands} ignored so far)', throttle_duration_sec=THROTTLE_S)
+            return
+        self.command_time_s = self.sim.time_s
+        if self.timed_out:
+            self.timed_out = False
+            self.get_logger().info('receiving commands', throttle_duration_sec=THROTTLE_S)
+
+    def _on_timer(self) -> None:
+        sim = self.sim
+        if sim.time_s - self.command_time_s > float(self.params['command_timeout']):
+            if not self.timed_out and math.isfinite(self.command_time_s):
+                self.get_logger().warning(f"no command for {self.params['command_timeout']} s: stopping",
+                                          throttle_duration_sec=THROTTLE_S)
+            self.timed_out = True
+            v, w = 0.0, 0.0
+        else:
+            v, w = self.command
+        try:
+            result = sim.step(v, w)
+        except Exception as exc:   # noqa: BLE001 - a physics failure must never take the node down
+            self.get_logger().error(f'simulator step failed at t={sim.time_s:.3f} s: {exc!r}',
+                                    throttle_duration_sec=THROTTLE_S)
+            return
+        if not result.converged:
+            self.get_logger().warning(f'step at t={sim.time_s:.3f} s did not converge (substeps {result.substeps}); '
+                                      f'command not applied ({sim.failed_steps} so far this episode)',
+                                      throttle_duration_sec=THROTTLE_S)
+        state = result.state
+        t = sim.time_s
+        self.pub_clock.publish(conv.clock(t))
+        self.pub_joints.publish(conv.joint_state(t, state.insertion_mm, state.rotation_rad, result.applied,
+                                                 state.proximal_force_n, state.proximal_torque_nmm))
+        self.pub_shape.publish(conv.shape_path(t, state.positions_mm, state.frames, state.first_free_node))
+        pts = sim.centerline_points_now() if self.moving else None
+        if self.moving and self._publish_centerlines(t):
+            self._publish_target(t)
+        verdict = self.judge.evaluate(state.tip_mm, state.out_of_vessel, t - self.episode_start_s, pts)
+        if verdict.outcome != 'running':
+            self._end_episode(verdict, state, t)
+
+    def _end_episode(self, verdict: Verdict, state, t_s: float) -> None:
+        target = self.judge.target.name if self.judge.target is not None else ''
+        self.pub_episode.publish(conv.episode_status(
+            t_s, self.episode, target, verdict.outcome, reason=verdict.reason, anatomy=self.tree.name,
+            extra={'time_s': round(t_s - self.episode_start_s, 6), 'insertion_m': state.insertion_mm * conv.MM}))
+        self.get_logger().info(f'episode {self.episode}: {verdict.outcome} after {t_s - self.episode_start_s:.2f} s '
+                               f'({verdict.reason})')
+        self._start_episode(reset=True)
+
+
+@dataclass(frozen=True)
+class _BranchView:
+    id: int
+    points: np.ndarray
+    radius: np.ndarray
+
+
+def main(args=None) -> int:
+    rclpy.init(args=args)
+    node = None
+    try:
+        try:
+            node = GuidewireSimNode()
+        except (ValueError, KeyError, OSError, ParameterException) as exc:   # AnatomyError is a ValueError
+            rclpy.logging.get_logger('guidewire_sim_node').error(f'cannot start: {exc}')
+            return 2
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

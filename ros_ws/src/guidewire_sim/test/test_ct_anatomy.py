@@ -1,0 +1,159 @@
+"""The real-CT test anatomies (liver, heart) and the ``gwnav anatomy`` CLI."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from guidewire_sim import anatomy_cli
+from guidewire_sim.core.anatomy import AnatomyError, VesselTree
+from guidewire_sim.core.anatomy_growth import bifurcation_angles, tube_clearance
+from guidewire_sim.core.ct_anatomy import build_anatomy, build_heart, build_liver, fallback_ybif
+from guidewire_sim.core.heart_anatomy import HeartConfig, heart_fields, surface_offset_error, validate_heart
+from guidewire_sim.core.liver_anatomy import LiverConfig, liver_fields, liver_margin_ok, validate_liver
+
+
+@pytest.fixture(scope='module')
+def liver() -> VesselTree:
+    return build_liver(0)
+
+
+@pytest.fixture(scope='module')
+def heart() -> VesselTree:
+    return build_heart(0)
+
+
+def _entry_diameter(tree: VesselTree) -> float:
+    c = tree.closest(tree.insertion.point, branches=[0])
+    return 2.0 * c.radius_mm
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize('which, n_targets, diameter', [('liver', 5, 7.0), ('heart', 4, 3.8)])
+def test_targets_depths_and_entry(which, n_targets, diameter, request):
+    tree = request.getfixturevalue(which)
+    assert [t.name for t in tree.targets] == [f'T{i + 1}' for i in range(n_targets)]
+    depths = [tree.bifurcations_to(t.name) for t in tree.targets]
+    assert all(2 <= d <= 4 for d in depths)
+    assert len(set(depths)) >= 2                          # a spread of depths
+    assert abs(_entry_diameter(tree) - diameter) < 0.1
+    leaves = {b.id for b in tree.branches} - {b.parent for b in tree.branches}
+    assert all(t.branch in leaves for t in tree.targets)
+    assert 0 < tree.random_baseline() < 0.5
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize('which, r_min, seg_min', [('liver', 2.5, 15.0), ('heart', 1.5, 12.0)])
+def test_tapering_lengths_angles(which, r_min, seg_min, request):
+    tree = request.getfixturevalue(which)
+    for b in tree.branches:
+        assert b.radius.min() >= r_min - 1e-9
+        assert b.length >= seg_min
+        assert np.all(np.diff(b.radius) <= 1e-9)          # no widening along a branch
+        if b.parent is not None:
+            assert b.radius[0] <= tree.branch(b.parent).radius[-1] + 1e-9
+            assert len(tree.children(b.parent)) == 2      # binary bifurcations
+        spacing = np.linalg.norm(np.diff(b.points, axis=0), axis=1)
+        assert spacing.max() < 1.5
+    for _, _, angle in bifurcation_angles(tree):
+        assert 25.0 <= angle <= 70.0
+    assert min(b.radius.min() for b in tree.branches) < tree.branch(0).radius[0]
+
+
+@pytest.mark.numerical
+def test_liver_inside_mask_and_clear(liver):
+    fields, cfg = liver_fields(), LiverConfig()
+    assert fields.ivc(liver.insertion.point) == 0.0      # insertion point in the IVC
+    for b in liver.branches[1:]:
+        assert liver_margin_ok(fields, b.points, b.radius, cfg).all()
+    # most of the tree is genuinely inside the liver, not in the IVC exemption
+    pts = np.concatenate([b.points for b in liver.branches[1:]])
+    assert np.mean(fields.liver(pts) > 0) > 0.9
+    gap, _ = tube_clearance(liver, cfg.junction_zone_mm)
+    assert gap > 0.5
+    assert validate_liver(liver) == []
+
+
+@pytest.mark.numerical
+def test_heart_on_surface_and_clear(heart):
+    fields, cfg = heart_fields(), HeartConfig()
+    for b in heart.branches:
+        assert surface_offset_error(fields, b.points, b.radius).max() <= cfg.surface_tolerance_mm
+    gap, _ = tube_clearance(heart, cfg.junction_zone_mm)
+    assert gap > 0.5
+    assert validate_heart(heart) == []
+
+
+@pytest.mark.unit
+def test_determinism_and_round_trip(liver, heart, tmp_path):
+    assert build_heart(0).to_dict() == heart.to_dict()
+    # seed 9: most other heart seeds currently fail to grow (see the report); 9 is known to work
+    assert build_heart(9).to_dict() != heart.to_dict()
+    for tree in (liver, heart):
+        back = VesselTree.load(tree.save(tmp_path / f'{tree.name}.json'))
+        assert back.to_dict() == tree.to_dict()
+        assert [back.bifurcations_to(t.name) for t in back.targets] == \
+               [tree.bifurcations_to(t.name) for t in tree.targets]
+        mesh = tree.to_mesh()
+        assert len(mesh.faces) > 1000
+
+
+@pytest.mark.unit
+def test_liver_other_seed_differs(liver):
+    other = build_liver(1)
+    assert other.to_dict() != liver.to_dict()
+    assert validate_liver(other) == []
+
+
+@pytest.mark.unit
+def test_build_anatomy_names():
+    with pytest.raises(AnatomyError, match='unknown anatomy'):
+        build_anatomy('kidney')
+    y = build_anatomy('ybif')
+    assert {t.name for t in y.targets} >= {'T1', 'T2'}
+    assert fallback_ybif().random_baseline() == 0.5
+
+
+@pytest.mark.unit
+def test_cli_build_and_show(tmp_path, capsys):
+    assert anatomy_cli.main(['anatomy', 'build', 'heart', '--out', str(tmp_path), '--json']) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out['name'] == 'heart' and len(out['targets']) == 4
+    assert {'json', 'mesh', 'branches', 'targets', 'random_baseline', 'seconds'} <= out.keys()
+    assert (tmp_path / 'heart.json').is_file() and (tmp_path / 'heart.stl').stat().st_size > 0
+    assert anatomy_cli.main(['anatomy', 'show', str(tmp_path / 'heart.json'), '--json']) == 0
+    shown = json.loads(capsys.readouterr().out)
+    assert shown['organ'] == 'heart' and (tmp_path / 'heart.png').stat().st_size > 10_000
+    assert anatomy_cli.main(['anatomy', 'build', 'ybif', '--out', str(tmp_path)]) == 0
+    assert 'ybif' in capsys.readouterr().out
+    png = tmp_path / 'y.png'
+    assert anatomy_cli.main(['anatomy', 'show', str(tmp_path / 'ybif.json'), '--out', str(png)]) == 0
+    assert png.is_file()
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize('argv', [['anatomy', 'build', 'kidney'],
+                                  ['anatomy', 'show', 'MISSING'],
+                                  ['anatomy', 'show', 'BAD'],
+                                  ['anatomy', 'show', 'NOTTREE'],
+                                  ['anatomy', 'show', 'x.json', '--organ', 'lung'],
+                                  ['anatomy', 'frobnicate']])
+def test_cli_bad_input(argv, tmp_path, capsys):
+    (tmp_path / 'BAD').write_text('{not json')
+    (tmp_path / 'NOTTREE').write_text('{"format": "guidewire-anatomy/1", "name": "x"}')
+    argv = [str(tmp_path / a) if a in ('MISSING', 'BAD', 'NOTTREE') else a for a in argv]
+    with pytest.raises(SystemExit) as exc:
+        anatomy_cli.main(argv)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith('gwnav: error: ')
+
+
+@pytest.mark.unit
+def test_cli_help_on_every_level(capsys):
+    for argv in (['--help'], ['anatomy', '--help'], ['anatomy', 'build', '--help'], ['anatomy', 'show', '--help']):
+        with pytest.raises(SystemExit) as exc:
+            anatomy_cli.main(argv)
+        assert exc.value.code == 0
+        assert 'usage' in capsys.readouterr().out

@@ -1,0 +1,1 @@
+"""Gymnasium environment, observation and reward, SAC training and evaluation of the navigation controller."""
