@@ -110,7 +110,7 @@ def test_centerline_markers_target_and_episode_messages():
 
 @pytest.mark.unit
 def test_episode_judge_outcomes_on_ybif():
-    from guidewire_sim.ros.guidewire_sim_node import EpisodeJudge
+    from guidewire_sim.core.episode import EpisodeJudge
     tree = _ybif()
     t1, t2 = tree.target('T1'), tree.target('T2')
     judge = EpisodeJudge(tree, 'T1', 0.0)

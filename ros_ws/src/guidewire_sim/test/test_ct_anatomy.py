@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import time
 
 import numpy as np
 import pytest
@@ -88,8 +89,7 @@ def test_heart_on_surface_and_clear(heart):
 @pytest.mark.unit
 def test_determinism_and_round_trip(liver, heart, tmp_path):
     assert build_heart(0).to_dict() == heart.to_dict()
-    # seed 9: most other heart seeds currently fail to grow (see the report); 9 is known to work
-    assert build_heart(9).to_dict() != heart.to_dict()
+    assert build_heart(1).to_dict() != heart.to_dict()
     for tree in (liver, heart):
         back = VesselTree.load(tree.save(tmp_path / f'{tree.name}.json'))
         assert back.to_dict() == tree.to_dict()
@@ -104,6 +104,26 @@ def test_liver_other_seed_differs(liver):
     other = build_liver(1)
     assert other.to_dict() != liver.to_dict()
     assert validate_liver(other) == []
+
+
+@pytest.mark.unit
+def test_heart_other_seed_valid(heart):
+    other = build_heart(1)
+    assert validate_heart(other) == []
+    assert [t.name for t in other.targets] == ['T1', 'T2', 'T3', 'T4']
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize('which', ['heart', 'liver'])
+def test_every_seed_builds(which):
+    build, validate = (build_heart, validate_heart) if which == 'heart' else (build_liver, validate_liver)
+    build(0)                                              # fields cached, not timed
+    for seed in range(10):
+        t0 = time.perf_counter()
+        tree = build(seed)
+        assert time.perf_counter() - t0 < 30.0, seed
+        assert validate(tree) == [], seed
+        assert all(2 <= tree.bifurcations_to(t.name) <= 4 for t in tree.targets)
 
 
 @pytest.mark.unit

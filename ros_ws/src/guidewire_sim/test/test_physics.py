@@ -153,3 +153,74 @@ def test_cli_verify_and_run(tmp_path):
     bad = subprocess.run([str(exe), 'sim', 'run', '--anatomy', str(tmp_path / 'missing.json')],
                          capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and bad.stderr.strip().count('\n') == 0
+
+
+@pytest.mark.numerical
+def test_lumen_distance_gradient_matches_finite_differences_on_tapered_tree():
+    from guidewire_sim.core.rod_kernels import lumen_distance
+    from guidewire_sim.core.scenes import build_tree
+    tree = build_tree('liver')              # tapering branches: the radius slope enters the gradient
+    grid = LumenGrid.build(tree, 0.18)
+    rng = np.random.default_rng(2)
+    pts = tree.all_points()
+    total = bad = 0
+    for p in pts[rng.choice(len(pts), 60, replace=False)] + rng.normal(0, 1.0, (60, 3)):
+        for tau in (0.0, 0.005):
+            args = (grid.seg_a, grid.seg_b, grid.seg_r, grid.cell_start, grid.cell_items, grid.origin, grid.h,
+                    grid.dims, tau)
+            sd, g, _, _, _ = lumen_distance(p, *args)
+            h = 1e-6
+            fd = [(lumen_distance(p + h * e, *args)[0] - lumen_distance(p - h * e, *args)[0]) / (2 * h)
+                  for e in np.eye(3)]
+            total += 1
+            bad += not np.allclose(fd, g, atol=1e-6)
+    # exact except within h of the few places where the closest capsule switches (a true kink of the union)
+    assert bad <= 0.03 * total, (bad, total)
+
+
+@pytest.mark.unit
+def test_warm_start_does_not_change_the_solution():
+    from dataclasses import replace
+    results = []
+    for predictor in ('velocity', 'follow'):
+        sim = Simulator(ybif_tree(), HEART_WIRE, config=replace(SimConfig(), friction=False, predictor=predictor))
+        sim.reset(initial_rotation_rad=0.8)
+        for k in range(150):
+            r = sim.step(20.0, 2.0 if k > 60 else 0.0)
+            assert r.converged
+        results.append(r.state.positions_mm)
+    assert np.abs(results[0] - results[1]).max() < 5e-3
+
+
+@pytest.mark.unit
+def test_candidate_lists_equal_the_grid_search():
+    """Newton evaluates contact on short per-node candidate lists; they must give what the full grid gives."""
+    from guidewire_sim.core import rod_solver as rs
+    from guidewire_sim.core.rod_kernels import MAX_CANDIDATES, build_candidates
+    sim = Simulator(build_scene('ybif', moving=True).motion, HEART_WIRE)
+    sim.reset(initial_rotation_rad=0.3)
+    for _ in range(120):
+        sim.step(20.0, 1.0)
+    rod, g, d = sim.rod, sim.grid, sim.rod.disc
+    nfree = 4 * rod.n + 3 - (4 * rod.c + 3)
+    x0, th0 = rod.x + 0.01, rod.theta + 0.01
+
+    def energy(cand, ccount, cpos):
+        grad, band = np.zeros(nfree), np.zeros((nfree, 11))
+        E = rs.evaluate(rod.x, rod.theta, rod.c, x0, th0, rod.a1_ref, rod.t_ref, d.lbar, d.vor, d.EI, d.GJ, d.EA,
+                        d.kbar, rod.prm, g.seg_a, g.seg_b, g.seg_r, g.cell_start, g.cell_items, g.origin, g.h, g.dims,
+                        rod.normal_force, rod.friction_normal, np.zeros((rod.n + 1, 3)), True, grad, band,
+                        rod.tang.copy(), rod.length.copy(), rod.a1.copy(), rod.m1.copy(), rod.m2.copy(),
+                        np.zeros(rod.n + 1), np.zeros((rod.n + 1, 3)), np.zeros(rod.n + 1, np.int64),
+                        np.zeros(rod.n + 1), cand, ccount, cpos, np.zeros(rod.n + 1), True)
+        return E, grad
+    cand = np.zeros((rod.n + 1, MAX_CANDIDATES), np.int64)
+    ccount = np.full(rod.n + 1, -1, np.int64)
+    cpos = np.zeros((rod.n + 1, 3))
+    E_grid, g_grid = energy(cand, ccount, cpos)
+    build_candidates(rod.x, rod.c + 1, g.seg_a, g.seg_b, g.seg_r, g.cell_start, g.cell_items, g.origin, g.h, g.dims,
+                     rs.CAND_WINDOW_MM, cand, ccount, cpos)
+    assert np.all(ccount[rod.c + 1:] > 0)
+    E_list, g_list = energy(cand, ccount, cpos)
+    assert E_list == pytest.approx(E_grid, rel=1e-12)
+    assert np.allclose(g_list, g_grid, atol=1e-12)

@@ -70,7 +70,8 @@ def test_ybif_topology_diameter_spacing_targets_insertion():
     assert tree.branch(1).length == pytest.approx(35.0, abs=1e-6)
     assert {t.name: t.branch for t in tree.targets} == {'T1': 1, 'T2': 2}
     for t in tree.targets:
-        assert np.linalg.norm(t.point - tree.branch(t.branch).points[-1]) == pytest.approx(3.0, abs=0.6)
+        assert np.linalg.norm(t.point - tree.branch(t.branch).points[-1]) == pytest.approx(
+            BifurcationGeometry().target_offset_mm, abs=0.6)
         assert tree.bifurcations_to(t.name) == 1
     ins = tree.insertion
     assert np.linalg.norm(ins.point - tree.branch(0).points[0]) == pytest.approx(3.0, abs=0.6)

@@ -330,6 +330,41 @@ def tree_report(tree: VesselTree, junction_zone_mm: float) -> TreeReport:
     )
 
 
+def validate_tree(tree: VesselTree, n_targets: int, min_length_mm: float, min_radius_mm: float,
+                  check_angle_deg: tuple[float, float], min_clearance_mm: float, junction_zone_mm: float,
+                  branch_check: Callable[[object], str | None] | None = None,
+                  depth_range: tuple[int, int] = (2, 4)) -> list[str]:
+    """The rules both CT trees share; returns the violated ones (empty list: valid).
+
+    Target count and depths (bifurcations from the insertion), branch lengths and radii, children
+    never wider than their parent, bifurcation angles, tube clearance; ``branch_check(branch)`` adds
+    the organ's own per-branch rule (a reason string or None).
+    """
+    problems = []
+    if len(tree.targets) != n_targets:
+        problems.append(f'{len(tree.targets)} targets, want {n_targets}')
+    for t in tree.targets:
+        if not depth_range[0] <= tree.bifurcations_to(t.name) <= depth_range[1]:
+            problems.append(f'target {t.name} is {tree.bifurcations_to(t.name)} bifurcations deep')
+    for b in tree.branches:
+        if b.length < min_length_mm:
+            problems.append(f'branch {b.id} is {b.length:.1f} mm long')
+        if b.radius.min() < min_radius_mm - 1e-9:
+            problems.append(f'branch {b.id} radius {b.radius.min():.2f} mm')
+        why = branch_check(b) if branch_check is not None else None
+        if why:
+            problems.append(why)
+        if b.parent is not None and b.radius[0] > tree.branch(b.parent).radius[-1] + 1e-9:
+            problems.append(f'branch {b.id} is wider than its parent')
+    for p, c, a in bifurcation_angles(tree):
+        if not check_angle_deg[0] <= a <= check_angle_deg[1]:
+            problems.append(f'bifurcation {p}->{c} angle {a:.1f} deg')
+    gap, pair = tube_clearance(tree, junction_zone_mm)
+    if gap <= min_clearance_mm:
+        problems.append(f'branches {pair} only {gap:.2f} mm apart')
+    return problems
+
+
 # ------------------------------------------------------------------------------- tree growth
 class GrowthRejected(Exception):
     """A branch could not be grown within its attempts (the caller restarts the whole tree)."""
@@ -358,7 +393,8 @@ class GrowthHooks:
     ``length(parent_id, rng)`` -> mm; ``grow(start, d0, length, goal, (r0, r1), obstacles)`` -> (K, 3);
     ``check(points, radius)`` -> reason or None; ``side(p_end, d_parent, centroid_a, centroid_b)`` ->
     unit vector towards child a, perpendicular to ``d_parent``; ``split(parent_id, territory (N, 3),
-    p_end)`` -> (territory a, territory b).
+    p_end)`` -> (territory a, territory b); optional ``goals(parent_id, territory a, territory b)`` ->
+    (goal a, goal b) (default: the territory centroids).
     """
 
     length: Callable
@@ -366,6 +402,7 @@ class GrowthHooks:
     check: Callable
     side: Callable
     split: Callable
+    goals: Callable | None = None
 
 
 def _obstacles(branches: list, junction: np.ndarray, zone_mm: float) -> tuple | None:
@@ -401,11 +438,11 @@ def grow_plan_tree(name: str, insertion, root, plan: tuple, territory: np.ndarra
         t_a, t_b = hooks.split(pid, terr, p_end)
         if len(t_a) < 5 or len(t_b) < 5:
             raise GrowthRejected(f'territory of branch {pid} exhausted')
-        side = hooks.side(p_end, d_par, t_a.mean(0), t_b.mean(0))
+        g_a, g_b = hooks.goals(pid, t_a, t_b) if hooks.goals is not None else (t_a.mean(0), t_b.mean(0))
+        side = hooks.side(p_end, d_par, g_a, g_b)
         r_start = max(rules.min_radius_mm, float(parent.radius[-1]) * rules.child_radius_factor)
         r_end = max(rules.min_radius_mm, r_start * rules.branch_taper)
-        for sign, sub, terr_c in ((1.0, node[0], t_a), (-1.0, node[1], t_b)):
-            goal = terr_c.mean(0)
+        for sign, sub, terr_c, goal in ((1.0, node[0], t_a, g_a), (-1.0, node[1], t_b, g_b)):
             cid = len(branches)
             for _ in range(rules.max_attempts):
                 ang = math.radians(rng.uniform(*rules.angle_range_deg))

@@ -11,8 +11,8 @@ import time
 
 import numpy as np
 
-from .episode import EpisodeJudge, Outcome, time_limit_s
-from .oracle import OracleConfig, oracle_command
+from .episode import EpisodeJudge
+from .oracle import OracleConfig, OracleController
 from .scenes import build_scene
 from .simulator import Simulator
 
@@ -33,12 +33,13 @@ def bench_scene(name: str, steps: int = 2000, moving: bool = True, seed: int = 0
     while done < steps + warmup:
         tgt = targets[int(rng.integers(len(targets)))]
         sim.reset(initial_rotation_rad=float(rng.uniform(-math.pi, math.pi)))
-        judge = EpisodeJudge(tgt, time_limit_s(sc.tree, tgt, cfg.insertion_mm_s))
+        judge = EpisodeJudge(sc.tree, tgt)
+        oracle = OracleController(tgt, cfg, sim.config.dt_s)
         episodes += 1
-        outcome = Outcome.RUNNING
-        while outcome == Outcome.RUNNING and done < steps + warmup:
+        outcome = 'running'
+        while outcome == 'running' and done < steps + warmup:
             tree_now = sim.vessels_now() if moving else sc.tree
-            v, w = oracle_command(sim, tree_now, tgt, cfg)
+            v, w = oracle.command(sim, tree_now)
             t0 = time.perf_counter()
             res = sim.step(v, w)
             dt = time.perf_counter() - t0
@@ -49,7 +50,8 @@ def bench_scene(name: str, steps: int = 2000, moving: bool = True, seed: int = 0
                 iters.append(res.iterations)
                 free_nodes.append(sim.rod.n - res.state.first_free_node)
                 failed += not res.converged
-            outcome = judge.outcome(tree_now, res.state.tip_mm, sim.time_s, res.state.out_of_vessel)
+            outcome = judge.evaluate(res.state.tip_mm, res.state.out_of_vessel, sim.time_s,
+                                     sim.centerline_points_now() if moving else None).outcome
     return {'scene': name, 'moving': moving, 'friction': sim.config.friction, 'dt': sim.config.dt_s,
             'steps': counted, 'steps_per_s': counted / step_time, 'nodes': int(np.mean(free_nodes)),
             'nodes_total': sim.rod.n + 1, 'newton_iterations_mean': float(np.mean(iters)),

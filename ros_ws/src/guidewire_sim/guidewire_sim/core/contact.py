@@ -84,9 +84,9 @@ class LumenGrid:
     def signed_distance(self, p: np.ndarray, smoothing_mm: float = 0.0) -> tuple[float, np.ndarray, int, float]:
         """Signed distance (mm, > 0 outside) of one point (3,) to the lumen, its gradient, segment, t."""
         from .rod_kernels import lumen_distance
-        sd, nrm, seg, t = lumen_distance(np.asarray(p, float), self.seg_a, self.seg_b, self.seg_r,
-                                         self.cell_start, self.cell_items, self.origin, self.h, self.dims,
-                                         smoothing_mm)
+        sd, nrm, seg, t, _ = lumen_distance(np.asarray(p, float), self.seg_a, self.seg_b, self.seg_r,
+                                            self.cell_start, self.cell_items, self.origin, self.h, self.dims,
+                                            smoothing_mm)
         return float(sd), np.array(nrm), int(seg), float(t)
 
     def brute_signed_distance(self, p: np.ndarray) -> float:

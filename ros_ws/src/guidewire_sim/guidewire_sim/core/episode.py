@@ -1,87 +1,142 @@
 """Episode outcome, the same definition everywhere (ARCHITECTURE.md "Episode outcome").
 
-Success: the tip comes within the vessel radius of the target point while inside the target's branch.
-Failure: the tip goes more than one vessel diameter past a bifurcation into a branch that is not on the
-path to the target, or the wire leaves the vessel. Timeout: neither within a time limit derived from the
-path length and the insertion speed.
+**Success** when the tip is within the vessel radius of the target point while inside the target's branch;
+**failure** when the tip is more than one vessel diameter (of the wrong branch, at its start) past a bifurcation
+into a branch not on the path to the target (the continuation of a path branch beyond the junction of the next
+path branch counts as such a branch), or the wire leaves the vessel; **timeout** after a time limit derived from
+the path length (:data:`TIMEOUT_S_PER_MM`, at least :data:`MIN_TIMEOUT_S`): 3x the time at 20 mm/s.
+
+The judge works on the current centerline points (the moving vessels) without building a tree each step.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
-from enum import Enum
 
 import numpy as np
 
-from .anatomy import VesselTree, _closest_on_polyline
+from .anatomy import _closest_on_polyline as closest_on_polyline
+
+TIMEOUT_S_PER_MM = 0.15
+MIN_TIMEOUT_S = 5.0
 
 
-class Outcome(str, Enum):
-    RUNNING = 'running'
-    SUCCESS = 'success'
-    FAILURE = 'failure'
-    TIMEOUT = 'timeout'
+def _closest_on_polyline(points: np.ndarray, q: np.ndarray) -> tuple[int, float, float]:
+    """(segment index, fraction, distance) of the point of polyline ``points`` closest to ``q``."""
+    k, t, d, _ = closest_on_polyline(points, q)
+    return k, t, d
 
 
-def path_length_mm(tree: VesselTree, target: str) -> float:
-    """Centerline length from the insertion point to a target along its branch path."""
-    path = tree.target_path(target)
-    total = 0.0
-    for pos, bid in enumerate(path):
-        b = tree.branch(bid)
-        s = b.arc_length
-        if pos == 0:
-            k, t, _, _ = _closest_on_polyline(b.points, tree.insertion.point)
-        else:
-            k, t = 0, 0.0
-        s_in = s[k] + t * (s[k + 1] - s[k])
-        if pos + 1 < len(path):
-            j = tree.junction_of(path[pos + 1])
-            s_out = s[j.index] + j.t * (s[j.index + 1] - s[j.index])
-        else:
-            k2, t2, _, _ = _closest_on_polyline(b.points, tree.target(target).point)
-            s_out = s[k2] + t2 * (s[k2 + 1] - s[k2])
-        total += max(0.0, s_out - s_in)
-    return float(total)
+@dataclass(frozen=True)
+class Verdict:
+    outcome: str     # running | success | failure | timeout
+    reason: str = ''
 
 
-def time_limit_s(tree: VesselTree, target: str, insertion_mm_s: float, factor: float = 2.0,
-                 margin_s: float = 2.0) -> float:
-    """Time limit of an episode: ``factor`` times the time to push the wire along the path, plus a margin."""
-    return factor * path_length_mm(tree, target) / max(insertion_mm_s, 1e-6) + margin_s
-
-
-@dataclass
 class EpisodeJudge:
-    """Decides the outcome from the tip position in the *current* (moved) tree."""
+    """The episode outcome of ARCHITECTURE.md for one target, evaluated on (possibly moved) centerline points.
 
-    target: str
-    time_limit_s: float
+    ROS-free: takes the rest :class:`~guidewire_sim.core.anatomy.VesselTree` for topology and radii, and at each
+    evaluation the current centerline points in ``all_points()`` order (the simulator's moving vessels).
+    """
 
-    def outcome(self, tree_now: VesselTree, tip_mm: np.ndarray, time_s: float,
-                out_of_vessel: bool = False) -> Outcome:
-        if out_of_vessel:
-            return Outcome.FAILURE
-        tgt = tree_now.target(self.target)
-        path = tree_now.target_path(self.target)
-        cp = tree_now.closest(tip_mm)
-        radius_t = tree_now.closest(tgt.point, branches=[tgt.branch]).radius_mm
-        if cp.branch == tgt.branch and np.linalg.norm(tip_mm - tgt.point) <= radius_t:
-            return Outcome.SUCCESS
-        b = tree_now.branch(cp.branch)
-        s = b.arc_length
-        s_tip = s[cp.index] + cp.t * (s[cp.index + 1] - s[cp.index])
-        if cp.branch not in path:
-            # a wrong branch (or a descendant of one): fail once more than a diameter into it
-            if s_tip > 2.0 * cp.radius_mm or tree_now.branch(cp.branch).parent not in path:
-                return Outcome.FAILURE
+    def __init__(self, tree, target: str | None, time_limit_s: float = 0.0) -> None:
+        self.tree = tree
+        self.ids = [b.id for b in tree.branches]
+        sizes = [len(b.points) for b in tree.branches]
+        self._splits = np.cumsum(sizes)[:-1]
+        self._radius = {b.id: b.radius for b in tree.branches}
+        self._parent = {b.id: b.parent for b in tree.branches}
+        self._junction = {j.child: j for j in tree.junctions}
+        self.target = tree.target(target) if target else None
+        if self.target is not None:
+            self.path = tree.target_path(self.target.name)
+            b = tree.branch(self.target.branch)
+            k, t, _ = _closest_on_polyline(b.points, self.target.point)
+            self._target_kt = (k, t, self.target.point - ((1 - t) * b.points[k] + t * b.points[k + 1]))
+            self.target_radius_mm = float((1 - t) * b.radius[k] + t * b.radius[k + 1])
+            self.path_length_mm = self._path_length()
         else:
-            pos = path.index(cp.branch)
-            if pos + 1 < len(path):
-                j = tree_now.junction_of(path[pos + 1])
-                s_j = s[j.index] + j.t * (s[j.index + 1] - s[j.index])
-                # went on along this branch past the junction the path leaves it at
-                if s_tip - s_j > 2.0 * cp.radius_mm and s_j < s[-1] - 1e-6:
-                    return Outcome.FAILURE
-        if time_s > self.time_limit_s:
-            return Outcome.TIMEOUT
-        return Outcome.RUNNING
+            self.path = [0]
+            self.target_radius_mm = float('nan')
+            self.path_length_mm = float(sum(b.length for b in tree.branches))
+        self.time_limit_s = float(time_limit_s) if time_limit_s > 0 else max(
+            MIN_TIMEOUT_S, TIMEOUT_S_PER_MM * self.path_length_mm)
+
+    def _path_length(self) -> float:
+        total = 0.0
+        for pos, bid in enumerate(self.path):
+            b = self.tree.branch(bid)
+            arc = b.arc_length
+            if pos == 0:
+                k, t, _ = _closest_on_polyline(b.points, self.tree.insertion.point)
+                s0 = arc[k] + t * (arc[k + 1] - arc[k])
+            else:
+                s0 = 0.0
+            if pos + 1 < len(self.path):
+                j = self._junction[self.path[pos + 1]]
+                s1 = arc[j.index] + j.t * (arc[j.index + 1] - arc[j.index])
+            else:
+                k, t, _ = _closest_on_polyline(b.points, self.target.point)
+                s1 = arc[k] + t * (arc[k + 1] - arc[k])
+            total += max(0.0, s1 - s0)
+        return float(total)
+
+    def branches_at(self, points: np.ndarray) -> dict[int, np.ndarray]:
+        return dict(zip(self.ids, np.split(np.asarray(points, float), self._splits)))
+
+    def target_point_mm(self, points: np.ndarray | None = None) -> np.ndarray | None:
+        """The target point moved with its branch (same segment and fraction, same offset)."""
+        if self.target is None:
+            return None
+        if points is None:
+            return np.asarray(self.target.point, float)
+        pts = self.branches_at(points)[self.target.branch]
+        k, t, off = self._target_kt
+        return (1 - t) * pts[k] + t * pts[k + 1] + off
+
+    def _junction_point(self, child: int, by_id: dict[int, np.ndarray]) -> np.ndarray:
+        j = self._junction[child]
+        par = by_id[j.parent]
+        return (1 - j.t) * par[j.index] + j.t * par[j.index + 1]
+
+    def evaluate(self, tip_mm: np.ndarray, out_of_vessel: bool, elapsed_s: float,
+                 points: np.ndarray | None = None) -> Verdict:
+        """Outcome now; ``points``: current centerline points (None: the rest tree)."""
+        tip = np.asarray(tip_mm, float)
+        by_id = self.branches_at(self.tree.all_points() if points is None else points)
+        if out_of_vessel:
+            return Verdict('failure', 'the wire left the vessel')
+        closest = {}
+        for bid, pts in by_id.items():
+            k, t, d = _closest_on_polyline(pts, tip)
+            closest[bid] = (k, t, d)
+        if self.target is not None:
+            k, t, d = closest[self.target.branch]
+            rad = self._radius[self.target.branch]
+            inside = d <= (1 - t) * rad[k] + t * rad[k + 1]
+            if inside and np.linalg.norm(tip - self.target_point_mm(points)) <= self.target_radius_mm:
+                return Verdict('success', f'tip within {self.target_radius_mm:.2f} mm of target {self.target.name}')
+            bid = min(closest, key=lambda b: closest[b][2])
+            if bid not in self.path:
+                wrong = bid
+                while self._parent[wrong] not in self.path:
+                    wrong = self._parent[wrong]
+                past = float(np.linalg.norm(tip - self._junction_point(wrong, by_id)))
+                diameter = 2.0 * float(self._radius[wrong][0])
+                if past > diameter:
+                    return Verdict('failure', f'tip {past:.1f} mm into branch {bid} (off the path to '
+                                              f'{self.target.name}; limit {diameter:.1f} mm)')
+            else:
+                pos = self.path.index(bid)
+                if pos + 1 < len(self.path):
+                    j = self._junction[self.path[pos + 1]]
+                    k, t, _ = closest[bid]
+                    if k + t > j.index + j.t + 1e-9:
+                        past = float(np.linalg.norm(tip - self._junction_point(j.child, by_id)))
+                        diameter = 2.0 * float(self._radius[bid][min(j.index + 1, len(self._radius[bid]) - 1)])
+                        if past > diameter:
+                            return Verdict('failure', f'tip {past:.1f} mm along branch {bid} past the junction of '
+                                                      f'branch {j.child} (limit {diameter:.1f} mm)')
+        if elapsed_s >= self.time_limit_s:
+            return Verdict('timeout', f'no outcome within {self.time_limit_s:.1f} s')
+        return Verdict('running')

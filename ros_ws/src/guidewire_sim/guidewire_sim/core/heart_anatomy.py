@@ -5,9 +5,14 @@ that no vessel cuts through the aortic root) at an offset of its own radius, fro
 with a 2 mm Gaussian (the 2.5 mm slices otherwise make a staircase). Branch 0 is a 3.8 mm
 ostium segment running down the front of the ascending aorta to the aortic root; it splits into a
 left system (left main -> LAD-like and circumflex-like, each branching twice more) and a right
-coronary-like branch (one marginal). Each child heads for its half of the parent's territory on the
-heart surface (left/right of the root for the first split, 2-means after), bifurcation angles
-35-55 degrees, segments 15-28 mm, radius 1.9 -> 1.5 mm. 4 targets T1..T4, 2-4 bifurcations deep.
+coronary-like branch (one marginal). Each child heads for an anatomical landmark (``HEART_GOALS``):
+the left main leaves the crease around the aortic root for the top of the anterior interventricular
+groove, the LAD runs to the heart's apex with diagonals towards the lateral wall, the circumflex
+follows the left atrioventricular groove round the back with obtuse marginals down the lateral
+wall, and the RCA the right atrioventricular groove towards the crux. Bifurcation angles 35-55
+degrees, segments 15-30 mm, radius 1.9 -> 1.5 mm. 4 targets T1..T4, 2-4 bifurcations deep, each
+``target_before_end_mm`` before its branch end. A tree is restarted (up to ``max_restarts``) until
+every check passes; deterministic from the seed.
 """
 from __future__ import annotations
 
@@ -26,7 +31,6 @@ from .anatomy_growth import (
     GrowthParams,
     GrowthRejected,
     TreeRules,
-    bifurcation_angles,
     crop_slices,
     grow_centerline,
     grow_plan_tree,
@@ -36,8 +40,8 @@ from .anatomy_growth import (
     smooth_mask,
     split_territory,
     start_tangent,
-    tube_clearance,
     unit,
+    validate_tree,
 )
 from .ct import load_ct
 
@@ -47,6 +51,23 @@ log = logging.getLogger(__name__)
 #:                        LCx -> (OM1, LCx mid -> (OM2 'T', LCx distal))),
 #:          RCA -> (acute marginal, RCA distal 'T')). Target depths 2, 3, 4, 4.
 HEART_PLAN = ((('T', (None, 'T')), (None, ('T', None))), (None, 'T'))
+
+#: Where each child heads (patient mm, RAS+), by parent branch id in the breadth-first order of
+#: ``HEART_PLAN`` (1 left main, 2 RCA, 3 LAD, 4 LCx, 8 LAD mid, 10 LCx mid). Read off this CT's
+#: heart label: the aortic root is at about (-20, 22, -175), the anterior interventricular groove
+#: starts below it at about (-35, 58, -186), the left atrioventricular groove runs from there
+#: around the left border (x ~ -90) to the back (y ~ -25), the right one down the right border
+#: (x ~ +10) to the crux (bottom, y ~ -5). ``'apex'`` is the heart's own apex (farthest heart voxel
+#: along the principal axis towards left-anterior-inferior).
+HEART_GOALS = {
+    0: ((-35.0, 58.0, -186.0), (10.0, 35.0, -200.0)),      # left main below the crease | RCA, right AV groove
+    1: ('apex', (-90.0, 5.0, -178.0)),                      # LAD | LCx along the left AV groove
+    2: ((-15.0, 62.0, -205.0), (-25.0, -5.0, -212.0)),     # acute marginal over the RV | RCA to the crux
+    3: ((-85.0, 55.0, -180.0), 'apex'),                     # first diagonal | LAD on to the apex
+    4: ((-95.0, 15.0, -200.0), (-70.0, -25.0, -180.0)),    # first obtuse marginal | LCx on round the back
+    8: ((-82.0, 30.0, -208.0), 'apex'),                     # second diagonal | distal LAD
+    10: ((-85.0, -10.0, -202.0), (-50.0, -32.0, -182.0)),  # second obtuse marginal | distal LCx
+}
 
 
 @dataclass(frozen=True)
@@ -62,7 +83,7 @@ class HeartConfig:
     insertion_offset_mm: float = 3.0
     length_range_mm: tuple[float, float] = (15.0, 28.0)
     #: left main and right coronary: long enough to leave the crease around the aortic root
-    trunk_length_range_mm: tuple[float, float] = (15.0, 28.0)
+    trunk_length_range_mm: tuple[float, float] = (22.0, 30.0)
     angle_range_deg: tuple[float, float] = (35.0, 55.0)
     check_angle_deg: tuple[float, float] = (25.0, 70.0)
     min_length_mm: float = 12.0
@@ -70,10 +91,11 @@ class HeartConfig:
     #: centerline distance from the (raw) surface must be radius +- this (half a 2.5 mm slice + interpolation)
     surface_tolerance_mm: float = 1.5
     surface_smoothing_mm: float = 2.0
-    target_before_end_mm: float = 3.0
+    target_before_end_mm: float = 7.0   # the J tip leads with its bend: leave room to reach the target
     max_attempts: int = 25
-    max_restarts: int = 6
-    growth: GrowthParams = field(default_factory=lambda: GrowthParams(max_curvature_per_mm=0.07, goal_gain=0.5,
+    #: one restart takes ~0.3 s and succeeds about 1 time in 5, so 40 leave no seed behind (< 15 s)
+    max_restarts: int = 40
+    growth: GrowthParams = field(default_factory=lambda: GrowthParams(max_curvature_per_mm=0.07, goal_gain=0.9,
                                                                       avoid_gap_mm=2.5))
 
     def __post_init__(self) -> None:
@@ -115,6 +137,7 @@ class HeartFields:
     raw: DistanceField
     territory: np.ndarray
     aorta_centroids: np.ndarray
+    apex: np.ndarray
 
 
 @functools.lru_cache(maxsize=1)
@@ -133,6 +156,10 @@ def heart_fields(smoothing_mm: float = 2.0) -> HeartFields:
     sel[::2, ::2, :] = (surf & far_from_aorta)[::2, ::2, :]
     origin = np.array([s.start for s in box])
     territory = ct.voxel_to_patient(np.argwhere(sel) + origin)
+    pts = ct.voxel_to_patient(np.argwhere(h) + origin)
+    axis = np.linalg.svd(pts - pts.mean(0), full_matrices=False)[2][0]
+    axis = axis if axis @ np.array([-1.0, 1.0, -1.0]) > 0 else -axis    # towards left-anterior-inferior
+    apex = pts[int(np.argmax((pts - pts.mean(0)) @ axis))]
     # ascending aorta: the aorta component in front of the spine (y > 0) in each slice above the root
     cents = []
     for k in range(aorta.shape[2]):
@@ -144,7 +171,7 @@ def heart_fields(smoothing_mm: float = 2.0) -> HeartFields:
             p = ct.voxel_to_patient(np.array([[*ij.mean(0), k]]))[0]
             if p[1] > 0 and p[2] < -100:
                 cents.append(p)
-    return HeartFields(make_field(smooth, box, ct), make_field(raw, box, ct), territory, np.array(cents))
+    return HeartFields(make_field(smooth, box, ct), make_field(raw, box, ct), territory, np.array(cents), apex)
 
 
 def _projector(field: DistanceField):
@@ -225,37 +252,28 @@ def _grow_heart(fields: HeartFields, rng: np.random.Generator, cfg: HeartConfig,
             return terr[left], terr[~left]
         return split_territory(terr)
 
+    def goals(pid, t_a, t_b):
+        if pid not in HEART_GOALS:
+            return t_a.mean(0), t_b.mean(0)
+        return tuple(fields.apex if g == 'apex' else np.array(g) for g in HEART_GOALS[pid])
+
     hooks = GrowthHooks(
         length=lambda pid, g: g.uniform(*(cfg.trunk_length_range_mm if pid == 0 else cfg.length_range_mm)),
         grow=lambda p0, d0, length, goal, radii, obst: grow_centerline(
             p0, d0, length, goal, radii, cfg.growth, normal=normal, project=project, obstacles=obst),
-        check=check, side=side, split=split)
+        check=check, side=side, split=split, goals=goals)
     return grow_plan_tree(name, insertion, root, HEART_PLAN, fields.territory, rng, cfg.rules, hooks)
 
 
 def validate_heart(tree: VesselTree, cfg: HeartConfig = HeartConfig(), fields: HeartFields | None = None) -> list[str]:
     """Every rule the heart tree must satisfy; returns the violated ones (empty list: valid)."""
     fields = fields or heart_fields(cfg.surface_smoothing_mm)
-    problems = []
-    if len(tree.targets) != 4:
-        problems.append(f'{len(tree.targets)} targets, want 4')
-    for t in tree.targets:
-        if not 2 <= tree.bifurcations_to(t.name) <= 4:
-            problems.append(f'target {t.name} is {tree.bifurcations_to(t.name)} bifurcations deep')
-    for b in tree.branches:
-        if b.length < cfg.min_length_mm:
-            problems.append(f'branch {b.id} is {b.length:.1f} mm long')
-        if b.radius.min() < cfg.min_radius_mm - 1e-9:
-            problems.append(f'branch {b.id} radius {b.radius.min():.2f} mm')
+
+    def on_surface(b) -> str | None:
         err = surface_offset_error(fields, b.points, b.radius).max()
         if err > cfg.surface_tolerance_mm:
-            problems.append(f'branch {b.id} is {err:.2f} mm off the epicardial offset surface')
-        if b.parent is not None and b.radius[0] > tree.branch(b.parent).radius[-1] + 1e-9:
-            problems.append(f'branch {b.id} is wider than its parent')
-    for p, c, a in bifurcation_angles(tree):
-        if not cfg.check_angle_deg[0] <= a <= cfg.check_angle_deg[1]:
-            problems.append(f'bifurcation {p}->{c} angle {a:.1f} deg')
-    gap, pair = tube_clearance(tree, cfg.junction_zone_mm)
-    if gap <= cfg.min_clearance_mm:
-        problems.append(f'branches {pair} only {gap:.2f} mm apart')
-    return problems
+            return f'branch {b.id} is {err:.2f} mm off the epicardial offset surface'
+        return None
+
+    return validate_tree(tree, 4, cfg.min_length_mm, cfg.min_radius_mm, cfg.check_angle_deg, cfg.min_clearance_mm,
+                         cfg.junction_zone_mm, branch_check=on_surface)

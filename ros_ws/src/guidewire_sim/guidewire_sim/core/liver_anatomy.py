@@ -27,7 +27,6 @@ from .anatomy_growth import (
     GrowthParams,
     GrowthRejected,
     TreeRules,
-    bifurcation_angles,
     crop_slices,
     grow_centerline,
     grow_plan_tree,
@@ -36,8 +35,8 @@ from .anatomy_growth import (
     point_at_arc,
     split_territory,
     start_tangent,
-    tube_clearance,
     unit,
+    validate_tree,
 )
 from .ct import load_ct
 
@@ -74,7 +73,7 @@ class LiverConfig:
     ivc_exempt_mm: float = 2.0
     wall_safety_mm: float = 2.5
     wall_gain: float = 1.2
-    target_before_end_mm: float = 4.0
+    target_before_end_mm: float = 8.0   # the J tip leads with its bend: leave room to reach the target
     max_attempts: int = 25
     max_restarts: int = 6
     growth: GrowthParams = field(default_factory=lambda: GrowthParams(max_curvature_per_mm=0.06, goal_gain=0.6))
@@ -229,26 +228,11 @@ def _grow_liver(fields: LiverFields, rng: np.random.Generator, cfg: LiverConfig,
 def validate_liver(tree: VesselTree, cfg: LiverConfig = LiverConfig(), fields: LiverFields | None = None) -> list[str]:
     """Every rule the liver tree must satisfy; returns the violated ones (empty list: valid)."""
     fields = fields or liver_fields()
-    problems = []
-    if len(tree.targets) != 5:
-        problems.append(f'{len(tree.targets)} targets, want 5')
-    for t in tree.targets:
-        if not 2 <= tree.bifurcations_to(t.name) <= 4:
-            problems.append(f'target {t.name} is {tree.bifurcations_to(t.name)} bifurcations deep')
-    for b in tree.branches:
-        if b.length < cfg.min_length_mm:
-            problems.append(f'branch {b.id} is {b.length:.1f} mm long')
-        if b.radius.min() < cfg.min_radius_mm - 1e-9:
-            problems.append(f'branch {b.id} radius {b.radius.min():.2f} mm')
-        if b.parent is not None:
-            if not liver_margin_ok(fields, b.points, b.radius, cfg).all():
-                problems.append(f'branch {b.id} leaves the liver margin')
-            if b.radius[0] > tree.branch(b.parent).radius[-1] + 1e-9:
-                problems.append(f'branch {b.id} is wider than its parent')
-    for p, c, a in bifurcation_angles(tree):
-        if not cfg.check_angle_deg[0] <= a <= cfg.check_angle_deg[1]:
-            problems.append(f'bifurcation {p}->{c} angle {a:.1f} deg')
-    gap, pair = tube_clearance(tree, cfg.junction_zone_mm)
-    if gap <= cfg.min_clearance_mm:
-        problems.append(f'branches {pair} only {gap:.2f} mm apart')
-    return problems
+
+    def in_liver(b) -> str | None:
+        if b.parent is not None and not liver_margin_ok(fields, b.points, b.radius, cfg).all():
+            return f'branch {b.id} leaves the liver margin'
+        return None
+
+    return validate_tree(tree, 5, cfg.min_length_mm, cfg.min_radius_mm, cfg.check_angle_deg, cfg.min_clearance_mm,
+                         cfg.junction_zone_mm, branch_check=in_liver)

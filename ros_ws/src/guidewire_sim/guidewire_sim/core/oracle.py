@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .anatomy import VesselTree
-from .episode import EpisodeJudge, Outcome, time_limit_s
+from .episode import EpisodeJudge
 from .simulator import Simulator
 
 
@@ -22,6 +22,9 @@ class OracleConfig:
     insertion_mm_s: float = 20.0
     gain_per_s: float = 8.0        # rotation rate per radian of heading error
     look_ahead_mm: float = 4.0     # aim this far into the next branch
+    stall_window_s: float = 0.4    # the tip moved less than stall_distance_mm in this time: it is caught
+    stall_distance_mm: float = 1.0
+    retract_s: float = 0.3         # then pull back this long at the insertion speed (what a clinician does)
 
 
 def _next_branch_direction(tree: VesselTree, path: list[int], tip: np.ndarray, look_ahead_mm: float):
@@ -63,20 +66,49 @@ def oracle_command(sim: Simulator, tree_now: VesselTree, target: str, cfg: Oracl
     return cfg.insertion_mm_s, float(np.clip(cfg.gain_per_s * err * sign, -2 * math.pi, 2 * math.pi))
 
 
+class OracleController:
+    """The oracle with its one piece of state: pull back when the tip is caught (on the carina, a wall)."""
+
+    def __init__(self, target: str, cfg: OracleConfig = OracleConfig(), dt_s: float = 0.01) -> None:
+        self.target, self.cfg, self.dt_s = target, cfg, dt_s
+        self.reset()
+
+    def reset(self) -> None:
+        self._tips: list[np.ndarray] = []
+        self._retract_left_s = 0.0
+
+    def command(self, sim: Simulator, tree_now: VesselTree) -> tuple[float, float]:
+        cfg = self.cfg
+        v, w = oracle_command(sim, tree_now, self.target, cfg)
+        if self._retract_left_s > 0.0:
+            self._retract_left_s -= self.dt_s
+            return -cfg.insertion_mm_s, w
+        self._tips.append(sim.state.tip_mm.copy())
+        window = max(1, int(round(cfg.stall_window_s / self.dt_s)))
+        if len(self._tips) > window:
+            self._tips.pop(0)
+            if np.linalg.norm(self._tips[-1] - self._tips[0]) < cfg.stall_distance_mm:
+                self._retract_left_s = cfg.retract_s
+                self._tips.clear()
+        return v, w
+
+
 def run_episode(sim: Simulator, target: str, initial_rotation_rad: float, cfg: OracleConfig = OracleConfig(),
                 max_steps: int | None = None, record: bool = False) -> dict:
     """Run the oracle to an outcome; returns outcome, time, max penetration (and the tip path if recorded)."""
     sim.reset(initial_rotation_rad=initial_rotation_rad)
-    judge = EpisodeJudge(target, time_limit_s(sim.tree, target, cfg.insertion_mm_s))
+    judge = EpisodeJudge(sim.tree, target)
+    moving = bool(sim.motion.max_displacement_mm)
     pen = 0.0
     pen_bad = 0.0
     tips = []
-    outcome = Outcome.RUNNING
+    outcome = 'running'
     steps = 0
     failed = 0
-    while outcome == Outcome.RUNNING:
+    oracle = OracleController(target, cfg, sim.config.dt_s)
+    while outcome == 'running':
         tree_now = sim.vessels_now() if sim.motion.max_displacement_mm else sim.tree
-        v, w = oracle_command(sim, tree_now, target, cfg)
+        v, w = oracle.command(sim, tree_now)
         res = sim.step(v, w)
         failed += not res.converged
         steps += 1
@@ -87,11 +119,11 @@ def run_episode(sim: Simulator, target: str, initial_rotation_rad: float, cfg: O
             pen_bad = max(pen_bad, res.state.penetration_mm)
         if record:
             tips.append(res.state.tip_mm.copy())
-        tree_now = sim.vessels_now() if sim.motion.max_displacement_mm else sim.tree
-        outcome = judge.outcome(tree_now, res.state.tip_mm, sim.time_s, res.state.out_of_vessel)
+        outcome = judge.evaluate(res.state.tip_mm, res.state.out_of_vessel, sim.time_s,
+                                 sim.centerline_points_now() if moving else None).outcome
         if max_steps is not None and steps >= max_steps:
             break
-    out = {'outcome': outcome.value, 'time_s': sim.time_s, 'steps': steps, 'max_penetration_mm': pen,
+    out = {'outcome': outcome, 'time_s': sim.time_s, 'steps': steps, 'max_penetration_mm': pen,
            'failed_steps': failed, 'max_penetration_unconverged_mm': pen_bad}
     if record:
         out['tip_path_mm'] = np.array(tips)

@@ -95,7 +95,9 @@ class BifurcationGeometry:
     diameter_mm: float = 4.0
     spacing_mm: float = 1.0
     insertion_depth_mm: float = 3.0     #: insertion point this far (arc length) inside the inlet's start
-    target_offset_mm: float = 3.0       #: targets this far (arc length) before the outlets' ends
+    #: targets this far (arc length) before the outlets' ends (a J tip leads with its bend: a target at the
+    #: very end of a branch is unreachable)
+    target_offset_mm: float = 8.0
     tangent_scale: float = 1.0          #: Hermite tangent magnitude / chord length
 
     def __post_init__(self) -> None:

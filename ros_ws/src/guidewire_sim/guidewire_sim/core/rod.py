@@ -29,7 +29,7 @@ class SolverConfig:
     contact_stiffness_n_per_mm: float = 500.0  # wall penalty; penetration = force / stiffness
     friction_coefficient: float = 0.1   # Coulomb, wire on vessel wall
     slip_regularization_mm: float = 1e-3  # Huber smoothing of |slip| per step
-    wall_smoothing_mm: float = 0.0       # optional smooth-min blend of the capsule union (0 = exact union)
+    wall_smoothing_mm: float = 0.005     # smooth-min blend of consecutive capsules (rounds centerline kinks)
 
     def __post_init__(self) -> None:
         if self.max_iterations < 1:
@@ -81,10 +81,12 @@ class Rod:
         self.m1 = np.zeros((n, 3))
         self.m2 = np.zeros((n, 3))
         self.sd = np.full(n + 1, -1.0)
+        self.sd_hard = np.full(n + 1, -1.0)   # exact union distance at the last evaluation
         self.nrm = np.zeros((n + 1, 3))
         self.seg = np.full(n + 1, -1, np.int64)
         self.segt = np.zeros(n + 1)
         self.normal_force = np.zeros(n + 1)
+        self.friction_normal = np.zeros((n + 1, 3))
         self.stats = np.zeros(rs.N_STATS)
         self.prm = np.zeros(rs.N_PRM)
 
@@ -134,16 +136,10 @@ class Rod:
         d = self.disc
         rs.newton(self.x, self.theta, self.c, x0, theta0, self.a1_ref, self.t_ref, d.lbar, d.vor, d.EI, d.GJ,
                   d.EA, d.kbar, prm, g.seg_a, g.seg_b, g.seg_r, g.cell_start, g.cell_items, g.origin, g.h,
-                  g.dims, self.normal_force, wall_disp, max_iterations or s.max_iterations, s.tolerance_n,
-                  s.max_move_mm, s.max_turn_rad, self.stats, self.tang, self.length, self.a1, self.m1, self.m2,
-                  self.sd, self.nrm, self.seg, self.segt)
+                  g.dims, self.normal_force, self.friction_normal, wall_disp, max_iterations or s.max_iterations,
+                  s.tolerance_n, s.max_move_mm, s.max_turn_rad, self.stats, self.tang, self.length, self.a1, self.m1,
+                  self.m2, self.sd, self.nrm, self.seg, self.segt, self.sd_hard)
         return bool(self.stats[rs.S_CONVERGED] > 0.5)
-
-    def update_contact_forces(self) -> None:
-        """Normal force (N) per node from the converged penetration (for the next step's friction)."""
-        k = self.solver.contact_stiffness_n_per_mm
-        free = np.arange(self.n + 1) > self.c
-        self.normal_force[:] = np.where(free & (self.sd > 0), k * np.maximum(self.sd, 0.0), 0.0)
 
     # ------------------------------------------------------------------ outputs
     def strains(self) -> tuple[np.ndarray, np.ndarray]:

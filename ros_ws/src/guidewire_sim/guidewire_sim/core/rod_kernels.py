@@ -22,10 +22,12 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 from numba import njit
 
 BW = 10  # half bandwidth of the DOF ordering above
+# smooth-min blending of capsules whose outward normals agree within ~25 degrees, fading out by ~45 degrees
+GATE_COS_HI = 0.9
+GATE_COS_LO = 0.7
 
 
 # --------------------------------------------------------------------------- 3-vector helpers (tuples)
@@ -116,7 +118,9 @@ def compute_frames(x, theta, a1_old, t_old, first_edge, tang, length, a1, m1, m2
 def node_strains(i, tang, length, a1, m1, m2, theta):
     """Curvature binormal, material curvatures and twist at interior node i."""
     te, tf = v3(tang, i - 1), v3(tang, i)
-    chi = 1.0 + dot(te, tf)
+    # chi -> 0 for an edge folded back on the previous one: the energy becomes huge but stays finite,
+    # so a line search rejects such a trial state instead of dividing by zero
+    chi = max(1.0 + dot(te, tf), 1e-9)
     kb = scale(cross(te, tf), 2.0 / chi)
     m1e, m2e, m1f, m2f = v3(m1, i - 1), v3(m2, i - 1), v3(m1, i), v3(m2, i)
     k1 = 0.5 * dot(kb, add(m2e, m2f))
@@ -161,11 +165,22 @@ def strain_gradients(i, tang, length, m1, m2, kb, chi, k1, k2, g1, g2, gt):
 
 # --------------------------------------------------------------------------- contact
 @njit(cache=True)
+def _capsule_gradient(n, seg_a, seg_b, seg_r, s, t):
+    """Gradient of sd = |x - p(t)| - R(t) of a tapered capsule: the unit normal n, minus the radius slope
+    dR/dt dt/dx inside the segment (t in (0, 1); the distance term needs no dt/dx, t minimises it)."""
+    if t <= 0.0 or t >= 1.0:
+        return n
+    ab = sub(v3(seg_b, s), v3(seg_a, s))
+    k = (seg_r[s, 1] - seg_r[s, 0]) / dot(ab, ab)
+    return (n[0] - k * ab[0], n[1] - k * ab[1], n[2] - k * ab[2])
+
+
+@njit(cache=True)
 def _scan_capsules(p, seg_a, seg_b, seg_r, items, lo, hi, use_items, tau):
     """Smooth-min signed distance over candidate capsules: sd = m - tau log sum exp(-(sd_i - m) / tau),
     m = min sd_i, with its exact gradient sum w_i n_i. The hard min of a polyline's capsule union has
     kinks at every centerline vertex where Newton would stall; tau (mm) rounds them off. tau = 0 is
-    the hard min. Also returns the closest segment and its projection fraction."""
+    the hard min. Also returns the closest segment, its projection fraction and the hard-min distance."""
     best = 1e30
     bseg = -1
     bt = 0.0
@@ -181,13 +196,15 @@ def _scan_capsules(p, seg_a, seg_b, seg_r, items, lo, hi, use_items, tau):
             bseg = s
             bt = t
     if bseg < 0:
-        return best, (0.0, 0.0, 1.0), bseg, bt
+        return best, (0.0, 0.0, 1.0), bseg, bt, best
+    a = v3(seg_a, bseg)
+    d = sub(sub(p, a), scale(sub(v3(seg_b, bseg), a), bt))
+    dist = norm(d)
+    if dist < 1e-12:
+        return best, (0.0, 0.0, 1.0), bseg, bt, best
+    nb = scale(d, 1.0 / dist)
     if tau <= 0.0:
-        a = v3(seg_a, bseg)
-        d = sub(sub(p, a), scale(sub(v3(seg_b, bseg), a), bt))
-        dist = norm(d)
-        n = scale(d, 1.0 / dist) if dist > 1e-12 else (0.0, 0.0, 1.0)
-        return best, n, bseg, bt
+        return best, _capsule_gradient(nb, seg_a, seg_b, seg_r, bseg, bt), bseg, bt, best
     wsum = 0.0
     gx, gy, gz = 0.0, 0.0, 0.0
     for q in range(lo, hi):
@@ -201,12 +218,19 @@ def _scan_capsules(p, seg_a, seg_b, seg_r, items, lo, hi, use_items, tau):
         z = (sd - best) / tau
         if z > 30.0 or dist < 1e-12:
             continue
-        w = math.exp(-z)
+        # blend only capsules whose walls face the same way (consecutive segments of a centerline);
+        # where they face apart (the crotch between two branches) the union keeps its true edge
+        cosang = (d[0] * nb[0] + d[1] * nb[1] + d[2] * nb[2]) / dist
+        gate = min(1.0, max(0.0, (cosang - GATE_COS_LO) / (GATE_COS_HI - GATE_COS_LO)))
+        if gate <= 0.0:
+            continue
+        w = gate * gate * (3.0 - 2.0 * gate) * math.exp(-z)
+        gi = _capsule_gradient(scale(d, 1.0 / dist), seg_a, seg_b, seg_r, s, t)
         wsum += w
-        gx += w * d[0] / dist
-        gy += w * d[1] / dist
-        gz += w * d[2] / dist
-    return best - tau * math.log(wsum), (gx / wsum, gy / wsum, gz / wsum), bseg, bt
+        gx += w * gi[0]
+        gy += w * gi[1]
+        gz += w * gi[2]
+    return best - tau * math.log(wsum), (gx / wsum, gy / wsum, gz / wsum), bseg, bt, best
 
 
 @njit(cache=True)
@@ -214,19 +238,69 @@ def lumen_distance(p, seg_a, seg_b, seg_r, cell_start, cell_items, grid_origin, 
     """Signed distance of point p outside the lumen (union of tapered capsules; > 0 = outside).
 
     ``seg_r`` (S, 2) is the allowed radius at both segment ends (vessel radius minus wire radius).
-    Returns (sd, gradient, segment, t): the gradient of sd (the outward normal, of norm <= 1 where capsules
-    blend), the closest segment index and its projection fraction. Uses the uniform grid of candidate
-    segments; scans all segments when p is outside the grid or its cell is empty."""
+    Returns (sd, gradient, segment, t, hard_sd): sd smoothed over ``tau`` (see _scan_capsules) and its
+    gradient (the outward normal, of norm ~1), the closest segment index, its projection fraction and the
+    exact union distance. Uses the uniform grid of candidate segments; scans all segments when p is
+    outside the grid or its cell is empty (a wire far outside the vessels)."""
     ix = int(math.floor((p[0] - grid_origin[0]) / grid_h))
     iy = int(math.floor((p[1] - grid_origin[1]) / grid_h))
     iz = int(math.floor((p[2] - grid_origin[2]) / grid_h))
     if 0 <= ix < grid_dims[0] and 0 <= iy < grid_dims[1] and 0 <= iz < grid_dims[2]:
         c = (ix * grid_dims[1] + iy) * grid_dims[2] + iz
-        best, bn, bseg, bt = _scan_capsules(p, seg_a, seg_b, seg_r, cell_items, cell_start[c],
-                                            cell_start[c + 1], True, tau)
-        if bseg >= 0:
-            return best, bn, bseg, bt
+        res = _scan_capsules(p, seg_a, seg_b, seg_r, cell_items, cell_start[c], cell_start[c + 1], True, tau)
+        if res[2] >= 0:
+            return res
     return _scan_capsules(p, seg_a, seg_b, seg_r, cell_items, 0, seg_a.shape[0], False, tau)
+
+
+#: at most this many candidate segments are kept per node (more: the node falls back to the grid)
+MAX_CANDIDATES = 32
+
+
+@njit(cache=True)
+def build_candidates(x, first, seg_a, seg_b, seg_r, cell_start, cell_items, grid_origin, grid_h, grid_dims,
+                     window_mm, cand, ccount, cpos):
+    """Per node ``first..``: the segments whose capsule distance is within ``window_mm`` of the nearest
+    (``cand`` (n+1, MAX_CANDIDATES), ``ccount`` (n+1,), -1 = too many: use the grid), and the node position
+    they were built at (``cpos``). Valid while no node has moved more than (window - blend) / 2.2 since:
+    a capsule distance changes at most ~1.1 |dx| (1 + the radius taper)."""
+    for i in range(first, x.shape[0]):
+        p = v3(x, i)
+        for k in range(3):
+            cpos[i, k] = x[i, k]
+        ix = int(math.floor((p[0] - grid_origin[0]) / grid_h))
+        iy = int(math.floor((p[1] - grid_origin[1]) / grid_h))
+        iz = int(math.floor((p[2] - grid_origin[2]) / grid_h))
+        if not (0 <= ix < grid_dims[0] and 0 <= iy < grid_dims[1] and 0 <= iz < grid_dims[2]):
+            ccount[i] = -1
+            continue
+        c = (ix * grid_dims[1] + iy) * grid_dims[2] + iz
+        lo, hi = cell_start[c], cell_start[c + 1]
+        best = 1e30
+        for q in range(lo, hi):
+            sgi = cell_items[q]
+            a = v3(seg_a, sgi)
+            ab = sub(v3(seg_b, sgi), a)
+            t = min(1.0, max(0.0, dot(sub(p, a), ab) / dot(ab, ab)))
+            sd = norm(sub(sub(p, a), scale(ab, t))) - ((1.0 - t) * seg_r[sgi, 0] + t * seg_r[sgi, 1])
+            best = min(best, sd)
+        if hi == lo:
+            ccount[i] = -1
+            continue
+        m = 0
+        for q in range(lo, hi):
+            sgi = cell_items[q]
+            a = v3(seg_a, sgi)
+            ab = sub(v3(seg_b, sgi), a)
+            t = min(1.0, max(0.0, dot(sub(p, a), ab) / dot(ab, ab)))
+            sd = norm(sub(sub(p, a), scale(ab, t))) - ((1.0 - t) * seg_r[sgi, 0] + t * seg_r[sgi, 1])
+            if sd <= best + window_mm:
+                if m == cand.shape[1]:
+                    m = -1
+                    break
+                cand[i, m] = sgi
+                m += 1
+        ccount[i] = m
 
 
 # --------------------------------------------------------------------------- band matrix
@@ -290,14 +364,14 @@ def all_strains(tang, length, a1, m1, m2, theta, kappa, twist):
 
 
 @njit(cache=True)
-def _curvature_hessian(k, te, tf, ne, nf, chi, tt, kb, X, Y, S, Me, Mf, sgn, Pe, Pf, tth_e, tth_f, w, H):
+def _curvature_hessian(k, te, tf, ne, nf, chi, tt, kb, X, Y, S, Me, Mf, sgn, Pe, Pf, tth_e, tth_f, w, H, scratch):
     """Add w * (second derivative of one material curvature) over the 11 stencil DOFs to H (full).
 
     Closed forms of Bergou et al. 2008 with the frame-transport correction of Panetta et al. 2019
     ("Discrete elastic rods" Hessians); X, Y, S, Me, Mf, sgn select kappa1 or kappa2 (see caller)."""
-    ee = np.empty((3, 3))
-    ff = np.empty((3, 3))
-    ef = np.empty((3, 3))
+    ee = scratch[0]
+    ff = scratch[1]
+    ef = scratch[2]
     for p in range(3):
         for q in range(3):
             dpq = 1.0 if p == q else 0.0
@@ -342,29 +416,31 @@ def _curvature_hessian(k, te, tf, ne, nf, chi, tt, kb, X, Y, S, Me, Mf, sgn, Pe,
 
 
 @njit(cache=True)
-def bending_hessian_terms(i, tang, length, m1, m2, kb, chi, k1, k2, w1, w2, H):
-    """Add w1 * d2(kappa1) + w2 * d2(kappa2) at node i to the 11x11 H (then symmetrised by the caller)."""
+def bending_hessian_terms(i, tang, length, m1, m2, kb, chi, k1, k2, w1, w2, H, scratch):
+    """Add w1 * d2(kappa1) + w2 * d2(kappa2) at node i to the 11x11 H (then symmetrised by the caller);
+    ``scratch`` (4, 3, 3) work space."""
     te, tf = v3(tang, i - 1), v3(tang, i)
     ne, nf = length[i - 1], length[i]
     m1e, m2e, m1f, m2f = v3(m1, i - 1), v3(m2, i - 1), v3(m1, i), v3(m2, i)
     tt = scale(add(te, tf), 1.0 / chi)
     d1 = scale(add(m1e, m1f), 1.0 / chi)
     d2 = scale(add(m2e, m2f), 1.0 / chi)
-    S = np.zeros((3, 3))
+    S = scratch[3]
+    S[:, :] = 0.0
     # kappa1: X = tf x d2, Y = te x d2, S = [d2]x, M = m2, P = m1
     S[0, 1], S[0, 2], S[1, 0], S[1, 2], S[2, 0], S[2, 1] = -d2[2], d2[1], d2[2], -d2[0], -d2[1], d2[0]
     _curvature_hessian(k1, te, tf, ne, nf, chi, tt, kb, cross(tf, d2), cross(te, d2), S, m2e, m2f, 1.0,
-                       m1e, m1f, -0.5 * dot(kb, m2e), -0.5 * dot(kb, m2f), w1, H)
+                       m1e, m1f, -0.5 * dot(kb, m2e), -0.5 * dot(kb, m2f), w1, H, scratch)
     # kappa2: X = -(tf x d1), Y = -(te x d1), S = -[d1]x, M = m1 (sign -), P = m2
     S[0, 1], S[0, 2], S[1, 0], S[1, 2], S[2, 0], S[2, 1] = d1[2], -d1[1], -d1[2], d1[0], d1[1], -d1[0]
     _curvature_hessian(k2, te, tf, ne, nf, chi, tt, kb, scale(cross(tf, d1), -1.0), scale(cross(te, d1), -1.0),
-                       S, m1e, m1f, -1.0, m2e, m2f, 0.5 * dot(kb, m1e), 0.5 * dot(kb, m1f), w2, H)
+                       S, m1e, m1f, -1.0, m2e, m2f, 0.5 * dot(kb, m1e), 0.5 * dot(kb, m1f), w2, H, scratch)
 
 
 @njit(cache=True)
 def hard_wall_distance(x, first, seg_a, seg_b, seg_r, cell_start, cell_items, grid_origin, grid_h, grid_dims, out):
     """Exact (hard-min) signed lumen distance of nodes ``first..`` into ``out`` (what penetration reports)."""
     for i in range(first, x.shape[0]):
-        s, _, _, _ = lumen_distance(v3(x, i), seg_a, seg_b, seg_r, cell_start, cell_items, grid_origin, grid_h,
-                                    grid_dims, 0.0)
+        s, _, _, _, _ = lumen_distance(v3(x, i), seg_a, seg_b, seg_r, cell_start, cell_items, grid_origin,
+                                       grid_h, grid_dims, 0.0)
         out[i] = s

@@ -13,9 +13,12 @@ from numba import njit
 
 from .rod_kernels import (
     BW,
+    MAX_CANDIDATES,
+    _scan_capsules,
     band_add_block,
     band_cholesky_solve,
     bending_hessian_terms,
+    build_candidates,
     compute_frames,
     dot,
     lumen_distance,
@@ -27,6 +30,11 @@ from .rod_kernels import (
 # indices of the float parameter vector ``prm`` passed to the kernels
 P_DRAG_X, P_DRAG_TH, P_KC, P_MU, P_EPS, P_RW, P_FX, P_FY, P_FZ, P_TTIP, P_CONTACT, P_TAU = range(12)
 N_PRM = 12
+#: integrated curvature mismatch below which the exact bending Hessian terms are skipped
+EXACT_HESSIAN_MIN_STRAIN = 1e-4
+#: a node's candidate segments stay valid until it moves this far (mm) from where they were listed
+CAND_MOVE_MM = 0.3
+CAND_WINDOW_MM = 2.2 * CAND_MOVE_MM + 0.2   # see build_candidates; 0.2 covers the smooth-min blend
 # indices of the stats vector filled by newton()
 S_ITERS, S_CONVERGED, S_GRAD, S_ENERGY, S_FAIL, S_BACKTRACKS, S_GN_FALLBACKS = range(7)
 N_STATS = 7
@@ -35,8 +43,8 @@ N_STATS = 7
 @njit(cache=True)
 def evaluate(x, theta, c, x0, theta0, a1_old, t_old, lbar, vor, EI, GJ, EA, kbar, prm,
              seg_a, seg_b, seg_r, cell_start, cell_items, grid_origin, grid_h, grid_dims,
-             normal_force0, wall_disp, want_grad, grad, band,
-             tang, length, a1, m1, m2, sd, nrm, seg, segt, exact):
+             normal_force0, normal0, wall_disp, want_grad, grad, band,
+             tang, length, a1, m1, m2, sd, nrm, seg, segt, cand, ccount, cpos, sd_hard, exact):
     """Incremental potential of the step at (x, theta); optionally its gradient and GN band Hessian
     over the free DOFs (``grad`` (nfree,), ``band`` (nfree, BW+1), zeroed here). Also fills per-node
     signed lumen distance ``sd``, outward normal ``nrm``, closest segment ``seg`` and fraction ``segt``."""
@@ -52,6 +60,7 @@ def evaluate(x, theta, c, x0, theta0, a1_old, t_old, lbar, vor, EI, GJ, EA, kbar
     g2 = np.empty(11)
     gt = np.empty(11)
     H = np.empty((11, 11))
+    scratch = np.empty((4, 3, 3))
     # ---- bending and twist at interior nodes touching a free DOF
     for i in range(max(c, 1), n):
         kb, chi, k1, k2, mtw = node_strains(i, tang, length, a1, m1, m2, theta)
@@ -71,8 +80,10 @@ def evaluate(x, theta, c, x0, theta0, a1_old, t_old, lbar, vor, EI, GJ, EA, kbar
                     grad[ga] += wb * (d1 * g1[a] + d2 * g2[a]) + wt * mtw * gt[a]
                 for b in range(11):
                     H[a, b] = wb * (g1[a] * g1[b] + g2[a] * g2[b]) + wt * gt[a] * gt[b]
-            if exact:
-                bending_hessian_terms(i, tang, length, m1, m2, kb, chi, k1, k2, wb * d1, wb * d2, H)
+            # the exact curvature terms are weighted by kappa - kappa_bar: skip them where that is
+            # negligible (the straight shaft), they then change nothing but the cost
+            if exact and abs(d1) + abs(d2) > EXACT_HESSIAN_MIN_STRAIN:
+                bending_hessian_terms(i, tang, length, m1, m2, kb, chi, k1, k2, wb * d1, wb * d2, H, scratch)
                 for a in range(11):
                     for b in range(a):
                         H[a, b] = 0.5 * (H[a, b] + H[b, a])
@@ -85,7 +96,9 @@ def evaluate(x, theta, c, x0, theta0, a1_old, t_old, lbar, vor, EI, GJ, EA, kbar
         if want_grad:
             t = v3(tang, j)
             f = EA[j] * eps
-            geo = EA[j] * max(eps, 0.0) / le
+            # geometric stiffness: exact (negative under compression, it is what lets Newton follow
+            # buckling) in the exact Hessian, clamped at 0 in the positive-definite fallback
+            geo = EA[j] * (eps if exact else max(eps, 0.0)) / le
             base = 4 * j
             for k in range(3):
                 if base + k - g0 >= 0:
@@ -118,8 +131,15 @@ def evaluate(x, theta, c, x0, theta0, a1_old, t_old, lbar, vor, EI, GJ, EA, kbar
         if not use_contact:
             continue
         p = v3(x, i)
-        s, nv, sg, st = lumen_distance(p, seg_a, seg_b, seg_r, cell_start, cell_items, grid_origin, grid_h,
-                                       grid_dims, prm[P_TAU])
+        sg = -1
+        if ccount[i] >= 0:
+            mx, my, mz = p[0] - cpos[i, 0], p[1] - cpos[i, 1], p[2] - cpos[i, 2]
+            if mx * mx + my * my + mz * mz <= CAND_MOVE_MM * CAND_MOVE_MM:
+                s, nv, sg, st, sh = _scan_capsules(p, seg_a, seg_b, seg_r, cand[i], 0, ccount[i], True, prm[P_TAU])
+        if sg < 0:  # no valid candidate list for this node here: the grid query (exact, slower)
+            s, nv, sg, st, sh = lumen_distance(p, seg_a, seg_b, seg_r, cell_start, cell_items, grid_origin, grid_h,
+                                               grid_dims, prm[P_TAU])
+        sd_hard[i] = sh
         sd[i] = s
         seg[i] = sg
         segt[i] = st
@@ -140,8 +160,9 @@ def evaluate(x, theta, c, x0, theta0, a1_old, t_old, lbar, vor, EI, GJ, EA, kbar
         if N > 0.0 and mu > 0.0:
             # sliding friction against the (moving) wall, tangential slip u = P_t (dx - w)
             r = (dx[0] - wall_disp[i, 0], dx[1] - wall_disp[i, 1], dx[2] - wall_disp[i, 2])
-            nl = math.sqrt(dot(nv, nv))
-            nv = (nv[0] / nl, nv[1] / nl, nv[2] / nl)
+            # tangent plane lagged with the normal force (from the step start): the friction potential
+            # is then a true function of x, consistent with its gradient (IPC-style lagging)
+            nv = v3(normal0, i)
             rn = dot(r, nv)
             u = (r[0] - rn * nv[0], r[1] - rn * nv[1], r[2] - rn * nv[2])
             um = math.sqrt(dot(u, u))
@@ -217,8 +238,8 @@ def _apply(x, theta, xs, ths, g0, step, alpha):
 @njit(cache=True)
 def newton(x, theta, c, x0, theta0, a1_old, t_old, lbar, vor, EI, GJ, EA, kbar, prm,
            seg_a, seg_b, seg_r, cell_start, cell_items, grid_origin, grid_h, grid_dims,
-           normal_force0, wall_disp, max_iter, tol_grad, max_dx_mm, max_dth_rad, stats,
-           tang, length, a1, m1, m2, sd, nrm, seg, segt):
+           normal_force0, normal0, wall_disp, max_iter, tol_grad, max_dx_mm, max_dth_rad, stats,
+           tang, length, a1, m1, m2, sd, nrm, seg, segt, sd_hard):
     """Minimise the step's incremental potential over the free DOFs, in place on (x, theta).
 
     Damped Newton: exact bending Hessian (Gauss-Newton where that is not positive definite), banded
@@ -232,6 +253,12 @@ def newton(x, theta, c, x0, theta0, a1_old, t_old, lbar, vor, EI, GJ, EA, kbar, 
     gsave = np.zeros(nfree)
     sd_start = np.zeros(n + 1)
     contact_tol_mm = 1e-4
+    cand = np.empty((n + 1, MAX_CANDIDATES), np.int64)
+    ccount = np.full(n + 1, -1, np.int64)
+    cpos = np.zeros((n + 1, 3))
+    if prm[P_CONTACT] > 0.5:
+        build_candidates(x, c + 1, seg_a, seg_b, seg_r, cell_start, cell_items, grid_origin, grid_h, grid_dims,
+                         CAND_WINDOW_MM, cand, ccount, cpos)
     step = np.empty(nfree)
     xs = x.copy()
     ths = theta.copy()
@@ -241,7 +268,8 @@ def newton(x, theta, c, x0, theta0, a1_old, t_old, lbar, vor, EI, GJ, EA, kbar, 
     stats[S_GN_FALLBACKS] = 0.0
     E = evaluate(x, theta, c, x0, theta0, a1_old, t_old, lbar, vor, EI, GJ, EA, kbar, prm,
                  seg_a, seg_b, seg_r, cell_start, cell_items, grid_origin, grid_h, grid_dims,
-                 normal_force0, wall_disp, True, grad, band, tang, length, a1, m1, m2, sd, nrm, seg, segt, True)
+                 normal_force0, normal0, wall_disp, True, grad, band, tang, length, a1, m1, m2, sd, nrm, seg, segt,
+                 cand, ccount, cpos, sd_hard, True)
     it = 0
     gmax = 0.0
     while True:
@@ -265,8 +293,8 @@ def newton(x, theta, c, x0, theta0, a1_old, t_old, lbar, vor, EI, GJ, EA, kbar, 
             stats[S_GN_FALLBACKS] += 1.0
             evaluate(x, theta, c, x0, theta0, a1_old, t_old, lbar, vor, EI, GJ, EA, kbar, prm,
                      seg_a, seg_b, seg_r, cell_start, cell_items, grid_origin, grid_h, grid_dims,
-                     normal_force0, wall_disp, True, grad, band, tang, length, a1, m1, m2, sd, nrm, seg, segt,
-                     False)
+                     normal_force0, normal0, wall_disp, True, grad, band, tang, length, a1, m1, m2, sd, nrm, seg, segt,
+                     cand, ccount, cpos, sd_hard, False)
             for q in range(nfree):
                 step[q] = -grad[q]
             if not band_cholesky_solve(band, step, nfree):
@@ -297,8 +325,8 @@ def newton(x, theta, c, x0, theta0, a1_old, t_old, lbar, vor, EI, GJ, EA, kbar, 
             # the first trial also assembles the next Hessian: one evaluation per accepted iteration
             Et = evaluate(x, theta, c, x0, theta0, a1_old, t_old, lbar, vor, EI, GJ, EA, kbar, prm,
                           seg_a, seg_b, seg_r, cell_start, cell_items, grid_origin, grid_h, grid_dims,
-                          normal_force0, wall_disp, ls == 0, grad, band, tang, length, a1, m1, m2, sd, nrm,
-                          seg, segt, True)
+                          normal_force0, normal0, wall_disp, ls == 0, grad, band, tang, length, a1, m1, m2, sd, nrm,
+                          seg, segt, cand, ccount, cpos, sd_hard, True)
             if not cut_done and prm[P_CONTACT] > 0.5:
                 # active-set step truncation: stop where the first new contact just touches the wall,
                 # so the next iteration sees that contact in its Hessian (instead of halving blindly)
@@ -323,11 +351,19 @@ def newton(x, theta, c, x0, theta0, a1_old, t_old, lbar, vor, EI, GJ, EA, kbar, 
                 for k in range(3):
                     a1_old[j, k] = a1[j, k]
                     t_old[j, k] = tang[j, k]
+            if prm[P_CONTACT] > 0.5:
+                moved = 0.0
+                for i in range(c + 1, n + 1):
+                    dx0, dx1, dx2 = x[i, 0] - cpos[i, 0], x[i, 1] - cpos[i, 1], x[i, 2] - cpos[i, 2]
+                    moved = max(moved, dx0 * dx0 + dx1 * dx1 + dx2 * dx2)
+                if moved > 0.25 * CAND_MOVE_MM * CAND_MOVE_MM:
+                    build_candidates(x, c + 1, seg_a, seg_b, seg_r, cell_start, cell_items, grid_origin, grid_h,
+                                     grid_dims, CAND_WINDOW_MM, cand, ccount, cpos)
             if ls > 0:
                 Et = evaluate(x, theta, c, x0, theta0, a1_old, t_old, lbar, vor, EI, GJ, EA, kbar, prm,
                               seg_a, seg_b, seg_r, cell_start, cell_items, grid_origin, grid_h, grid_dims,
-                              normal_force0, wall_disp, True, grad, band, tang, length, a1, m1, m2, sd, nrm,
-                              seg, segt, True)
+                              normal_force0, normal0, wall_disp, True, grad, band, tang, length, a1, m1, m2, sd, nrm,
+                              seg, segt, cand, ccount, cpos, sd_hard, True)
             E = Et
             continue
         x[:, :] = xs
@@ -335,7 +371,8 @@ def newton(x, theta, c, x0, theta0, a1_old, t_old, lbar, vor, EI, GJ, EA, kbar, 
         stats[S_FAIL] = 2.0
         E = evaluate(x, theta, c, x0, theta0, a1_old, t_old, lbar, vor, EI, GJ, EA, kbar, prm,
                      seg_a, seg_b, seg_r, cell_start, cell_items, grid_origin, grid_h, grid_dims,
-                     normal_force0, wall_disp, True, grad, band, tang, length, a1, m1, m2, sd, nrm, seg, segt, True)
+                     normal_force0, normal0, wall_disp, True, grad, band, tang, length, a1, m1, m2, sd, nrm, seg, segt,
+                 cand, ccount, cpos, sd_hard, True)
         gmax = 0.0
         for q in range(nfree):
             gmax = max(gmax, abs(grad[q]))

@@ -54,31 +54,47 @@ class Scene:
 
 
 def build_tree(name: str, seed: int = 0) -> VesselTree:
+    """A named anatomy (:data:`SCENES`) or a ``guidewire-anatomy/1`` file path."""
     if name == 'ybif':
         from .procedural import ybif_tree
         return ybif_tree(35.0, 4.0)
     if name in ('heart', 'liver'):
-        from .ct_anatomy import build_anatomy
+        from .ct_anatomy import build_anatomy  # loads the CT: import lazily
         return build_anatomy(name, seed)
-    raise KeyError(f'unknown scene {name!r}; choose from {SCENES}')
+    if name.endswith('.json'):
+        return VesselTree.load(name)
+    raise KeyError(f'unknown anatomy {name!r}; choose from {SCENES} or a .json file')
 
 
-def build_scene(name: str, moving: bool = True, seed: int = 0, tree: VesselTree | None = None) -> Scene:
-    """The named scene, static or moving."""
-    tree = tree or build_tree(name, seed)
-    wire = LIVER_WIRE if name == 'liver' else HEART_WIRE
-    if not moving:
-        return Scene(name, tree, StaticMotion(tree), wire, False)
-    if name == 'ybif':
+#: vessel motion kinds, and the one each named scene moves with
+MOTIONS = ('none', 'sway', 'heart', 'breathing')
+SCENE_MOTION = {'ybif': 'sway', 'heart': 'heart', 'liver': 'breathing'}
+
+
+def make_motion(tree: VesselTree, kind: str):
+    """A TreeMotion of ``tree``: static, the Y sway, the beating-heart or the breathing field."""
+    if kind == 'none':
+        return StaticMotion(tree)
+    if kind == 'sway':
         pts = tree.all_points()
         z0 = float(tree.insertion.point[2])
         field = SwayField(z0, float(pts[:, 2].max() - z0))
-    elif name == 'heart':
+    elif kind == 'heart':
         from .motion_models import BeatingHeartField
         field = BeatingHeartField.from_ct()
-    elif name == 'liver':
+    elif kind == 'breathing':
         from .motion_models import BreathingField
         field = BreathingField.from_ct()
     else:
+        raise KeyError(f'unknown motion {kind!r}; choose from {MOTIONS}')
+    return FieldMotion(tree, field)
+
+
+def build_scene(name: str, moving: bool = True, seed: int = 0, tree: VesselTree | None = None) -> Scene:
+    """The named scene, static or moving with its own motion model."""
+    tree = tree or build_tree(name, seed)
+    wire = LIVER_WIRE if name == 'liver' else HEART_WIRE
+    kind = SCENE_MOTION.get(name, 'none') if moving else 'none'
+    if moving and kind == 'none':
         raise KeyError(f'no motion model for scene {name!r}')
-    return Scene(name, tree, FieldMotion(tree, field), wire, True)
+    return Scene(name, tree, make_motion(tree, kind), wire, moving)

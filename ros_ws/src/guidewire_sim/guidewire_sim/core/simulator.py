@@ -24,9 +24,14 @@ from .anatomy import VesselTree, _closest_on_polyline
 from .contact import LumenGrid
 from .rod import Rod, SolverConfig
 from .rod_kernels import hard_wall_distance, transport
+from .step_kernels import finish_step, prepare_step
 from .wire import HEART_WIRE, GuidewireConfig
 
 log = logging.getLogger(__name__)
+
+
+#: the velocity warm start is not used when it would move a node further than this in one solve
+MAX_PREDICTED_MOVE_MM = 0.5
 
 
 class TreeMotionLike(Protocol):
@@ -55,10 +60,13 @@ class SimConfig:
     out_of_vessel_mm: float = 0.3          # a node this far outside the lumen: the wire left the vessel
     friction: bool = True
     min_free_length_mm: float = 0.5       # at least this much wire beyond the introducer
+    predictor: str = 'velocity'           # Newton warm start: 'velocity' (last step's motion) or 'follow'
 
     def __post_init__(self) -> None:
         if not (self.dt_s > 0 and self.max_insertion_mm_s > 0 and self.max_rotation_rad_s > 0):
             raise ValueError('SimConfig: dt_s, max_insertion_mm_s, max_rotation_rad_s must be > 0')
+        if self.predictor not in ('velocity', 'follow'):
+            raise ValueError("SimConfig.predictor must be 'velocity' or 'follow'")
         if any(k < 2 for k in self.substeps_on_failure):
             raise ValueError('SimConfig.substeps_on_failure entries must be >= 2')
 
@@ -161,14 +169,6 @@ class Simulator:
         c = int(np.searchsorted(self.rod.disc.s, s_star, side='right') - 1)
         return int(np.clip(c, 1, self.rod.n - 1))
 
-    def _place_prescribed(self, c: int, insertion_mm: float, rotation_rad: float, p, d, a1) -> None:
-        rod = self.rod
-        s_star = rod.disc.s[-1] - insertion_mm
-        rod.x[:c + 1] = p + (rod.disc.s[:c + 1, None] - s_star) * d
-        rod.theta[:c] = rotation_rad
-        rod.a1_ref[:c] = a1
-        rod.t_ref[:c] = d
-
     # ------------------------------------------------------------------ API
     def reset(self, initial_rotation_rad: float = 0.0, time_s: float = 0.0,
               insertion_mm: float | None = None) -> WireState:
@@ -187,6 +187,12 @@ class Simulator:
         x = p + (rod.disc.s[:, None] - s_star) * d
         rod.set_configuration(x, np.full(rod.n, self.rotation_rad), a1)
         rod.normal_force[:] = 0.0
+        self._last_dx = np.zeros_like(rod.x)
+        self._last_dth = np.zeros_like(rod.theta)
+        self._last_dt = 0.0
+        self._x0 = np.zeros_like(rod.x)
+        self._th0 = np.zeros_like(rod.theta)
+        self._wall = np.zeros_like(rod.x)
         rod.c = self._clamp_index(ins)
         # let the emerged part relax to its rest shape (quasi-static)
         self._solve_to(ins, self.rotation_rad, self.time_s, self._points, self._points)
@@ -223,7 +229,7 @@ class Simulator:
         target_rot = self.rotation_rad + w * cfg.dt_s
         target_t = self.time_s + cfg.dt_s
         start = self._save()
-        converged, iters, substeps = self._advance(start, target_ins, target_rot, target_t)
+        converged, iters, substeps = self._advance(start, target_ins, target_rot, target_t, restore_first=False)
         stalled = False
         if not converged and target_ins != start['ins']:
             # the wire cannot go further (e.g. jammed against a branch end): the driver stalls, the
@@ -244,15 +250,18 @@ class Simulator:
                 log.warning('step at t=%.3f s did not converge; command not applied (%d such steps so far)',
                             target_t, self.failed_steps)
         self.steps += 1
-        self._state = self._snapshot()
+        self._state = self._snapshot(fresh=converged)
         applied = ((self.insertion_mm - start['ins']) / cfg.dt_s, (self.rotation_rad - start['rot']) / cfg.dt_s)
         return StepResult(self._state, converged, iters, substeps, clamped, cmd, applied, {'stalled': stalled})
 
-    def _advance(self, start: dict, target_ins: float, target_rot: float, target_t: float) -> tuple[bool, int, int]:
-        """Solve the step from ``start`` to the targets, in 1 substep or, failing that, more."""
+    def _advance(self, start: dict, target_ins: float, target_rot: float, target_t: float,
+                 restore_first: bool = True) -> tuple[bool, int, int]:
+        """Solve the step from ``start`` to the targets, in 1 substep or, failing that, more
+        (``restore_first=False``: the simulator is still exactly at ``start``)."""
         iters, n_sub = 0, 1
-        for n_sub in (1,) + tuple(self.config.substeps_on_failure):
-            self._restore(start)
+        for attempt, n_sub in enumerate((1,) + tuple(self.config.substeps_on_failure)):
+            if attempt or restore_first:
+                self._restore(start)
             ins0, rot0, t0 = self.insertion_mm, self.rotation_rad, self.time_s
             ok = True
             for k in range(1, n_sub + 1):
@@ -273,9 +282,11 @@ class Simulator:
     def _save(self) -> dict:
         r = self.rod
         return {'x': r.x.copy(), 'theta': r.theta.copy(), 'a1': r.a1_ref.copy(), 't': r.t_ref.copy(),
-                'c': r.c, 'N': r.normal_force.copy(), 'seg': r.seg.copy(), 'segt': r.segt.copy(),
+                'c': r.c, 'N': r.normal_force.copy(), 'Nn': r.friction_normal.copy(), 'seg': r.seg.copy(),
+                'segt': r.segt.copy(),
                 'sd': r.sd.copy(), 'nrm': r.nrm.copy(), 'ins': self.insertion_mm, 'rot': self.rotation_rad,
-                'time': self.time_s, 'points': self._points}
+                'time': self.time_s, 'points': self._points, 'last_dx': self._last_dx.copy(),
+                'last_dth': self._last_dth.copy(), 'last_dt': self._last_dt}
 
     def _restore(self, s: dict) -> None:
         r = self.rod
@@ -285,68 +296,77 @@ class Simulator:
         r.t_ref[:] = s['t']
         r.c = s['c']
         r.normal_force[:] = s['N']
+        r.friction_normal[:] = s['Nn']
         r.seg[:] = s['seg']
         r.segt[:] = s['segt']
         r.sd[:] = s['sd']
         r.nrm[:] = s['nrm']
         self.insertion_mm, self.rotation_rad, self.time_s = s['ins'], s['rot'], s['time']
         self._points = s['points']
+        self._last_dx[:] = s['last_dx']
+        self._last_dth[:] = s['last_dth']
+        self._last_dt = s['last_dt']
         self.grid.update_points(self._points)
         r.refresh_frames()
 
     def _solve_to(self, insertion_mm: float, rotation_rad: float, time_s: float, pts_old: np.ndarray,
                   pts_new: np.ndarray) -> tuple[bool, int]:
-        rod = self.rod
-        x0 = rod.x.copy()
-        th0 = rod.theta.copy()
-        d_ins = insertion_mm - self.insertion_mm
-        d_rot = rotation_rad - self.rotation_rad
-        wall = np.zeros((rod.n + 1, 3))
-        if pts_new is not pts_old:
-            # wall displacement at each node's last contact point (friction acts on relative slip)
-            idx = rod.seg >= 0
-            pi = self.grid.point_index[rod.seg[idx]]
-            t = rod.segt[idx, None]
-            wall[idx] = ((1 - t) * (pts_new[pi[:, 0]] - pts_old[pi[:, 0]])
-                         + t * (pts_new[pi[:, 1]] - pts_old[pi[:, 1]]))
-            self.grid.update_points(pts_new)
-        # predictor: each free edge of the shaft takes the direction the wire had d_ins further along
-        # (follow the leader), the pre-curved tip keeps its own shape, and the nodes are re-marched from
-        # the clamp with unchanged edge lengths, so the stiff stretch modes start at equilibrium
+        """One quasi-static solve from the current state to the given insertion, rotation and time."""
+        rod, g = self.rod, self.grid
+        x0, th0, wall = self._x0, self._th0, self._wall
         c_old = rod.c
         c = self._clamp_index(insertion_mm)
         p, d, a1 = self._introducer(pts_new)
-        self._place_prescribed(c, insertion_mm, rotation_rad, p, d, a1)
-        if d_ins != 0.0:
-            disc = rod.disc
-            s_mid = 0.5 * (disc.s[:-1] + disc.s[1:])
-            q = s_mid[c:] + d_ins
-            tang = rod.tang.copy()
-            tang[:c_old] = d
-            j = np.clip(np.searchsorted(s_mid, q) - 1, 0, rod.n - 2)
-            f = np.clip((q - s_mid[j]) / (s_mid[j + 1] - s_mid[j]), 0.0, 1.0)[:, None]
-            dirs = (1 - f) * tang[j] + f * tang[j + 1]
-            dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
-            keep = s_mid[c:] > self._tip_start_mm
-            dirs[keep] = tang[c:][keep]
-            rod.x[c + 1:] = rod.x[c] + np.cumsum(rod.length[c:, None] * dirs, axis=0)
-        rod.theta[c_old:] += d_rot
+        dt = time_s - self.time_s
+        want_velocity = self.config.predictor == 'velocity' and self._last_dt > 0.0 and dt > 0.0
+        use_velocity = prepare_step(
+            rod.x, rod.theta, rod.a1_ref, rod.t_ref, x0, th0, c, rod.disc.s, rod.disc.s[-1] - insertion_mm,
+            p, d, a1, rotation_rad, rod.seg, rod.segt, g.point_index, pts_old, pts_new, pts_new is not pts_old,
+            g.seg_a, g.seg_b, wall, want_velocity, dt / self._last_dt if want_velocity else 0.0, self._last_dx,
+            self._last_dth, MAX_PREDICTED_MOVE_MM)
+        if not use_velocity:
+            self._follow_the_leader(c_old, c, insertion_mm - self.insertion_mm, d)
+            rod.theta[c_old:] += rotation_rad - self.rotation_rad
         rod.c = c
-        ok = rod.solve(x0, th0, self.grid, wall, friction=self.config.friction)
+        ok = rod.solve(x0, th0, g, wall, friction=self.config.friction)
         if ok:
-            rod.accept_frames()
-            rod.update_contact_forces()
+            finish_step(rod.x, rod.theta, x0, th0, c, rod.sd, rod.nrm, rod.solver.contact_stiffness_n_per_mm,
+                        rod.a1, rod.tang, rod.a1_ref, rod.t_ref, rod.normal_force, rod.friction_normal,
+                        self._last_dx, self._last_dth)
+            self._last_dt = dt
             self.insertion_mm, self.rotation_rad, self.time_s = insertion_mm, rotation_rad, time_s
             self._points = pts_new
         return ok, int(rod.stats[0])
 
-    def _snapshot(self) -> WireState:
+    def _follow_the_leader(self, c_old: int, c: int, d_ins: float, d: np.ndarray) -> None:
+        """Warm start without a motion history: each free edge of the shaft takes the direction the wire
+        had d_ins further along, the pre-curved tip keeps its own shape, and the nodes are re-marched
+        from the clamp with unchanged edge lengths (so the stiff stretch modes start at equilibrium)."""
+        if d_ins == 0.0:
+            return
+        rod = self.rod
+        s_mid = 0.5 * (rod.disc.s[:-1] + rod.disc.s[1:])
+        q = s_mid[c:] + d_ins
+        tang = rod.tang.copy()
+        tang[:c_old] = d
+        j = np.clip(np.searchsorted(s_mid, q) - 1, 0, rod.n - 2)
+        f = np.clip((q - s_mid[j]) / (s_mid[j + 1] - s_mid[j]), 0.0, 1.0)[:, None]
+        dirs = (1 - f) * tang[j] + f * tang[j + 1]
+        dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+        keep = s_mid[c:] > self._tip_start_mm
+        dirs[keep] = tang[c:][keep]
+        rod.x[c + 1:] = rod.x[c] + np.cumsum(rod.length[c:, None] * dirs, axis=0)
+
+    def _snapshot(self, fresh: bool = False) -> WireState:
         rod = self.rod
         c = rod.c
-        g = self.grid
-        hard = np.zeros(rod.n + 1)
-        hard_wall_distance(rod.x, c + 1, g.seg_a, g.seg_b, g.seg_r, g.cell_start, g.cell_items, g.origin, g.h,
-                           g.dims, hard)
+        if fresh:   # the last evaluation was at this very configuration
+            hard = np.where(np.arange(rod.n + 1) > c, rod.sd_hard, 0.0)
+        else:
+            g = self.grid
+            hard = np.zeros(rod.n + 1)
+            hard_wall_distance(rod.x, c + 1, g.seg_a, g.seg_b, g.seg_r, g.cell_start, g.cell_items, g.origin,
+                               g.h, g.dims, hard)
         pen = float(max(0.0, hard[c + 1:].max()))
         kappa, twist = rod.strains()
         return WireState(

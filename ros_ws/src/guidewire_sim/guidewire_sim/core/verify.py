@@ -153,8 +153,11 @@ def gradient_check(seed: int = 0, h: float = 1e-6) -> dict:
         band = np.zeros((nfree, 11))
         return rs.evaluate(x, th, rod.c, x.copy(), th.copy(), rod.a1_ref, rod.t_ref, d.lbar, d.vor, d.EI, d.GJ,
                            d.EA, d.kbar, rod.prm, g.seg_a, g.seg_b, g.seg_r, g.cell_start, g.cell_items, g.origin,
-                           g.h, g.dims, rod.normal_force, np.zeros((rod.n + 1, 3)), grad is not None, gr, band,
-                           rod.tang, rod.length, rod.a1, rod.m1, rod.m2, rod.sd, rod.nrm, rod.seg, rod.segt, True)
+                           g.h, g.dims, rod.normal_force, rod.friction_normal, np.zeros((rod.n + 1, 3)),
+                           grad is not None, gr, band,
+                           rod.tang, rod.length, rod.a1, rod.m1, rod.m2, rod.sd, rod.nrm, rod.seg, rod.segt,
+                           np.zeros((rod.n + 1, 1), np.int64), np.full(rod.n + 1, -1, np.int64),
+                           np.zeros((rod.n + 1, 3)), rod.sd_hard, True)
 
     grad = np.zeros(nfree)
     energy(rod.x, rod.theta, grad)

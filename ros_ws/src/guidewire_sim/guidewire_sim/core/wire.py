@@ -26,9 +26,9 @@ class GuidewireConfig:
     soft_young_modulus_mpa: float = 6_000.0
     tip_length_mm: float = 4.5           # pre-curved tip (paper III: 4.5 mm, 0.38 1/mm for the heart)
     tip_curvature_per_mm: float = 0.38
-    fine_length_mm: float = 15.0         # distal part discretised with fine elements
+    fine_length_mm: float = 12.0         # distal part discretised with fine elements
     fine_element_mm: float = 0.75
-    coarse_element_mm: float = 2.5
+    coarse_element_mm: float = 3.0
     axial_stiffness_factor: float = 1.0  # scales EA (1 = the real cross-section)
 
     def __post_init__(self) -> None:

@@ -67,144 +67,16 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray
 
+from guidewire_sim.core.episode import EpisodeJudge, Verdict
+from guidewire_sim.core.scenes import MOTIONS, build_tree, make_motion
 from guidewire_sim.ros import conversions as conv
 from guidewire_sim.ros import qos
 
 ANATOMY_NAMES = ('ybif', 'heart', 'liver')
-MOTIONS = ('none', 'heart', 'breathing')
 WIRES = ('auto', 'heart', 'liver')
-TIMEOUT_S_PER_MM = 0.15
-MIN_TIMEOUT_S = 5.0
 CENTERLINE_MOVE_MM = 0.05
 CENTERLINE_MIN_PERIOD_S = 0.05
 THROTTLE_S = 2.0
-
-
-# ------------------------------------------------------------------------------------------------ episode logic
-def _closest_on_polyline(points: np.ndarray, q: np.ndarray) -> tuple[int, float, float]:
-    """(segment index, fraction, distance) of the point of polyline ``points`` closest to ``q``."""
-    a = points[:-1]
-    ab = points[1:] - a
-    t = np.clip(np.einsum('ij,ij->i', q - a, ab) / np.einsum('ij,ij->i', ab, ab), 0.0, 1.0)
-    d = np.linalg.norm(a + ab * t[:, None] - q, axis=1)
-    k = int(np.argmin(d))
-    return k, float(t[k]), float(d[k])
-
-
-@dataclass(frozen=True)
-class Verdict:
-    outcome: str     # running | success | failure | timeout
-    reason: str = ''
-
-
-class EpisodeJudge:
-    """The episode outcome of ARCHITECTURE.md for one target, evaluated on (possibly moved) centerline points.
-
-    ROS-free: takes the rest :class:`~guidewire_sim.core.anatomy.VesselTree` for topology and radii, and at each
-    evaluation the current centerline points in ``all_points()`` order (the simulator's moving vessels).
-    """
-
-    def __init__(self, tree, target: str | None, time_limit_s: float = 0.0) -> None:
-        self.tree = tree
-        self.ids = [b.id for b in tree.branches]
-        sizes = [len(b.points) for b in tree.branches]
-        self._splits = np.cumsum(sizes)[:-1]
-        self._radius = {b.id: b.radius for b in tree.branches}
-        self._parent = {b.id: b.parent for b in tree.branches}
-        self._junction = {j.child: j for j in tree.junctions}
-        self.target = tree.target(target) if target else None
-        if self.target is not None:
-            self.path = tree.target_path(self.target.name)
-            b = tree.branch(self.target.branch)
-            k, t, _ = _closest_on_polyline(b.points, self.target.point)
-            self._target_kt = (k, t, self.target.point - ((1 - t) * b.points[k] + t * b.points[k + 1]))
-            self.target_radius_mm = float((1 - t) * b.radius[k] + t * b.radius[k + 1])
-            self.path_length_mm = self._path_length()
-        else:
-            self.path = [0]
-            self.target_radius_mm = float('nan')
-            self.path_length_mm = float(sum(b.length for b in tree.branches))
-        self.time_limit_s = float(time_limit_s) if time_limit_s > 0 else max(
-            MIN_TIMEOUT_S, TIMEOUT_S_PER_MM * self.path_length_mm)
-
-    def _path_length(self) -> float:
-        total = 0.0
-        for pos, bid in enumerate(self.path):
-            b = self.tree.branch(bid)
-            arc = b.arc_length
-            if pos == 0:
-                k, t, _ = _closest_on_polyline(b.points, self.tree.insertion.point)
-                s0 = arc[k] + t * (arc[k + 1] - arc[k])
-            else:
-                s0 = 0.0
-            if pos + 1 < len(self.path):
-                j = self._junction[self.path[pos + 1]]
-                s1 = arc[j.index] + j.t * (arc[j.index + 1] - arc[j.index])
-            else:
-                k, t, _ = _closest_on_polyline(b.points, self.target.point)
-                s1 = arc[k] + t * (arc[k + 1] - arc[k])
-            total += max(0.0, s1 - s0)
-        return float(total)
-
-    def branches_at(self, points: np.ndarray) -> dict[int, np.ndarray]:
-        return dict(zip(self.ids, np.split(np.asarray(points, float), self._splits)))
-
-    def target_point_mm(self, points: np.ndarray | None = None) -> np.ndarray | None:
-        """The target point moved with its branch (same segment and fraction, same offset)."""
-        if self.target is None:
-            return None
-        if points is None:
-            return np.asarray(self.target.point, float)
-        pts = self.branches_at(points)[self.target.branch]
-        k, t, off = self._target_kt
-        return (1 - t) * pts[k] + t * pts[k + 1] + off
-
-    def _junction_point(self, child: int, by_id: dict[int, np.ndarray]) -> np.ndarray:
-        j = self._junction[child]
-        par = by_id[j.parent]
-        return (1 - j.t) * par[j.index] + j.t * par[j.index + 1]
-
-    def evaluate(self, tip_mm: np.ndarray, out_of_vessel: bool, elapsed_s: float,
-                 points: np.ndarray | None = None) -> Verdict:
-        """Outcome now; ``points``: current centerline points (None: the rest tree)."""
-        tip = np.asarray(tip_mm, float)
-        by_id = self.branches_at(self.tree.all_points() if points is None else points)
-        if out_of_vessel:
-            return Verdict('failure', 'the wire left the vessel')
-        closest = {}
-        for bid, pts in by_id.items():
-            k, t, d = _closest_on_polyline(pts, tip)
-            closest[bid] = (k, t, d)
-        if self.target is not None:
-            k, t, d = closest[self.target.branch]
-            rad = self._radius[self.target.branch]
-            inside = d <= (1 - t) * rad[k] + t * rad[k + 1]
-            if inside and np.linalg.norm(tip - self.target_point_mm(points)) <= self.target_radius_mm:
-                return Verdict('success', f'tip within {self.target_radius_mm:.2f} mm of target {self.target.name}')
-            bid = min(closest, key=lambda b: closest[b][2])
-            if bid not in self.path:
-                wrong = bid
-                while self._parent[wrong] not in self.path:
-                    wrong = self._parent[wrong]
-                past = float(np.linalg.norm(tip - self._junction_point(wrong, by_id)))
-                diameter = 2.0 * float(self._radius[wrong][0])
-                if past > diameter:
-                    return Verdict('failure', f'tip {past:.1f} mm into branch {bid} (off the path to '
-                                              f'{self.target.name}; limit {diameter:.1f} mm)')
-            else:
-                pos = self.path.index(bid)
-                if pos + 1 < len(self.path):
-                    j = self._junction[self.path[pos + 1]]
-                    k, t, _ = closest[bid]
-                    if k + t > j.index + j.t + 1e-9:
-                        past = float(np.linalg.norm(tip - self._junction_point(j.child, by_id)))
-                        diameter = 2.0 * float(self._radius[bid][min(j.index + 1, len(self._radius[bid]) - 1)])
-                        if past > diameter:
-                            return Verdict('failure', f'tip {past:.1f} mm along branch {bid} past the junction of '
-                                                      f'branch {j.child} (limit {diameter:.1f} mm)')
-        if elapsed_s >= self.time_limit_s:
-            return Verdict('timeout', f'no outcome within {self.time_limit_s:.1f} s')
-        return Verdict('running')
 
 
 # ------------------------------------------------------------------------------------------------ node
@@ -221,24 +93,6 @@ def _descriptor(description: str, ptype: int, *, fp_range=None, int_range=None,
     return d
 
 
-def load_tree(anatomy: str, seed: int):
-    """A :class:`VesselTree` for a name in :data:`ANATOMY_NAMES` or a ``guidewire-anatomy/1`` file path."""
-    from guidewire_sim.core.anatomy import VesselTree
-    if anatomy in ANATOMY_NAMES:
-        from guidewire_sim.core.ct_anatomy import build_anatomy  # heavy (CT) for heart/liver: import lazily
-        return build_anatomy(anatomy, seed)
-    return VesselTree.load(anatomy)
-
-
-def make_motion(tree, motion: str):
-    if motion == 'none':
-        return tree
-    from guidewire_sim.core.motion import FieldMotion
-    from guidewire_sim.core.motion_models import BeatingHeartField, BreathingField
-    field = BeatingHeartField.from_ct() if motion == 'heart' else BreathingField.from_ct()
-    return FieldMotion(tree, field)
-
-
 class GuidewireSimNode(Node):
     """The simulator node (see the module docstring for parameters, topics and episode rules)."""
 
@@ -248,7 +102,7 @@ class GuidewireSimNode(Node):
         self.declare_parameter('anatomy', 'ybif', _descriptor(
             'ybif | heart | liver, or a path to a guidewire-anatomy/1 JSON file (mm, patient frame)', S,
             choices=ANATOMY_NAMES + ('FILE',)))
-        self.declare_parameter('motion', 'none', _descriptor('vessel motion: none | heart | breathing', S,
+        self.declare_parameter('motion', 'none', _descriptor('vessel motion: none | sway | heart | breathing', S,
                                                              choices=MOTIONS))
         self.declare_parameter('wire', 'auto', _descriptor('guidewire: heart | liver | auto (by anatomy)', S,
                                                            choices=WIRES))
@@ -279,7 +133,7 @@ class GuidewireSimNode(Node):
 
         from guidewire_sim.core.simulator import SimConfig, Simulator
         from guidewire_sim.core.wire import HEART_WIRE, LIVER_WIRE
-        self.tree = load_tree(p['anatomy'], int(p['seed']))
+        self.tree = build_tree(p['anatomy'], int(p['seed']))
         wire_name = p['wire'] if p['wire'] != 'auto' else ('liver' if p['anatomy'] == 'liver' else 'heart')
         names = [t.name for t in self.tree.targets]
         if p['target'] not in ('', 'random') and p['target'] not in names:
