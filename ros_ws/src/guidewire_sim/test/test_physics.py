@@ -97,7 +97,12 @@ def test_random_commands_never_explode():
         r = sim.step(float(rng.uniform(-60, 60)), float(rng.uniform(-12, 12)))
         assert np.all(np.isfinite(r.state.positions_mm))
         if r.converged:
-            assert r.state.penetration_mm < 0.01
+            # jamming the wire at +-50 mm/s pushes newtons into the wall: the penalty then yields force / k
+            # (navigation runs stay below 0.01 mm: verify's max_penetration_mm)
+            # plus the smooth-min wall's bias, tau log(capsules blended), a few capsules at most
+            k, tau = sim.rod.solver.contact_stiffness_n_per_mm, sim.rod.solver.wall_smoothing_mm
+            assert r.state.penetration_mm <= r.state.contact_force_n.max() / k + tau * math.log(8) + 1e-6
+            assert r.state.penetration_mm < 0.03
     assert sim.insertion_mm > 0
 
 
@@ -194,33 +199,60 @@ def test_warm_start_does_not_change_the_solution():
 
 @pytest.mark.unit
 def test_candidate_lists_equal_the_grid_search():
-    """Newton evaluates contact on short per-node candidate lists; they must give what the full grid gives."""
-    from guidewire_sim.core import rod_solver as rs
-    from guidewire_sim.core.rod_kernels import MAX_CANDIDATES, build_candidates
+    """Newton evaluates contact on short per-point candidate lists; they must give what the full grid gives."""
+    from guidewire_sim.core.rod_kernels import lumen_distance
     sim = Simulator(build_scene('ybif', moving=True).motion, HEART_WIRE)
     sim.reset(initial_rotation_rad=0.3)
-    for _ in range(120):
-        sim.step(20.0, 1.0)
-    rod, g, d = sim.rod, sim.grid, sim.rod.disc
-    nfree = 4 * rod.n + 3 - (4 * rod.c + 3)
-    x0, th0 = rod.x + 0.01, rod.theta + 0.01
+    checked = 0
+    for _ in range(200):
+        r = sim.step(20.0, 1.0)
+        rod, g = sim.rod, sim.grid
+        x, c, n = r.state.positions_mm, r.state.first_free_node, rod.n
+        args = (g.seg_a, g.seg_b, g.seg_r, g.cell_start, g.cell_items, g.origin, g.h, g.dims)
+        for i in range(c + 1, n + 1):      # nodes: the solver's last evaluation vs the full grid
+            assert rod.sd_hard[i] == pytest.approx(lumen_distance(x[i], *args, 0.0)[0], abs=1e-12)
+            checked += 1
+        for j in range(c, n):               # edge middles (skipped ones are provably inside)
+            ref = lumen_distance(0.5 * (x[j] + x[j + 1]), *args, 0.0)[0]
+            if rod.sd_hard[n + 1 + j] == -1.0:
+                assert ref < 0.0
+            else:
+                assert rod.sd_hard[n + 1 + j] == pytest.approx(ref, abs=1e-12)
+    assert checked > 2000
 
-    def energy(cand, ccount, cpos):
-        grad, band = np.zeros(nfree), np.zeros((nfree, 11))
-        E = rs.evaluate(rod.x, rod.theta, rod.c, x0, th0, rod.a1_ref, rod.t_ref, d.lbar, d.vor, d.EI, d.GJ, d.EA,
-                        d.kbar, rod.prm, g.seg_a, g.seg_b, g.seg_r, g.cell_start, g.cell_items, g.origin, g.h, g.dims,
-                        rod.normal_force, rod.friction_normal, np.zeros((rod.n + 1, 3)), True, grad, band,
-                        rod.tang.copy(), rod.length.copy(), rod.a1.copy(), rod.m1.copy(), rod.m2.copy(),
-                        np.zeros(rod.n + 1), np.zeros((rod.n + 1, 3)), np.zeros(rod.n + 1, np.int64),
-                        np.zeros(rod.n + 1), cand, ccount, cpos, np.zeros(rod.n + 1), True)
-        return E, grad
-    cand = np.zeros((rod.n + 1, MAX_CANDIDATES), np.int64)
-    ccount = np.full(rod.n + 1, -1, np.int64)
-    cpos = np.zeros((rod.n + 1, 3))
-    E_grid, g_grid = energy(cand, ccount, cpos)
-    build_candidates(rod.x, rod.c + 1, g.seg_a, g.seg_b, g.seg_r, g.cell_start, g.cell_items, g.origin, g.h, g.dims,
-                     rs.CAND_WINDOW_MM, cand, ccount, cpos)
-    assert np.all(ccount[rod.c + 1:] > 0)
-    E_list, g_list = energy(cand, ccount, cpos)
-    assert E_list == pytest.approx(E_grid, rel=1e-12)
-    assert np.allclose(g_list, g_grid, atol=1e-12)
+
+@pytest.mark.unit
+def test_numba_cache_is_keyed_by_every_kernel_source():
+    """Editing a kernel file must never leave stale compiled callers in the cache."""
+    import hashlib
+    import os
+
+    import numba
+
+    import guidewire_sim.core as core
+    if os.environ.get('NUMBA_CACHE_DIR'):
+        pytest.skip('NUMBA_CACHE_DIR set by the user')
+    here = Path(core.__file__).parent
+    digest = hashlib.sha1(b''.join((here / f).read_bytes() for f in core._KERNEL_SOURCES)).hexdigest()[:16]
+    assert numba.config.CACHE_DIR.endswith(f'numba-{digest}')
+    assert set(core._KERNEL_SOURCES) >= {p.name for p in here.glob('*.py') if '@njit' in p.read_text()}
+
+
+@pytest.mark.unit
+def test_pushing_into_a_dead_end_stalls_the_driver_and_stays_in_the_vessel():
+    from guidewire_sim.core.anatomy import Branch, Insertion, Target, VesselTree
+    pts = np.stack([np.zeros(21), np.zeros(21), np.linspace(0.0, 20.0, 21)], axis=1)
+    tree = VesselTree('dead-end', Insertion([0, 0, 2], [0, 0, 1]), (Branch(0, None, pts, 2.0),),
+                      (Target('T1', 0, [0, 0, 15]),))
+    sim = Simulator(tree, HEART_WIRE)
+    sim.reset(initial_rotation_rad=0.0)
+    stalled, ins = [], []
+    for _ in range(300):
+        r = sim.step(50.0, 1.0)
+        assert r.converged
+        stalled.append(r.info['stalled'])
+        ins.append(sim.insertion_mm)
+        assert r.state.penetration_mm < 0.03 and not r.state.out_of_vessel
+    assert any(stalled)                       # the wire jams against the end cap ...
+    assert ins[-1] < 60.0                     # ... so far less than the 150 mm commanded goes in
+    assert sim.failed_steps == 0

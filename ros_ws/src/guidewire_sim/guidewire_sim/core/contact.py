@@ -7,7 +7,6 @@ if a moved segment is within r of a point, its rest position is within r + max_d
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -97,6 +96,3 @@ class LumenGrid:
         r = (1 - t) * self.seg_r[:, 0] + t * self.seg_r[:, 1]
         return float(np.min(d - r))
 
-
-def grid_cells(grid: LumenGrid) -> int:
-    return int(math.prod(int(d) for d in grid.dims))

@@ -20,7 +20,7 @@ from .wire import GuidewireConfig, RodDiscretization
 class SolverConfig:
     """Numerical parameters of the quasi-static step (mm, N, rad)."""
 
-    max_iterations: int = 25
+    max_iterations: int = 80              # hard steps (snaps, tortuous vessels) converge; cheaper than substeps
     tolerance_n: float = 1e-4            # max |gradient| (N or N mm) to call a step converged
     max_move_mm: float = 0.5             # per Newton iteration, so no iteration jumps through a wall
     max_turn_rad: float = 0.5
@@ -81,7 +81,8 @@ class Rod:
         self.m1 = np.zeros((n, 3))
         self.m2 = np.zeros((n, 3))
         self.sd = np.full(n + 1, -1.0)
-        self.sd_hard = np.full(n + 1, -1.0)   # exact union distance at the last evaluation
+        # exact union distance at the last evaluation: nodes, then edge middles (2n+1,)
+        self.sd_hard = np.full(2 * n + 1, -1.0)
         self.nrm = np.zeros((n + 1, 3))
         self.seg = np.full(n + 1, -1, np.int64)
         self.segt = np.zeros(n + 1)
@@ -114,14 +115,15 @@ class Rod:
     # ------------------------------------------------------------------ solve
     def solve(self, x0: np.ndarray, theta0: np.ndarray, grid: LumenGrid | None,
               wall_disp: np.ndarray | None = None, tip_force_n=(0.0, 0.0, 0.0), tip_torque_nmm: float = 0.0,
-              friction: bool = True, max_iterations: int | None = None) -> bool:
+              friction: bool = True, max_iterations: int | None = None, drag_scale: float = 1.0) -> bool:
         """Minimise the step's incremental potential from the current (x, theta) as initial guess;
         ``x0``/``theta0`` are the positions at the start of the step (drag and friction). Returns
-        the converged flag; ``stats`` holds iterations, max |gradient|, energy and failure code."""
+        the converged flag; ``stats`` holds iterations, max |gradient|, energy and failure code.
+        ``drag_scale`` multiplies the viscous drag (the simulator's last resort for a snap-through)."""
         s = self.solver
         prm = self.prm
-        prm[rs.P_DRAG_X] = s.drag_n_per_mm
-        prm[rs.P_DRAG_TH] = s.drag_twist_nmm_per_rad
+        prm[rs.P_DRAG_X] = s.drag_n_per_mm * drag_scale
+        prm[rs.P_DRAG_TH] = s.drag_twist_nmm_per_rad * drag_scale
         prm[rs.P_KC] = s.contact_stiffness_n_per_mm
         prm[rs.P_MU] = s.friction_coefficient if friction else 0.0
         prm[rs.P_EPS] = s.slip_regularization_mm

@@ -257,52 +257,6 @@ def lumen_distance(p, seg_a, seg_b, seg_r, cell_start, cell_items, grid_origin, 
 MAX_CANDIDATES = 32
 
 
-@njit(cache=True)
-def build_candidates(x, first, seg_a, seg_b, seg_r, cell_start, cell_items, grid_origin, grid_h, grid_dims,
-                     window_mm, cand, ccount, cpos):
-    """Per node ``first..``: the segments whose capsule distance is within ``window_mm`` of the nearest
-    (``cand`` (n+1, MAX_CANDIDATES), ``ccount`` (n+1,), -1 = too many: use the grid), and the node position
-    they were built at (``cpos``). Valid while no node has moved more than (window - blend) / 2.2 since:
-    a capsule distance changes at most ~1.1 |dx| (1 + the radius taper)."""
-    for i in range(first, x.shape[0]):
-        p = v3(x, i)
-        for k in range(3):
-            cpos[i, k] = x[i, k]
-        ix = int(math.floor((p[0] - grid_origin[0]) / grid_h))
-        iy = int(math.floor((p[1] - grid_origin[1]) / grid_h))
-        iz = int(math.floor((p[2] - grid_origin[2]) / grid_h))
-        if not (0 <= ix < grid_dims[0] and 0 <= iy < grid_dims[1] and 0 <= iz < grid_dims[2]):
-            ccount[i] = -1
-            continue
-        c = (ix * grid_dims[1] + iy) * grid_dims[2] + iz
-        lo, hi = cell_start[c], cell_start[c + 1]
-        best = 1e30
-        for q in range(lo, hi):
-            sgi = cell_items[q]
-            a = v3(seg_a, sgi)
-            ab = sub(v3(seg_b, sgi), a)
-            t = min(1.0, max(0.0, dot(sub(p, a), ab) / dot(ab, ab)))
-            sd = norm(sub(sub(p, a), scale(ab, t))) - ((1.0 - t) * seg_r[sgi, 0] + t * seg_r[sgi, 1])
-            best = min(best, sd)
-        if hi == lo:
-            ccount[i] = -1
-            continue
-        m = 0
-        for q in range(lo, hi):
-            sgi = cell_items[q]
-            a = v3(seg_a, sgi)
-            ab = sub(v3(seg_b, sgi), a)
-            t = min(1.0, max(0.0, dot(sub(p, a), ab) / dot(ab, ab)))
-            sd = norm(sub(sub(p, a), scale(ab, t))) - ((1.0 - t) * seg_r[sgi, 0] + t * seg_r[sgi, 1])
-            if sd <= best + window_mm:
-                if m == cand.shape[1]:
-                    m = -1
-                    break
-                cand[i, m] = sgi
-                m += 1
-        ccount[i] = m
-
-
 # --------------------------------------------------------------------------- band matrix
 @njit(cache=True)
 def band_add_block(band, g0, base, H, size):
@@ -439,8 +393,47 @@ def bending_hessian_terms(i, tang, length, m1, m2, kb, chi, k1, k2, w1, w2, H, s
 
 @njit(cache=True)
 def hard_wall_distance(x, first, seg_a, seg_b, seg_r, cell_start, cell_items, grid_origin, grid_h, grid_dims, out):
-    """Exact (hard-min) signed lumen distance of nodes ``first..`` into ``out`` (what penetration reports)."""
-    for i in range(first, x.shape[0]):
+    """Exact (hard-min) signed lumen distance of nodes ``first..n`` into ``out[:n+1]`` and of the middles of
+    edges ``first-1..n-1`` into ``out[n+1:]`` (what penetration reports)."""
+    n = x.shape[0] - 1
+    for i in range(first, n + 1):
         s, _, _, _, _ = lumen_distance(v3(x, i), seg_a, seg_b, seg_r, cell_start, cell_items, grid_origin,
                                        grid_h, grid_dims, 0.0)
         out[i] = s
+    for j in range(max(first - 1, 0), n):
+        p = (0.5 * (x[j, 0] + x[j + 1, 0]), 0.5 * (x[j, 1] + x[j + 1, 1]), 0.5 * (x[j, 2] + x[j + 1, 2]))
+        s, _, _, _, _ = lumen_distance(p, seg_a, seg_b, seg_r, cell_start, cell_items, grid_origin, grid_h,
+                                       grid_dims, 0.0)
+        out[n + 1 + j] = s
+
+
+@njit(cache=True)
+def twist_hessian_terms(i, tang, length, kb, chi, w, H, scratch):
+    """Add w * d2(reference twist)/dx2 at node i to the 11x11 H (Bergou et al. 2010; the twist is linear in
+    the material angles). ``scratch`` (4, 3, 3) work space."""
+    te, tf = v3(tang, i - 1), v3(tang, i)
+    ne, nf = length[i - 1], length[i]
+    tt = scale(add(te, tf), 1.0 / chi)
+    ee = scratch[0]
+    ff = scratch[1]
+    ef = scratch[2]
+    ae = add(te, tt)
+    af = add(tf, tt)
+    # [te]x, the cross-product matrix of te
+    cx = ((0.0, -te[2], te[1]), (te[2], 0.0, -te[0]), (-te[1], te[0], 0.0))
+    for p in range(3):
+        for q in range(3):
+            ee[p, q] = -0.25 / (ne * ne) * (kb[p] * ae[q] + ae[p] * kb[q])
+            ff[p, q] = -0.25 / (nf * nf) * (kb[p] * af[q] + af[p] * kb[q])
+            ef[p, q] = 0.5 / (ne * nf) * (2.0 / chi * cx[p][q] - kb[p] * tt[q])
+    for p in range(3):
+        for q in range(3):
+            H[p, q] += w * ee[p, q]
+            H[p, 4 + q] += w * (-ee[p, q] + ef[p, q])
+            H[p, 8 + q] += w * (-ef[p, q])
+            H[4 + p, q] += w * (-ee[p, q] + ef[q, p])
+            H[4 + p, 4 + q] += w * (ee[p, q] - ef[p, q] - ef[q, p] + ff[p, q])
+            H[4 + p, 8 + q] += w * (ef[p, q] - ff[p, q])
+            H[8 + p, q] += w * (-ef[q, p])
+            H[8 + p, 4 + q] += w * (ef[q, p] - ff[p, q])
+            H[8 + p, 8 + q] += w * ff[p, q]

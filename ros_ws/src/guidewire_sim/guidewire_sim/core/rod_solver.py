@@ -18,12 +18,12 @@ from .rod_kernels import (
     band_add_block,
     band_cholesky_solve,
     bending_hessian_terms,
-    build_candidates,
     compute_frames,
     dot,
     lumen_distance,
     node_strains,
     strain_gradients,
+    twist_hessian_terms,
     v3,
 )
 
@@ -32,19 +32,71 @@ P_DRAG_X, P_DRAG_TH, P_KC, P_MU, P_EPS, P_RW, P_FX, P_FY, P_FZ, P_TTIP, P_CONTAC
 N_PRM = 12
 #: integrated curvature mismatch below which the exact bending Hessian terms are skipped
 EXACT_HESSIAN_MIN_STRAIN = 1e-4
-#: a node's candidate segments stay valid until it moves this far (mm) from where they were listed
+#: a contact point's candidate segments (those within CAND_WINDOW_MM of its nearest capsule) stay valid until
+#: it moves CAND_MOVE_MM from where they were listed: a capsule distance changes at most ~1.1 |dx| (1 + the
+#: radius taper), so no segment outside the window can become the nearest or enter the smooth-min blend
+#: (0.2 mm covers the blend)
 CAND_MOVE_MM = 0.3
-CAND_WINDOW_MM = 2.2 * CAND_MOVE_MM + 0.2   # see build_candidates; 0.2 covers the smooth-min blend
+CAND_WINDOW_MM = 2.2 * CAND_MOVE_MM + 0.2
 # indices of the stats vector filled by newton()
 S_ITERS, S_CONVERGED, S_GRAD, S_ENERGY, S_FAIL, S_BACKTRACKS, S_GN_FALLBACKS = range(7)
 N_STATS = 7
 
 
 @njit(cache=True)
+def _point_distance(p, idx, cand, ccount, cpos, seg_a, seg_b, seg_r, cell_start, cell_items, grid_origin, grid_h,
+                    grid_dims, tau):
+    """Lumen distance of contact point ``idx`` (a node, or n + 1 + j for the middle of edge j) at p, from its
+    candidate list while p is within CAND_MOVE_MM of where that list was made. Otherwise the point's grid
+    cell is scanned once, the list re-made from it (segments within CAND_WINDOW_MM of the nearest), and the
+    distance taken from the new list: a list always holds the nearest capsule and every one near it."""
+    if ccount[idx] >= 0:
+        mx, my, mz = p[0] - cpos[idx, 0], p[1] - cpos[idx, 1], p[2] - cpos[idx, 2]
+        if mx * mx + my * my + mz * mz <= CAND_MOVE_MM * CAND_MOVE_MM:
+            res = _scan_capsules(p, seg_a, seg_b, seg_r, cand[idx], 0, ccount[idx], True, tau)
+            if res[2] >= 0:
+                return res
+    ix = int(math.floor((p[0] - grid_origin[0]) / grid_h))
+    iy = int(math.floor((p[1] - grid_origin[1]) / grid_h))
+    iz = int(math.floor((p[2] - grid_origin[2]) / grid_h))
+    if 0 <= ix < grid_dims[0] and 0 <= iy < grid_dims[1] and 0 <= iz < grid_dims[2]:
+        cell = (ix * grid_dims[1] + iy) * grid_dims[2] + iz
+        lo, hi = cell_start[cell], cell_start[cell + 1]
+        if hi > lo:
+            sds = np.empty(hi - lo)
+            best = 1e30
+            for q in range(lo, hi):
+                sgi = cell_items[q]
+                a = (seg_a[sgi, 0], seg_a[sgi, 1], seg_a[sgi, 2])
+                abx, aby, abz = seg_b[sgi, 0] - a[0], seg_b[sgi, 1] - a[1], seg_b[sgi, 2] - a[2]
+                apx, apy, apz = p[0] - a[0], p[1] - a[1], p[2] - a[2]
+                t = min(1.0, max(0.0, (apx * abx + apy * aby + apz * abz) / (abx * abx + aby * aby + abz * abz)))
+                dx, dy, dz = apx - t * abx, apy - t * aby, apz - t * abz
+                sd = math.sqrt(dx * dx + dy * dy + dz * dz) - ((1.0 - t) * seg_r[sgi, 0] + t * seg_r[sgi, 1])
+                sds[q - lo] = sd
+                best = min(best, sd)
+            m = 0
+            for q in range(lo, hi):
+                if sds[q - lo] <= best + CAND_WINDOW_MM:
+                    if m == cand.shape[1]:
+                        m = -1
+                        break
+                    cand[idx, m] = cell_items[q]
+                    m += 1
+            ccount[idx] = m
+            for k in range(3):
+                cpos[idx, k] = p[k]
+            if m > 0:
+                return _scan_capsules(p, seg_a, seg_b, seg_r, cand[idx], 0, m, True, tau)
+    ccount[idx] = -1
+    return lumen_distance(p, seg_a, seg_b, seg_r, cell_start, cell_items, grid_origin, grid_h, grid_dims, tau)
+
+
+@njit(cache=True)
 def evaluate(x, theta, c, x0, theta0, a1_old, t_old, lbar, vor, EI, GJ, EA, kbar, prm,
              seg_a, seg_b, seg_r, cell_start, cell_items, grid_origin, grid_h, grid_dims,
              normal_force0, normal0, wall_disp, want_grad, grad, band,
-             tang, length, a1, m1, m2, sd, nrm, seg, segt, cand, ccount, cpos, sd_hard, exact):
+             tang, length, a1, m1, m2, sd, nrm, seg, segt, cand, ccount, cpos, sd_hard, sdm, exact):
     """Incremental potential of the step at (x, theta); optionally its gradient and GN band Hessian
     over the free DOFs (``grad`` (nfree,), ``band`` (nfree, BW+1), zeroed here). Also fills per-node
     signed lumen distance ``sd``, outward normal ``nrm``, closest segment ``seg`` and fraction ``segt``."""
@@ -84,6 +136,10 @@ def evaluate(x, theta, c, x0, theta0, a1_old, t_old, lbar, vor, EI, GJ, EA, kbar
             # negligible (the straight shaft), they then change nothing but the cost
             if exact and abs(d1) + abs(d2) > EXACT_HESSIAN_MIN_STRAIN:
                 bending_hessian_terms(i, tang, length, m1, m2, kb, chi, k1, k2, wb * d1, wb * d2, H, scratch)
+            if exact and abs(mtw) > EXACT_HESSIAN_MIN_STRAIN:
+                # a twisted wire (turned against friction) needs the twist's curvature too
+                twist_hessian_terms(i, tang, length, kb, chi, wt * mtw, H, scratch)
+            if exact:
                 for a in range(11):
                     for b in range(a):
                         H[a, b] = 0.5 * (H[a, b] + H[b, a])
@@ -130,15 +186,8 @@ def evaluate(x, theta, c, x0, theta0, a1_old, t_old, lbar, vor, EI, GJ, EA, kbar
                 band[base + k, 0] += drag_x
         if not use_contact:
             continue
-        p = v3(x, i)
-        sg = -1
-        if ccount[i] >= 0:
-            mx, my, mz = p[0] - cpos[i, 0], p[1] - cpos[i, 1], p[2] - cpos[i, 2]
-            if mx * mx + my * my + mz * mz <= CAND_MOVE_MM * CAND_MOVE_MM:
-                s, nv, sg, st, sh = _scan_capsules(p, seg_a, seg_b, seg_r, cand[i], 0, ccount[i], True, prm[P_TAU])
-        if sg < 0:  # no valid candidate list for this node here: the grid query (exact, slower)
-            s, nv, sg, st, sh = lumen_distance(p, seg_a, seg_b, seg_r, cell_start, cell_items, grid_origin, grid_h,
-                                               grid_dims, prm[P_TAU])
+        s, nv, sg, st, sh = _point_distance(v3(x, i), i, cand, ccount, cpos, seg_a, seg_b, seg_r, cell_start,
+                                            cell_items, grid_origin, grid_h, grid_dims, prm[P_TAU])
         sd_hard[i] = sh
         sd[i] = s
         seg[i] = sg
@@ -166,7 +215,8 @@ def evaluate(x, theta, c, x0, theta0, a1_old, t_old, lbar, vor, EI, GJ, EA, kbar
             rn = dot(r, nv)
             u = (r[0] - rn * nv[0], r[1] - rn * nv[1], r[2] - rn * nv[2])
             um = math.sqrt(dot(u, u))
-            if um < eps_s:
+            sliding = um >= eps_s
+            if not sliding:
                 E += mu * N * um * um / (2.0 * eps_s)
                 fs = mu * N / eps_s
             else:
@@ -175,10 +225,15 @@ def evaluate(x, theta, c, x0, theta0, a1_old, t_old, lbar, vor, EI, GJ, EA, kbar
             if want_grad:
                 for k in range(3):
                     grad[base + k] += fs * u[k]
+                # exact Hessian of the Huber potential: sticking, mu N / eps on the tangent plane; sliding,
+                # mu N / |u| across the slip direction and nothing along it (Coulomb force is constant there)
                 for a in range(3):
                     for b in range(a + 1):
                         eye = 1.0 if a == b else 0.0
-                        band[base + b, a - b] += fs * (eye - nv[a] * nv[b])
+                        hab = eye - nv[a] * nv[b]
+                        if sliding:
+                            hab -= u[a] * u[b] / (um * um)
+                        band[base + b, a - b] += fs * hab
             # torsional friction: spin of the wire surface against the wall
             if i < n:
                 dth = 0.5 * ((theta[i - 1] - theta0[i - 1]) + (theta[i] - theta0[i]))
@@ -190,20 +245,56 @@ def evaluate(x, theta, c, x0, theta0, a1_old, t_old, lbar, vor, EI, GJ, EA, kbar
             if us < eps_s:
                 E += mu * N * us * us / (2.0 * eps_s)
                 ft = mu * N * rw * rw / eps_s
+                fth = ft                      # sticking: quadratic
             else:
                 E += mu * N * (us - 0.5 * eps_s)
                 ft = mu * N * rw * rw / us
+                fth = 0.0                     # spinning: constant torque, no curvature
             if want_grad:
                 ga = 4 * (i - 1) + 3 - g0
                 gb = 4 * i + 3 - g0
                 if ga >= 0:
                     grad[ga] += ft * dth * wgt
-                    band[ga, 0] += ft * wgt * wgt
+                    band[ga, 0] += fth * wgt * wgt
                 if i < n:
                     grad[gb] += ft * dth * wgt
-                    band[gb, 0] += ft * wgt * wgt
+                    band[gb, 0] += fth * wgt * wgt
                     if ga >= 0:
-                        band[ga, gb - ga] += ft * wgt * wgt
+                        band[ga, gb - ga] += fth * wgt * wgt
+    # ---- edge middles: the same wall penalty, half of it on each end node (no friction there)
+    if use_contact:
+        for j in range(c, n):
+            # a middle cannot be outside when an end node is deeper inside than ~half the edge (the
+            # distance is 1.1-Lipschitz): skip it, its penalty is exactly zero then
+            if j > c and min(sd[j], sd[j + 1]) + 0.55 * length[j] < -0.05:
+                sdm[j] = -1.0
+                sd_hard[n + 1 + j] = -1.0
+                continue
+            p = (0.5 * (x[j, 0] + x[j + 1, 0]), 0.5 * (x[j, 1] + x[j + 1, 1]), 0.5 * (x[j, 2] + x[j + 1, 2]))
+            s, nv, sg, st, sh = _point_distance(p, n + 1 + j, cand, ccount, cpos, seg_a, seg_b, seg_r, cell_start,
+                                                cell_items, grid_origin, grid_h, grid_dims, prm[P_TAU])
+            sd_hard[n + 1 + j] = sh
+            sdm[j] = s
+            if s > 0.0:
+                E += 0.5 * kc * s * s
+                if want_grad:
+                    dist = s + (1.0 - st) * seg_r[sg, 0] + st * seg_r[sg, 1]
+                    curv = kc * s / max(dist, 1e-9)
+                    ba, bb = 4 * j - g0, 4 * (j + 1) - g0
+                    for k in range(3):
+                        if ba >= 0:
+                            grad[ba + k] += 0.5 * kc * s * nv[k]
+                        grad[bb + k] += 0.5 * kc * s * nv[k]
+                    for a in range(3):
+                        for b in range(3):
+                            eye = 1.0 if a == b else 0.0
+                            hab = 0.25 * (kc * nv[a] * nv[b] + curv * (eye - nv[a] * nv[b]))
+                            if b <= a:
+                                if ba >= 0:
+                                    band[ba + b, a - b] += hab
+                                band[bb + b, a - b] += hab
+                            if ba >= 0:
+                                band[ba + a, bb + b - ba - a] += hab
     # ---- drag on free material angles, tip load
     for j in range(c, n):
         dth = theta[j] - theta0[j]
@@ -253,12 +344,11 @@ def newton(x, theta, c, x0, theta0, a1_old, t_old, lbar, vor, EI, GJ, EA, kbar, 
     gsave = np.zeros(nfree)
     sd_start = np.zeros(n + 1)
     contact_tol_mm = 1e-4
-    cand = np.empty((n + 1, MAX_CANDIDATES), np.int64)
-    ccount = np.full(n + 1, -1, np.int64)
-    cpos = np.zeros((n + 1, 3))
-    if prm[P_CONTACT] > 0.5:
-        build_candidates(x, c + 1, seg_a, seg_b, seg_r, cell_start, cell_items, grid_origin, grid_h, grid_dims,
-                         CAND_WINDOW_MM, cand, ccount, cpos)
+    cand = np.empty((2 * n + 1, MAX_CANDIDATES), np.int64)
+    ccount = np.full(2 * n + 1, -1, np.int64)
+    cpos = np.zeros((2 * n + 1, 3))
+    sdm = np.zeros(n)
+    sdm_start = np.zeros(n)
     step = np.empty(nfree)
     xs = x.copy()
     ths = theta.copy()
@@ -269,7 +359,7 @@ def newton(x, theta, c, x0, theta0, a1_old, t_old, lbar, vor, EI, GJ, EA, kbar, 
     E = evaluate(x, theta, c, x0, theta0, a1_old, t_old, lbar, vor, EI, GJ, EA, kbar, prm,
                  seg_a, seg_b, seg_r, cell_start, cell_items, grid_origin, grid_h, grid_dims,
                  normal_force0, normal0, wall_disp, True, grad, band, tang, length, a1, m1, m2, sd, nrm, seg, segt,
-                 cand, ccount, cpos, sd_hard, True)
+                 cand, ccount, cpos, sd_hard, sdm, True)
     it = 0
     gmax = 0.0
     while True:
@@ -294,7 +384,7 @@ def newton(x, theta, c, x0, theta0, a1_old, t_old, lbar, vor, EI, GJ, EA, kbar, 
             evaluate(x, theta, c, x0, theta0, a1_old, t_old, lbar, vor, EI, GJ, EA, kbar, prm,
                      seg_a, seg_b, seg_r, cell_start, cell_items, grid_origin, grid_h, grid_dims,
                      normal_force0, normal0, wall_disp, True, grad, band, tang, length, a1, m1, m2, sd, nrm, seg, segt,
-                     cand, ccount, cpos, sd_hard, False)
+                     cand, ccount, cpos, sd_hard, sdm, False)
             for q in range(nfree):
                 step[q] = -grad[q]
             if not band_cholesky_solve(band, step, nfree):
@@ -318,6 +408,7 @@ def newton(x, theta, c, x0, theta0, a1_old, t_old, lbar, vor, EI, GJ, EA, kbar, 
         xs[:, :] = x
         ths[:] = theta
         sd_start[:] = sd
+        sdm_start[:] = sdm
         accepted = False
         cut_done = False
         for ls in range(30):
@@ -326,7 +417,7 @@ def newton(x, theta, c, x0, theta0, a1_old, t_old, lbar, vor, EI, GJ, EA, kbar, 
             Et = evaluate(x, theta, c, x0, theta0, a1_old, t_old, lbar, vor, EI, GJ, EA, kbar, prm,
                           seg_a, seg_b, seg_r, cell_start, cell_items, grid_origin, grid_h, grid_dims,
                           normal_force0, normal0, wall_disp, ls == 0, grad, band, tang, length, a1, m1, m2, sd, nrm,
-                          seg, segt, cand, ccount, cpos, sd_hard, True)
+                          seg, segt, cand, ccount, cpos, sd_hard, sdm, True)
             if not cut_done and prm[P_CONTACT] > 0.5:
                 # active-set step truncation: stop where the first new contact just touches the wall,
                 # so the next iteration sees that contact in its Hessian (instead of halving blindly)
@@ -335,6 +426,9 @@ def newton(x, theta, c, x0, theta0, a1_old, t_old, lbar, vor, EI, GJ, EA, kbar, 
                 for i in range(c + 1, n + 1):
                     if sd_start[i] < 0.0 and sd[i] > contact_tol_mm:
                         a_cut = min(a_cut, (contact_tol_mm - sd_start[i]) / (sd[i] - sd_start[i]))
+                for j in range(c, n):
+                    if sdm_start[j] < 0.0 and sdm[j] > contact_tol_mm:
+                        a_cut = min(a_cut, (contact_tol_mm - sdm_start[j]) / (sdm[j] - sdm_start[j]))
                 if a_cut < 1.0:
                     alpha *= max(a_cut, 1e-3)
                     stats[S_BACKTRACKS] += 1.0
@@ -351,19 +445,11 @@ def newton(x, theta, c, x0, theta0, a1_old, t_old, lbar, vor, EI, GJ, EA, kbar, 
                 for k in range(3):
                     a1_old[j, k] = a1[j, k]
                     t_old[j, k] = tang[j, k]
-            if prm[P_CONTACT] > 0.5:
-                moved = 0.0
-                for i in range(c + 1, n + 1):
-                    dx0, dx1, dx2 = x[i, 0] - cpos[i, 0], x[i, 1] - cpos[i, 1], x[i, 2] - cpos[i, 2]
-                    moved = max(moved, dx0 * dx0 + dx1 * dx1 + dx2 * dx2)
-                if moved > 0.25 * CAND_MOVE_MM * CAND_MOVE_MM:
-                    build_candidates(x, c + 1, seg_a, seg_b, seg_r, cell_start, cell_items, grid_origin, grid_h,
-                                     grid_dims, CAND_WINDOW_MM, cand, ccount, cpos)
             if ls > 0:
                 Et = evaluate(x, theta, c, x0, theta0, a1_old, t_old, lbar, vor, EI, GJ, EA, kbar, prm,
                               seg_a, seg_b, seg_r, cell_start, cell_items, grid_origin, grid_h, grid_dims,
                               normal_force0, normal0, wall_disp, True, grad, band, tang, length, a1, m1, m2, sd, nrm,
-                              seg, segt, cand, ccount, cpos, sd_hard, True)
+                              seg, segt, cand, ccount, cpos, sd_hard, sdm, True)
             E = Et
             continue
         x[:, :] = xs
@@ -372,7 +458,7 @@ def newton(x, theta, c, x0, theta0, a1_old, t_old, lbar, vor, EI, GJ, EA, kbar, 
         E = evaluate(x, theta, c, x0, theta0, a1_old, t_old, lbar, vor, EI, GJ, EA, kbar, prm,
                      seg_a, seg_b, seg_r, cell_start, cell_items, grid_origin, grid_h, grid_dims,
                      normal_force0, normal0, wall_disp, True, grad, band, tang, length, a1, m1, m2, sd, nrm, seg, segt,
-                 cand, ccount, cpos, sd_hard, True)
+                 cand, ccount, cpos, sd_hard, sdm, True)
         gmax = 0.0
         for q in range(nfree):
             gmax = max(gmax, abs(grad[q]))

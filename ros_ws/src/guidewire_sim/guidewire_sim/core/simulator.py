@@ -13,6 +13,8 @@ Units: mm, N, N mm, rad, s (the ROS node converts to SI at its boundary).
 """
 from __future__ import annotations
 
+import bisect
+import functools
 import logging
 import math
 from dataclasses import dataclass, field
@@ -22,14 +24,17 @@ import numpy as np
 
 from .anatomy import VesselTree, _closest_on_polyline
 from .contact import LumenGrid
+from .motion import StaticMotion
 from .rod import Rod, SolverConfig
-from .rod_kernels import hard_wall_distance, transport
+from .rod_kernels import all_strains, hard_wall_distance, transport
 from .step_kernels import finish_step, prepare_step
 from .wire import HEART_WIRE, GuidewireConfig
 
 log = logging.getLogger(__name__)
 
 
+#: drag multiplier of the last-resort retry of a step (a snap-through spread over several steps)
+SNAP_DRAG_SCALE = 1000.0
 #: the velocity warm start is not used when it would move a node further than this in one solve
 MAX_PREDICTED_MOVE_MM = 0.5
 
@@ -39,16 +44,6 @@ class TreeMotionLike(Protocol):
     max_displacement_mm: float
 
     def points_at(self, t_s: float) -> np.ndarray: ...
-
-
-class _Static:
-    def __init__(self, tree: VesselTree) -> None:
-        self.tree = tree
-        self.max_displacement_mm = 0.0
-        self._points = tree.all_points()
-
-    def points_at(self, t_s: float) -> np.ndarray:
-        return self._points
 
 
 @dataclass(frozen=True)
@@ -74,23 +69,46 @@ class SimConfig:
 @dataclass(frozen=True)
 class WireState:
     """Snapshot of the wire. Arrays cover the whole modelled wire (n+1 nodes, n edges); nodes
-    ``first_free_node..n`` are beyond the introducer (``inserted`` selects them)."""
+    ``first_free_node..n`` are beyond the introducer (``inserted`` selects them). ``frames``,
+    ``curvature_per_mm`` and ``twist_per_mm`` are computed on first access (from copies taken at the step)."""
 
     time_s: float
     insertion_mm: float
     rotation_rad: float
     first_free_node: int
-    arc_length_mm: np.ndarray      # (n+1,) from the proximal end
+    arc_length_mm: np.ndarray      # (n+1,) from the proximal end (read-only)
     positions_mm: np.ndarray       # (n+1, 3)
-    frames: np.ndarray             # (n, 3, 3) columns m1, m2, tangent
-    curvature_per_mm: np.ndarray   # (n+1, 2) material curvature (m1, m2 components)
-    twist_per_mm: np.ndarray       # (n+1,)
     contact_force_n: np.ndarray    # (n+1,) wall normal force per node
     wall_distance_mm: np.ndarray   # (n+1,) signed distance outside the allowed lumen (> 0: penetration)
     proximal_force_n: float        # axial force the driver applies at the introducer (push > 0)
     proximal_torque_nmm: float     # torque transmitted at the introducer
-    penetration_mm: float
+    penetration_mm: float          # the deepest node or edge middle beyond the allowed lumen
     out_of_vessel: bool
+    _frame_data: tuple = field(repr=False, default=())   # (m1, m2, tangent, a1, length, theta, voronoi) copies
+
+    @functools.cached_property
+    def frames(self) -> np.ndarray:
+        """(n, 3, 3) material frames per edge, columns m1, m2, tangent."""
+        m1, m2, tang = self._frame_data[:3]
+        return np.stack([m1, m2, tang], axis=2)
+
+    @functools.cached_property
+    def _strains(self) -> tuple[np.ndarray, np.ndarray]:
+        m1, m2, tang, a1, length, theta, vor = self._frame_data
+        kappa = np.empty((len(vor), 2))
+        twist = np.empty(len(vor))
+        all_strains(tang, length, a1, m1, m2, theta, kappa, twist)
+        return kappa / vor[:, None], twist / vor
+
+    @property
+    def curvature_per_mm(self) -> np.ndarray:
+        """(n+1, 2) material curvature 1/mm at the nodes (components along m1, m2), 0 at the ends."""
+        return self._strains[0]
+
+    @property
+    def twist_per_mm(self) -> np.ndarray:
+        """(n+1,) twist rate rad/mm at the nodes, 0 at the ends."""
+        return self._strains[1]
 
     @property
     def inserted(self) -> slice:
@@ -102,7 +120,7 @@ class WireState:
 
     @property
     def tip_tangent(self) -> np.ndarray:
-        return self.frames[-1, :, 2]
+        return self._frame_data[2][-1]
 
 
 @dataclass(frozen=True)
@@ -123,7 +141,7 @@ class Simulator:
 
     def __init__(self, motion: TreeMotionLike | VesselTree, wire: GuidewireConfig = HEART_WIRE,
                  solver: SolverConfig = SolverConfig(), config: SimConfig = SimConfig()) -> None:
-        self.motion = _Static(motion) if isinstance(motion, VesselTree) else motion
+        self.motion = StaticMotion(motion) if isinstance(motion, VesselTree) else motion
         self.tree = self.motion.tree
         self.wire = wire
         self.config = config
@@ -139,6 +157,11 @@ class Simulator:
         ref = np.array([1.0, 0.0, 0.0]) if abs(self._ins_dir_rest[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
         a = ref - np.dot(ref, self._ins_dir_rest) * self._ins_dir_rest
         self._ins_a1_rest = a / np.linalg.norm(a)
+        self._s_list = [float(v) for v in self.rod.disc.s]
+        self._insertion_range = (max(float(self.rod.disc.lbar[-1]), config.min_free_length_mm),
+                                 self._s_list[-1] - self._s_list[2])
+        self._arc_length = self.rod.disc.s.copy()
+        self._arc_length.setflags(write=False)
         self._tip_start_mm = self.rod.disc.s[-1] - wire.tip_length_mm - 2 * wire.fine_element_mm
         self._points = self.motion.points_at(0.0).copy()
         self.time_s = 0.0
@@ -165,9 +188,10 @@ class Simulator:
         return p + off_now, d, a1
 
     def _clamp_index(self, insertion_mm: float) -> int:
-        s_star = self.rod.disc.s[-1] - insertion_mm
-        c = int(np.searchsorted(self.rod.disc.s, s_star, side='right') - 1)
-        return int(np.clip(c, 1, self.rod.n - 1))
+        """Last node still behind the insertion point (plain Python: this runs every solve)."""
+        s_star = self._s_list[-1] - insertion_mm
+        c = bisect.bisect_right(self._s_list, s_star) - 1
+        return min(max(c, 1), self.rod.n - 1)
 
     # ------------------------------------------------------------------ API
     def reset(self, initial_rotation_rad: float = 0.0, time_s: float = 0.0,
@@ -190,6 +214,7 @@ class Simulator:
         self._last_dx = np.zeros_like(rod.x)
         self._last_dth = np.zeros_like(rod.theta)
         self._last_dt = 0.0
+        self._drag_scale = 1.0
         self._x0 = np.zeros_like(rod.x)
         self._th0 = np.zeros_like(rod.theta)
         self._wall = np.zeros_like(rod.x)
@@ -218,25 +243,38 @@ class Simulator:
         cmd = (float(insertion_mm_s), float(rotation_rad_s))
         if not all(math.isfinite(v) for v in cmd):
             raise ValueError(f'non-finite command {cmd}')
-        v = float(np.clip(cmd[0], -cfg.max_insertion_mm_s, cfg.max_insertion_mm_s))
-        w = float(np.clip(cmd[1], -cfg.max_rotation_rad_s, cfg.max_rotation_rad_s))
+        v = min(max(cmd[0], -cfg.max_insertion_mm_s), cfg.max_insertion_mm_s)
+        w = min(max(cmd[1], -cfg.max_rotation_rad_s), cfg.max_rotation_rad_s)
         clamped = (v, w) != cmd
         if clamped:
             log.debug('command %s clamped to %s', cmd, (v, w))
-        ins_max = self.rod.disc.s[-1] - self.rod.disc.s[2]
-        ins_min = max(self.rod.disc.lbar[-1], cfg.min_free_length_mm)
-        target_ins = float(np.clip(self.insertion_mm + v * cfg.dt_s, ins_min, ins_max))
+        ins_min, ins_max = self._insertion_range
+        target_ins = min(max(self.insertion_mm + v * cfg.dt_s, ins_min), ins_max)
         target_rot = self.rotation_rad + w * cfg.dt_s
         target_t = self.time_s + cfg.dt_s
         start = self._save()
         converged, iters, substeps = self._advance(start, target_ins, target_rot, target_t, restore_first=False)
-        stalled = False
-        if not converged and target_ins != start['ins']:
-            # the wire cannot go further (e.g. jammed against a branch end): the driver stalls, the
-            # insertion is not applied, rotation and vessel motion still are (a force-limited robot)
-            converged, it2, substeps = self._advance(start, start['ins'], target_rot, target_t)
+        stalled = ''
+        # the wire cannot follow the command (jammed against a branch end, caught while turning): the
+        # driver stalls like a force/torque-limited robot: first the insertion is not applied, then neither
+        # is the rotation; the vessels move on regardless
+        for stall, (ins_k, rot_k) in (('insertion', (start['ins'], target_rot)),
+                                       ('insertion+rotation', (start['ins'], start['rot']))):
+            if converged or (ins_k, rot_k) == (target_ins, target_rot):
+                continue
+            converged, it2, substeps = self._advance(start, ins_k, rot_k, target_t)
             iters += it2
-            stalled = converged
+            stalled = stall if converged else ''
+        damped = False
+        if not converged:
+            # a snap-through (a jammed, twisted wire letting go) has no nearby quasi-static equilibrium:
+            # let it happen over several steps, with the drag raised (over-damped dynamics, as blood and
+            # the wire's inertia would slow a real whip)
+            self._drag_scale = SNAP_DRAG_SCALE
+            converged, it2, substeps = self._advance(start, target_ins, target_rot, target_t)
+            self._drag_scale = 1.0
+            iters += it2
+            damped = converged
         if not converged:
             # never accept a non-converged state: keep the last converged configuration
             self._restore(start)
@@ -252,7 +290,8 @@ class Simulator:
         self.steps += 1
         self._state = self._snapshot(fresh=converged)
         applied = ((self.insertion_mm - start['ins']) / cfg.dt_s, (self.rotation_rad - start['rot']) / cfg.dt_s)
-        return StepResult(self._state, converged, iters, substeps, clamped, cmd, applied, {'stalled': stalled})
+        return StepResult(self._state, converged, iters, substeps, clamped, cmd, applied,
+                          {'stalled': stalled, 'damped': damped})
 
     def _advance(self, start: dict, target_ins: float, target_rot: float, target_t: float,
                  restore_first: bool = True) -> tuple[bool, int, int]:
@@ -262,6 +301,8 @@ class Simulator:
         for attempt, n_sub in enumerate((1,) + tuple(self.config.substeps_on_failure)):
             if attempt or restore_first:
                 self._restore(start)
+                # a retry starts from the last solution itself: the motion that just failed is no guess
+                self._last_dt = 0.0
             ins0, rot0, t0 = self.insertion_mm, self.rotation_rad, self.time_s
             ok = True
             for k in range(1, n_sub + 1):
@@ -328,7 +369,7 @@ class Simulator:
             self._follow_the_leader(c_old, c, insertion_mm - self.insertion_mm, d)
             rod.theta[c_old:] += rotation_rad - self.rotation_rad
         rod.c = c
-        ok = rod.solve(x0, th0, g, wall, friction=self.config.friction)
+        ok = rod.solve(x0, th0, g, wall, friction=self.config.friction, drag_scale=self._drag_scale)
         if ok:
             finish_step(rod.x, rod.theta, x0, th0, c, rod.sd, rod.nrm, rod.solver.contact_stiffness_n_per_mm,
                         rod.a1, rod.tang, rod.a1_ref, rod.t_ref, rod.normal_force, rod.friction_normal,
@@ -360,19 +401,22 @@ class Simulator:
     def _snapshot(self, fresh: bool = False) -> WireState:
         rod = self.rod
         c = rod.c
+        n = rod.n
         if fresh:   # the last evaluation was at this very configuration
-            hard = np.where(np.arange(rod.n + 1) > c, rod.sd_hard, 0.0)
+            hard = rod.sd_hard.copy()
         else:
             g = self.grid
-            hard = np.zeros(rod.n + 1)
+            hard = np.full(2 * n + 1, -1.0)
             hard_wall_distance(rod.x, c + 1, g.seg_a, g.seg_b, g.seg_r, g.cell_start, g.cell_items, g.origin,
                                g.h, g.dims, hard)
-        pen = float(max(0.0, hard[c + 1:].max()))
-        kappa, twist = rod.strains()
+        hard[:c + 1] = 0.0
+        hard[n + 1:n + 1 + c] = 0.0
+        pen = float(max(0.0, hard.max()))
         return WireState(
             time_s=self.time_s, insertion_mm=self.insertion_mm, rotation_rad=self.rotation_rad,
-            first_free_node=c, arc_length_mm=rod.disc.s.copy(), positions_mm=rod.x.copy(), frames=rod.frames(),
-            curvature_per_mm=kappa, twist_per_mm=twist,
-            contact_force_n=rod.normal_force.copy(), wall_distance_mm=hard,
+            first_free_node=c, arc_length_mm=self._arc_length, positions_mm=rod.x.copy(),
+            contact_force_n=rod.normal_force.copy(), wall_distance_mm=hard[:n + 1],
             proximal_force_n=-rod.axial_force_n(c), proximal_torque_nmm=rod.twist_moment_nmm(c) if c >= 1 else 0.0,
-            penetration_mm=pen, out_of_vessel=pen > self.config.out_of_vessel_mm)
+            penetration_mm=pen, out_of_vessel=pen > self.config.out_of_vessel_mm,
+            _frame_data=(rod.m1.copy(), rod.m2.copy(), rod.tang.copy(), rod.a1.copy(), rod.length.copy(),
+                         rod.theta.copy(), rod.disc.vor))

@@ -157,7 +157,7 @@ def gradient_check(seed: int = 0, h: float = 1e-6) -> dict:
                            grad is not None, gr, band,
                            rod.tang, rod.length, rod.a1, rod.m1, rod.m2, rod.sd, rod.nrm, rod.seg, rod.segt,
                            np.zeros((rod.n + 1, 1), np.int64), np.full(rod.n + 1, -1, np.int64),
-                           np.zeros((rod.n + 1, 3)), rod.sd_hard, True)
+                           np.zeros((rod.n + 1, 3)), rod.sd_hard, np.zeros(rod.n), True)
 
     grad = np.zeros(nfree)
     energy(rod.x, rod.theta, grad)

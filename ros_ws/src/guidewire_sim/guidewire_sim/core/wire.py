@@ -7,7 +7,7 @@ pre-curved with curvature ``tip_curvature_per_mm`` towards the material director
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -26,7 +26,7 @@ class GuidewireConfig:
     soft_young_modulus_mpa: float = 6_000.0
     tip_length_mm: float = 4.5           # pre-curved tip (paper III: 4.5 mm, 0.38 1/mm for the heart)
     tip_curvature_per_mm: float = 0.38
-    fine_length_mm: float = 12.0         # distal part discretised with fine elements
+    fine_length_mm: float = 16.0         # distal part with fine elements (the part that turns into a branch)
     fine_element_mm: float = 0.75
     coarse_element_mm: float = 3.0
     axial_stiffness_factor: float = 1.0  # scales EA (1 = the real cross-section)
@@ -51,13 +51,6 @@ class GuidewireConfig:
     @property
     def radius_mm(self) -> float:
         return 0.5 * self.diameter_mm
-
-    @property
-    def tip_bend_deg(self) -> float:
-        return math.degrees(self.tip_length_mm * self.tip_curvature_per_mm)
-
-    def with_tip(self, tip_length_mm: float, tip_curvature_per_mm: float) -> GuidewireConfig:
-        return replace(self, tip_length_mm=tip_length_mm, tip_curvature_per_mm=tip_curvature_per_mm)
 
     def discretize(self) -> RodDiscretization:
         return RodDiscretization.from_wire(self)
