@@ -56,10 +56,12 @@ class SimConfig:
     friction: bool = True
     min_free_length_mm: float = 0.5       # at least this much wire beyond the introducer
     predictor: str = 'velocity'           # Newton warm start: 'velocity' (last step's motion) or 'follow'
+    max_push_force_n: float = 2.0         # the driver stalls instead of pushing (pulling) the wire harder
 
     def __post_init__(self) -> None:
-        if not (self.dt_s > 0 and self.max_insertion_mm_s > 0 and self.max_rotation_rad_s > 0):
-            raise ValueError('SimConfig: dt_s, max_insertion_mm_s, max_rotation_rad_s must be > 0')
+        if not (self.dt_s > 0 and self.max_insertion_mm_s > 0 and self.max_rotation_rad_s > 0
+                and self.max_push_force_n > 0):
+            raise ValueError('SimConfig: dt_s, max_insertion_mm_s, max_rotation_rad_s, max_push_force_n must be > 0')
         if self.predictor not in ('velocity', 'follow'):
             raise ValueError("SimConfig.predictor must be 'velocity' or 'follow'")
         if any(k < 2 for k in self.substeps_on_failure):
@@ -255,6 +257,18 @@ class Simulator:
         start = self._save()
         converged, iters, substeps = self._advance(start, target_ins, target_rot, target_t, restore_first=False)
         stalled = ''
+        if converged and target_ins != start['ins']:
+            # the driver's force limit: it does not push (or pull) harder than max_push_force_n
+            push = -self.rod.axial_force_n(self.rod.c) * math.copysign(1.0, target_ins - start['ins'])
+            if push > cfg.max_push_force_n:
+                ok, it2, sub2 = self._advance(start, start['ins'], target_rot, target_t)
+                iters += it2
+                if ok:
+                    converged, substeps, stalled = True, sub2, 'force limit'
+                else:
+                    self._restore(start)
+                    converged, it3, substeps = self._advance(start, target_ins, target_rot, target_t)
+                    iters += it3
         # the wire cannot follow the command (jammed against a branch end, caught while turning): the
         # driver stalls like a force/torque-limited robot: first the insertion is not applied, then neither
         # is the rotation; the vessels move on regardless
