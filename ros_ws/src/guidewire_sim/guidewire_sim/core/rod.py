@@ -21,7 +21,7 @@ class SolverConfig:
     """Numerical parameters of the quasi-static step (mm, N, rad)."""
 
     max_iterations: int = 80              # hard steps (snaps, tortuous vessels) converge; cheaper than substeps
-    tolerance_n: float = 1e-4            # max |gradient| (N or N mm) to call a step converged
+    tolerance_n: float = 2e-4            # max |gradient| (N, N mm) to call a step converged (~1 % of a wall force)
     max_move_mm: float = 0.5             # per Newton iteration, so no iteration jumps through a wall
     max_turn_rad: float = 0.5
     drag_n_per_mm: float = 1e-4          # viscous regularisation per node per step (c_x)
