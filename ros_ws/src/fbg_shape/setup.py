@@ -15,5 +15,7 @@ setup(
     install_requires=['setuptools'],
     zip_safe=False,
     python_requires='>=3.10',
-    entry_points={},
+    entry_points={
+        'gwnav.groups': ['fbg = fbg_shape.cli:register_fbg'],
+    },
 )

@@ -15,5 +15,5 @@ setup(
     install_requires=['setuptools'],
     zip_safe=False,
     python_requires='>=3.10',
-    entry_points={},
+    entry_points={'gwnav.groups': ['motion = fluoro_motion.cli:register_motion']},
 )

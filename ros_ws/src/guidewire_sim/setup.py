@@ -19,6 +19,7 @@ setup(
         'console_scripts': ['guidewire_sim_node = guidewire_sim.ros.guidewire_sim_node:main'],
         'gwnav.groups': [
             'anatomy = guidewire_sim.anatomy_cli:register_anatomy',
+            'fluoro = guidewire_sim.fluoro_cli:register_fluoro',
             'sim = guidewire_sim.cli:register_sim',
         ],
     },

@@ -12,8 +12,11 @@ setup(
         ('share/' + package_name, ['package.xml']),
     ],
     include_package_data=True,
+    package_data={package_name: ['models/*.zip', 'models/*.json', 'models/*.png', 'models/*.csv']},
     install_requires=['setuptools'],
     zip_safe=False,
     python_requires='>=3.10',
-    entry_points={},
+    entry_points={
+        'gwnav.groups': ['policy = nav_policy.cli:register_policy'],
+    },
 )

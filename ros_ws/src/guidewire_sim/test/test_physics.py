@@ -256,3 +256,52 @@ def test_pushing_into_a_dead_end_stalls_the_driver_and_stays_in_the_vessel():
     assert any(stalled)                       # the wire jams against the end cap ...
     assert ins[-1] < 60.0                     # ... so far less than the 150 mm commanded goes in
     assert sim.failed_steps == 0
+
+
+@pytest.mark.numerical
+def test_reference_rebase_preserves_material_frames_and_twist():
+    """Re-basing the reference directors (space-parallel transport) leaves m1/m2 and every twist unchanged."""
+    from guidewire_sim.core.rod import Rod
+    from guidewire_sim.core.step_kernels import rebase_reference
+    rod = Rod(HEART_WIRE)
+    rng = np.random.default_rng(3)
+    n = rod.n
+    s = rod.disc.s
+    # a smooth 3D curve (helix-like), twisted material angles, and time-drifted (random) reference directors
+    x = np.stack([4 * np.sin(s / 20), 3 * np.cos(s / 15) - 3, s], axis=1)
+    a1_first = np.array([1.0, 0.0, 0.0])
+    rod.set_configuration(x, rng.uniform(-3, 3, n), a1_first)
+    t = rod.tang.copy()
+    drift = rng.uniform(-2.5, 2.5, n)          # rotate each reference director about its tangent
+    a1 = rod.a1_ref.copy()
+    a2 = np.cross(t, a1)
+    rod.a1_ref[:] = np.cos(drift)[:, None] * a1 + np.sin(drift)[:, None] * a2
+    rod.theta[:] -= drift                        # same material frames as before the drift
+    rod.refresh_frames()
+    m1_before, m2_before = rod.m1.copy(), rod.m2.copy()
+    _, tw_before = rod.strains()
+    c = 10
+    rebase_reference(rod.a1_ref, rod.t_ref, rod.theta, c)
+    rod.refresh_frames()
+    _, tw_after = rod.strains()
+    assert np.abs(rod.m1 - m1_before).max() < 1e-12 and np.abs(rod.m2 - m2_before).max() < 1e-12
+    assert np.abs(tw_after - tw_before).max() < 1e-10
+    # reference twist is now ~0 along the re-based edges: a1_j is the transport of a1_{j-1}
+    from guidewire_sim.core.rod_kernels import transport
+    for j in range(c + 1, n):
+        moved = np.array(transport(tuple(rod.a1_ref[j - 1]), tuple(rod.tang[j - 1]), tuple(rod.tang[j])))
+        assert np.abs(moved - rod.a1_ref[j]).max() < 1e-9
+
+
+@pytest.mark.unit
+def test_turning_while_inserting_keeps_converging():
+    """Regression: several revolutions of a whirling J tip used to wrap a reference twist past pi and stall
+    the solver for good (every later step failed)."""
+    sim = Simulator(ybif_tree(), HEART_WIRE)
+    sim.reset(0.0)
+    failed = 0
+    for _ in range(400):
+        r = sim.step(10.0, 2 * math.pi)
+        failed += (not r.converged) or r.info['stalled'] == 'insertion+rotation'
+    assert failed == 0
+    assert sim.rotation_rad > 3 * 2 * math.pi

@@ -27,7 +27,7 @@ from .contact import LumenGrid
 from .motion import StaticMotion
 from .rod import Rod, SolverConfig
 from .rod_kernels import all_strains, hard_wall_distance, transport
-from .step_kernels import finish_step, prepare_step
+from .step_kernels import finish_step, prepare_step, rebase_reference
 from .wire import HEART_WIRE, GuidewireConfig
 
 log = logging.getLogger(__name__)
@@ -388,6 +388,8 @@ class Simulator:
             finish_step(rod.x, rod.theta, x0, th0, c, rod.sd, rod.nrm, rod.solver.contact_stiffness_n_per_mm,
                         rod.a1, rod.tang, rod.a1_ref, rod.t_ref, rod.normal_force, rod.friction_normal,
                         self._last_dx, self._last_dth)
+            rebase_reference(rod.a1_ref, rod.t_ref, rod.theta, c)
+            rod.refresh_frames()
             self._last_dt = dt
             self.insertion_mm, self.rotation_rad, self.time_s = insertion_mm, rotation_rad, time_s
             self._points = pts_new

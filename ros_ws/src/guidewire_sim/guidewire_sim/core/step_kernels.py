@@ -7,6 +7,8 @@ import math
 
 from numba import njit
 
+from .rod_kernels import signed_angle, transport
+
 
 @njit(cache=True)
 def prepare_step(x, theta, a1_ref, t_ref, x0, th0, c, s_nodes, s_star, p, d, a1, rotation_rad,
@@ -80,3 +82,34 @@ def finish_step(x, theta, x0, th0, c, sd, nrm, contact_stiffness, a1, tang, a1_r
         for k in range(3):
             a1_ref[j, k] = a1[j, k]
             t_ref[j, k] = tang[j, k]
+
+
+@njit(cache=True)
+def rebase_reference(a1_ref, t_ref, theta, first_edge):
+    """Re-base the reference directors of edges ``first_edge..n-1`` on space-parallel transport from edge
+    ``first_edge - 1`` (reference twist 0) and shift the material angles so the material frames, and the
+    twist, are unchanged. Why: time-parallel references of a whirling pre-curved tip (the wire turned for
+    several revolutions) drift apart until an edge pair's reference twist, a signed angle in (-pi, pi],
+    wraps around, and the twist energy jumps by 2 pi GJ / l: the Newton line search then fails for good.
+    Re-basing after every converged step keeps every reference twist near 0. The twist at node j,
+    theta_j - theta_{j-1} + ref_j, is preserved by accumulating the old reference twists (exactly the
+    values the energy used), never by re-measuring per edge angles modulo 2 pi."""
+    n = theta.shape[0]
+    j0 = max(first_edge, 1)
+    prev_old = (a1_ref[j0 - 1, 0], a1_ref[j0 - 1, 1], a1_ref[j0 - 1, 2])
+    prev_new = prev_old
+    delta = 0.0
+    for j in range(j0, n):
+        te = (t_ref[j - 1, 0], t_ref[j - 1, 1], t_ref[j - 1, 2])
+        tf = (t_ref[j, 0], t_ref[j, 1], t_ref[j, 2])
+        old = (a1_ref[j, 0], a1_ref[j, 1], a1_ref[j, 2])
+        delta += signed_angle(transport(prev_old, te, tf), old, tf)
+        new = transport(prev_new, te, tf)
+        # keep it exactly perpendicular to the tangent and unit (round-off accumulates along the rod)
+        dn = new[0] * tf[0] + new[1] * tf[1] + new[2] * tf[2]
+        new = (new[0] - dn * tf[0], new[1] - dn * tf[1], new[2] - dn * tf[2])
+        nn = math.sqrt(new[0] ** 2 + new[1] ** 2 + new[2] ** 2)
+        new = (new[0] / nn, new[1] / nn, new[2] / nn)
+        theta[j] += delta
+        a1_ref[j, 0], a1_ref[j, 1], a1_ref[j, 2] = new
+        prev_old, prev_new = old, new

@@ -1,0 +1,295 @@
+"""Guidewire shape from FBG readings: per-grating curvature, interpolation along arc length, frame integration.
+
+1. Per grating (``fibre.fit_gratings``): common mode removed, least-squares curvature vector (and twist if the
+   fibre measures it) in the fibre frame ``F = [f1 f2 t]``.
+2. The body Darboux vector ``omega = (-kappa2, kappa1, omega3)`` (``dF/ds = F [omega]x``) is interpolated
+   along arc length between the gratings that were read (linear, natural cubic spline or nearest grating; held
+   constant beyond the first and last grating). The span starts at the reference, where the wire leaves the
+   straight introducer and its curvature may jump: gratings wholly behind the reference are not used, and one
+   reaching into the introducer read the bend only over its part beyond the reference, so its reading is
+   scaled up by the inverse of that fraction and placed at that part's middle (``start_at_reference``).
+3. ``F`` is integrated from the known proximal pose to the tip on a grid of at most ``step_mm`` that contains
+   every grating, with the rotation exponential map (Rodrigues) of the 4th-order Magnus increment
+   ``Theta = h/2 (w1 + w2) + sqrt(3)/12 h^2 (w1 x w2)`` (w1, w2: omega at the two Gauss points of the step), which
+   is exact for a constant omega (circle, helix) and keeps every frame orthonormal; positions follow from the
+   2-point Gauss rule on ``dx/ds = t``.
+
+Arc lengths are the wire's rest arc length from its proximal end (any consistent origin works); gratings must be
+given in increasing arc length. Units mm, rad, pm.
+"""
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .fibre import FibreCalibration, GratingFit, fit_gratings
+from .so3 import exp_map
+
+log = logging.getLogger(__name__)
+
+_GAUSS = (0.5 - math.sqrt(3.0) / 6.0, 0.5 + math.sqrt(3.0) / 6.0)
+_MAGNUS_COMMUTATOR = math.sqrt(3.0) / 12.0
+#: the reference frame must be a rotation to this accuracy (|F^T F - I|, det F > 0)
+FRAME_ORTHONORMAL_TOL = 1e-6
+INTERPOLATIONS = ('linear', 'cubic', 'nearest')
+#: a grating reaching into the introducer is used when at least this fraction of it lies beyond the reference
+MIN_STRADDLE_FRACTION = 0.25
+
+
+@dataclass(frozen=True)
+class ReferencePose:
+    """The fibre's known pose at ``arc_length_mm``: position (3,) mm and frame (3, 3), columns f1, f2, t."""
+
+    arc_length_mm: float
+    position_mm: np.ndarray
+    frame: np.ndarray
+
+    def __post_init__(self) -> None:
+        p = np.asarray(self.position_mm, float)
+        f = np.asarray(self.frame, float)
+        if not math.isfinite(self.arc_length_mm):
+            raise ValueError('ReferencePose.arc_length_mm must be finite')
+        if p.shape != (3,) or not np.all(np.isfinite(p)):
+            raise ValueError(f'ReferencePose.position_mm must be 3 finite numbers, got shape {p.shape}')
+        if f.shape != (3, 3) or not np.all(np.isfinite(f)):
+            raise ValueError(f'ReferencePose.frame must be a finite 3x3 matrix, got shape {f.shape}')
+        if np.abs(f.T @ f - np.eye(3)).max() > FRAME_ORTHONORMAL_TOL or np.linalg.det(f) <= 0:
+            raise ValueError('ReferencePose.frame is not a rotation (orthonormal columns f1, f2, t, det +1)')
+        object.__setattr__(self, 'position_mm', p)
+        object.__setattr__(self, 'frame', f)
+
+
+@dataclass(frozen=True)
+class ReconstructionConfig:
+    interpolation: str = 'linear'   # of the Darboux vector between gratings: 'linear' or 'cubic' (natural spline)
+    step_mm: float = 0.25           # largest integration step
+    twist: bool = False             # fit the fibre's twist (needs a centre core and spun outer cores)
+    start_at_reference: bool = True  # interpolate only gratings lying wholly beyond the reference (module doc)
+    gap_warning_mm: float = 15.0    # log a warning when the used gratings leave a longer stretch uncovered
+
+    def __post_init__(self) -> None:
+        if self.interpolation not in INTERPOLATIONS:
+            raise ValueError(f'ReconstructionConfig.interpolation must be one of {INTERPOLATIONS}')
+        if not (math.isfinite(self.step_mm) and self.step_mm > 0):
+            raise ValueError('ReconstructionConfig.step_mm must be finite and > 0')
+        if not self.gap_warning_mm > 0:
+            raise ValueError('ReconstructionConfig.gap_warning_mm must be > 0')
+
+
+class DarbouxField:
+    """omega(s) (N, 3) interpolated from samples at increasing arc lengths (G,), constant beyond the ends."""
+
+    def __init__(self, arc_length_mm: np.ndarray, omega_per_mm: np.ndarray, kind: str = 'linear') -> None:
+        self.s = np.asarray(arc_length_mm, float)
+        self.omega = np.asarray(omega_per_mm, float)
+        self.kind = kind
+        if len(self.s) < 1 or self.omega.shape != (len(self.s), 3):
+            raise ValueError('DarbouxField needs samples (G,) and omega (G, 3), G >= 1')
+        if kind not in INTERPOLATIONS:
+            raise ValueError(f'unknown interpolation {kind!r}; choose from {INTERPOLATIONS}')
+        if kind == 'cubic' and len(self.s) >= 3:
+            from scipy.interpolate import CubicSpline
+            self._spline = CubicSpline(self.s, self.omega, axis=0, bc_type='natural')
+        self._mid = 0.5 * (self.s[1:] + self.s[:-1])
+
+    @property
+    def breakpoints(self) -> np.ndarray:
+        """Arc lengths where the field or its slope jumps (they go on the integration grid)."""
+        return self._mid if self.kind == 'nearest' else self.s
+
+    def __call__(self, s: np.ndarray) -> np.ndarray:
+        s = np.clip(np.asarray(s, float), self.s[0], self.s[-1])
+        if len(self.s) == 1:
+            return np.repeat(self.omega, len(s), axis=0)
+        if self.kind == 'nearest':
+            return self.omega[np.searchsorted(self._mid, s)]
+        if self.kind == 'cubic' and len(self.s) >= 3:
+            return self._spline(s)
+        return np.column_stack([np.interp(s, self.s, self.omega[:, k]) for k in range(3)])
+
+
+def _increments(darboux, s0: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rotation (N, 3, 3) and body-frame displacement (N, 3) of steps of length h (N,) starting at s0 (N,)."""
+    g1, g2 = s0 + _GAUSS[0] * h, s0 + _GAUSS[1] * h
+    w1, w2 = darboux(g1), darboux(g2)
+    hh = h[:, None]
+    rot = exp_map(0.5 * hh * (w1 + w2) + _MAGNUS_COMMUTATOR * hh * hh * np.cross(w1, w2))
+    # frames at the Gauss points (2nd-order increments from the step start), then the Gauss rule on dx/ds = t
+    t1 = exp_map((_GAUSS[0] * hh) * darboux(s0 + 0.5 * _GAUSS[0] * h))[:, :, 2]
+    t2 = exp_map((_GAUSS[1] * hh) * darboux(s0 + 0.5 * _GAUSS[1] * h))[:, :, 2]
+    return rot, 0.5 * hh * (t1 + t2)
+
+
+def integrate_darboux(darboux, grid_mm: np.ndarray, reference: ReferencePose) -> tuple[np.ndarray, np.ndarray]:
+    """Positions (N, 3) and frames (N, 3, 3) on ``grid_mm`` (N,), increasing, starting at the reference arc
+    length, for a body Darboux field ``darboux(s) -> (len(s), 3)``."""
+    grid = np.asarray(grid_mm, float)
+    if grid.ndim != 1 or len(grid) < 2 or np.any(np.diff(grid) <= 0):
+        raise ValueError('integration grid must be strictly increasing with at least 2 points')
+    if abs(grid[0] - reference.arc_length_mm) > 1e-9:
+        raise ValueError('integration grid must start at the reference arc length')
+    rot, disp = _increments(darboux, grid[:-1], np.diff(grid))
+    frames = np.empty((len(grid), 3, 3))
+    frames[0] = reference.frame
+    for k in range(len(rot)):
+        frames[k + 1] = frames[k] @ rot[k]
+    pos = np.empty((len(grid), 3))
+    pos[0] = reference.position_mm
+    pos[1:] = reference.position_mm + np.cumsum(np.einsum('nij,nj->ni', frames[:-1], disp), axis=0)
+    return pos, frames
+
+
+@dataclass(frozen=True)
+class ShapeEstimate:
+    """Reconstructed wire from the reference to the tip: ``arc_length_mm`` (N,), ``positions_mm`` (N, 3),
+    ``frames`` (N, 3, 3) (columns f1, f2, t: the fibre frame, the material frame for a bonded fibre),
+    ``darboux_per_mm`` (N, 3) body rates; ``fit`` per grating; ``used_gratings`` indices (input order) of the
+    gratings the shape was interpolated from; ``dropped_gratings`` those that could not be read; ``max_gap_mm``
+    the longest interval between neighbouring used gratings (or a used grating and the reference or tip) over
+    which the wire's curvature was interpolated or extrapolated."""
+
+    arc_length_mm: np.ndarray
+    positions_mm: np.ndarray
+    frames: np.ndarray
+    darboux_per_mm: np.ndarray
+    fit: GratingFit
+    used_gratings: tuple[int, ...]
+    dropped_gratings: tuple[int, ...]
+    max_gap_mm: float
+    field: DarbouxField = field(repr=False)
+
+    @property
+    def tip_position_mm(self) -> np.ndarray:
+        return self.positions_mm[-1]
+
+    @property
+    def tip_tangent(self) -> np.ndarray:
+        return self.frames[-1][:, 2]
+
+    @property
+    def tip_curvature_vector_per_mm(self) -> np.ndarray:
+        """dt/ds at the tip in world coordinates (1/mm; points to the centre of curvature)."""
+        return self.curvature_vector_at([self.arc_length_mm[-1]])[0]
+
+    def pose_at(self, arc_length_mm) -> tuple[np.ndarray, np.ndarray]:
+        """Positions (M, 3) and frames (M, 3, 3) at arc lengths (M,) within [reference, tip]."""
+        s = np.atleast_1d(np.asarray(arc_length_mm, float))
+        grid = self.arc_length_mm
+        if not np.all(np.isfinite(s)) or s.min() < grid[0] - 1e-9 or s.max() > grid[-1] + 1e-9:
+            raise ValueError(f'arc lengths must lie within the reconstructed span [{grid[0]:.3f}, {grid[-1]:.3f}] mm')
+        k = np.clip(np.searchsorted(grid, s, side='right') - 1, 0, len(grid) - 1)
+        h = s - grid[k]
+        rot, disp = _increments(self.field, grid[k], h)
+        frames = self.frames[k] @ rot
+        return self.positions_mm[k] + np.einsum('nij,nj->ni', self.frames[k], disp), frames
+
+    def position_at(self, arc_length_mm) -> np.ndarray:
+        return self.pose_at(arc_length_mm)[0]
+
+    def tangent_at(self, arc_length_mm) -> np.ndarray:
+        return self.pose_at(arc_length_mm)[1][:, :, 2]
+
+    def curvature_vector_at(self, arc_length_mm) -> np.ndarray:
+        """(M, 3) curvature vectors dt/ds in world coordinates (1/mm)."""
+        s = np.atleast_1d(np.asarray(arc_length_mm, float))
+        frames = self.pose_at(s)[1]
+        w = self.field(s)
+        return np.einsum('nij,nj->ni', frames[:, :, :2], np.column_stack([w[:, 1], -w[:, 0]]))
+
+
+def _check_inputs(shift: np.ndarray, arc: np.ndarray, calibration: FibreCalibration, tip_arc_length_mm: float,
+                  reference: ReferencePose) -> None:
+    if shift.ndim != 2 or shift.shape[1] != calibration.n_cores:
+        raise ValueError(f'wavelength shifts must be (gratings, {calibration.n_cores} cores), got shape {shift.shape}')
+    if arc.ndim != 1 or len(arc) != shift.shape[0]:
+        raise ValueError(f'{shift.shape[0]} gratings of shifts but arc lengths of shape {arc.shape}')
+    if len(arc) < 2:
+        raise ValueError('need at least 2 gratings')
+    if not np.all(np.isfinite(arc)):
+        raise ValueError('grating arc lengths must be finite')
+    if np.any(np.diff(arc) <= 0):
+        raise ValueError('grating arc lengths must be strictly increasing (proximal to distal)')
+    if np.any(np.isinf(shift)):
+        raise ValueError('wavelength shifts contain +-inf (mark a lost reading with NaN)')
+    if not math.isfinite(tip_arc_length_mm) or tip_arc_length_mm <= reference.arc_length_mm:
+        raise ValueError(f'tip arc length {tip_arc_length_mm} must be finite and beyond the reference '
+                         f'({reference.arc_length_mm})')
+    if arc[-1] > tip_arc_length_mm + 1e-9:
+        raise ValueError('a grating lies beyond the tip')
+
+
+def _start_at_reference(readable: np.ndarray, arc: np.ndarray, omega: np.ndarray, s_ref: float,
+                        length_mm: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Gratings for the span beyond the reference: the wire is straight (and untwisted) in the introducer, so a
+    grating reaching into it read ``frac`` of its length bending: its reading over the part beyond the reference
+    is ``reading / frac``, centred on that part. Gratings wholly behind, or less than
+    :data:`MIN_STRADDLE_FRACTION` beyond, are not used (unless nothing else is: then the most distal one)."""
+    half = 0.5 * length_mm
+    where = arc.copy()
+    omega = omega.copy()
+    lo = arc - half
+    frac = np.clip((arc + half - s_ref) / max(length_mm, 1e-12), 0.0, 1.0) if length_mm > 0 else (
+        (arc >= s_ref).astype(float))
+    keep = [i for i in readable if lo[i] >= s_ref - 1e-9 or frac[i] >= MIN_STRADDLE_FRACTION]
+    for i in keep:
+        if lo[i] < s_ref - 1e-9:
+            omega[i] /= frac[i]
+            where[i] = 0.5 * (s_ref + arc[i] + half)
+    keep = np.asarray(keep, int)
+    if len(keep) > 1 and np.any(np.diff(where[keep]) <= 0):     # gratings overlapping the straddler
+        keep = keep[1:]
+    if not len(keep):
+        keep = readable[-1:]
+        where[keep] = arc[keep]
+    return keep, where, omega
+
+
+def reconstruct_shape(shift_pm, arc_length_mm, calibration: FibreCalibration, reference: ReferencePose,
+                      tip_arc_length_mm: float, config: ReconstructionConfig = ReconstructionConfig(),
+                      output_arc_mm=None) -> ShapeEstimate:
+    """The wire from ``reference`` to ``tip_arc_length_mm`` from Bragg shifts (G, C) pm at gratings (G,).
+
+    NaN readings are lost peaks: left out of their grating's fit; a grating that cannot be fitted is dropped
+    and listed in ``dropped_gratings`` (and logged). Everything else malformed raises ValueError.
+    ``output_arc_mm``: extra arc lengths to put on the integration grid (exact values there)."""
+    shift = np.asarray(shift_pm, float)
+    arc = np.asarray(arc_length_mm, float)
+    tip = float(tip_arc_length_mm)
+    _check_inputs(shift, arc, calibration, tip, reference)
+    fit = fit_gratings(shift, tip - arc, calibration, twist=config.twist)
+    readable = np.flatnonzero(fit.valid)
+    dropped = tuple(int(i) for i in np.flatnonzero(~fit.valid))
+    if len(readable) < 2:
+        raise ValueError(f'only {len(readable)} of {len(arc)} gratings could be read: cannot reconstruct')
+    omega = np.column_stack([-fit.curvature_per_mm[:, 1], fit.curvature_per_mm[:, 0], fit.twist_per_mm])
+    where = arc.copy()
+    used = readable
+    if config.start_at_reference:
+        used, where, omega = _start_at_reference(readable, arc, omega, reference.arc_length_mm,
+                                                 calibration.grating_length_mm)
+    darboux = DarbouxField(where[used], omega[used], config.interpolation)
+    s0 = reference.arc_length_mm
+    n_steps = max(1, int(math.ceil((tip - s0) / config.step_mm)))
+    extra = [darboux.breakpoints]
+    if output_arc_mm is not None:
+        out = np.asarray(output_arc_mm, float).ravel()
+        if not np.all(np.isfinite(out)):
+            raise ValueError('output arc lengths must be finite')
+        extra.append(out)
+    grid = np.concatenate([np.linspace(s0, tip, n_steps + 1)] + extra)
+    grid = np.unique(grid[(grid >= s0) & (grid <= tip)])
+    grid = grid[np.concatenate([[True], np.diff(grid) > 1e-9])]
+    grid[0], grid[-1] = s0, tip
+    pos, frames = integrate_darboux(darboux, grid, reference)
+    behind = arc[used][arc[used] <= s0]
+    marks = np.concatenate([[behind[-1] if len(behind) else s0], arc[used][(arc[used] > s0)], [tip]])
+    max_gap = float(np.diff(marks).max())
+    if dropped:
+        log.warning('FBG reconstruction: %d grating(s) dropped (indices %s); largest uncovered stretch %.1f mm',
+                    len(dropped), list(dropped), max_gap)
+    if max_gap > config.gap_warning_mm:
+        log.warning('FBG reconstruction: %.1f mm of the wire without a grating', max_gap)
+    return ShapeEstimate(grid, pos, frames, darboux(grid), fit, tuple(int(i) for i in used), dropped, max_gap, darboux)

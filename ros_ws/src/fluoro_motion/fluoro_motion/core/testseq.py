@@ -1,0 +1,151 @@
+"""The breathing test sequence for the motion network's evaluation (paper III-B): never used in training.
+
+5 breathing cycles sampled by 50 frames of :class:`guidewire_sim.core.motion_models.BreathingField` (the first
+issue's respiratory model, not the random training fields), rendered with the dataset's C-arm and renderer
+(:mod:`fluoro_motion.core.dataset`), with the ground truth: the displacement on the ROI grid, the displaced hepatic
+vein centerlines of the ``liver`` anatomy and its displaced vessel mesh (``VesselTree.to_mesh``).
+
+Ground truth is the analytic field at the points (``p -> p + u(p, t)``), the image is rendered with the field on
+the 8 mm field grid (trilinear), as every training image is.
+
+Files: ``testseq.npz`` with ``images`` (F, H, W) float32 noisy line integrals, ``images_clean`` (F, H, W),
+``times_s`` (F,), ``breathing_level`` (F,) (0 exhale, 1 inhale), ``dvf`` (F, 3, nz, ny, nx) float32 mm on the ROI
+grid, ``centerlines_rest_mm`` (P, 3), ``centerlines_mm`` (F, P, 3), ``centerline_branch`` (P,) branch id of each
+point (``VesselTree.all_points`` order), ``mesh_rest_mm`` (V, 3), ``mesh_vertices_mm`` (F, V, 3), ``mesh_faces``
+(M, 3); ``anatomy.json`` (the rest tree, ``guidewire-anatomy/1``) and ``manifest.json`` (format
+``fluoro-motion-testseq/1``: geometry with ``P``, grid, configuration, displacement statistics).
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from guidewire_sim.core.carm import CArm, CArmConfig
+from guidewire_sim.core.drr import DisplacementGrid, DRRConfig, SlabProjector, ct_attenuation
+from guidewire_sim.core.fluoro_image import DEFAULT_DOSE_PER_MM2, photons_per_pixel, quantum_noise
+
+from .dataset import field_grid, roi_grid, save_npz_atomic, write_json_atomic
+
+FORMAT = 'fluoro-motion-testseq/1'
+
+
+@dataclass(frozen=True)
+class BreathingSequenceConfig:
+    """Frames at ``t_i = i * cycles * period / frames``; the C-arm, binning and renderer of the dataset."""
+
+    frames: int = 50
+    cycles: float = 5.0
+    seed: int = 0
+    image_binning: int = 2
+    dose_per_mm2: float = DEFAULT_DOSE_PER_MM2
+    carm: CArmConfig = CArmConfig()
+    drr: DRRConfig = DRRConfig(oversample=2)
+    mesh_sections: int = 16
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.frames, int) and 1 <= self.frames <= 10_000):
+            raise ValueError(f'frames must be an integer in [1, 10000], got {self.frames!r}')
+        if not (math.isfinite(self.cycles) and self.cycles > 0):
+            raise ValueError(f'cycles must be > 0, got {self.cycles}')
+        if not (isinstance(self.seed, int) and self.seed >= 0):
+            raise ValueError('seed must be a non-negative integer')
+        if not (math.isfinite(self.dose_per_mm2) and self.dose_per_mm2 > 0):
+            raise ValueError('dose_per_mm2 must be > 0')
+        if not (isinstance(self.mesh_sections, int) and self.mesh_sections >= 3):
+            raise ValueError('mesh_sections must be an integer >= 3')
+        self.carm.binned(self.image_binning)
+
+    def to_dict(self) -> dict:
+        return json.loads(json.dumps(dataclasses.asdict(self)))
+
+
+def _stats(mags: np.ndarray) -> dict:
+    return {'mean_mm': float(mags.mean()), 'std_mm': float(mags.std()), 'max_mm': float(mags.max())}
+
+
+def build_test_sequence(out_dir: str | Path, config: BreathingSequenceConfig = BreathingSequenceConfig(),
+                        progress: bool = True) -> dict:
+    """Render and write the sequence; returns the manifest."""
+    from guidewire_sim.core.motion_models import BreathingField
+    from guidewire_sim.core.scenes import build_tree
+    t0 = time.perf_counter()
+    c = config
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    carm = CArm(c.carm.binned(c.image_binning))
+    vol = ct_attenuation(c.drr)
+    projector = SlabProjector(carm, vol, c.drr)
+    roi = roi_grid(c.carm.isocenter_mm)
+    fgrid = field_grid(vol.corners_mm(), roi)
+    field = BreathingField.from_ct()
+    tree = build_tree('liver')
+    mesh = tree.to_mesh(c.mesh_sections)
+    cl_rest = tree.all_points()
+    cl_branch = np.concatenate([np.full(len(b.points), b.id) for b in tree.branches]).astype(np.int32)
+    mesh_rest = np.asarray(mesh.vertices, float)
+    # separable field: spatial modes once per point set, one (K,) x (K, N, 3) product per frame
+    modes = {name: field.modes(p.reshape(-1, 3)) for name, p in
+             (('grid', fgrid.points_mm()), ('roi', roi.points_mm()), ('cl', cl_rest), ('mesh', mesh_rest))}
+    period = field.config.period_s
+    times = np.arange(c.frames) * (c.cycles * period / c.frames)
+    gen = torch.Generator().manual_seed(c.seed)
+    photons = photons_per_pixel(carm, c.dose_per_mm2)
+    h, w = carm.shape
+    images = np.empty((c.frames, h, w), np.float32)
+    clean = np.empty_like(images)
+    dvf = np.empty((c.frames, 3, *roi.shape_zyx), np.float32)
+    cls = np.empty((c.frames, *cl_rest.shape))
+    verts = np.empty((c.frames, *mesh_rest.shape))
+    frames = range(c.frames)
+    if progress:
+        from tqdm import tqdm
+        frames = tqdm(frames, desc='test sequence', unit='frame', dynamic_ncols=True)
+    for i in frames:
+        disp = {name: np.einsum('k,knj->nj', field.weights(float(times[i])), m) for name, m in modes.items()}
+        u_grid = disp['grid'].astype(np.float32).reshape(*fgrid.shape_zyx, 3)
+        grid_dvf = DisplacementGrid(torch.from_numpy(np.ascontiguousarray(np.moveaxis(u_grid, -1, 0))), fgrid)
+        img = projector.render(grid_dvf)
+        clean[i] = img.numpy()
+        images[i] = quantum_noise(img, photons, gen).numpy()
+        dvf[i] = np.moveaxis(disp['roi'].reshape(*roi.shape_zyx, 3), -1, 0)
+        cls[i] = cl_rest + disp['cl']
+        verts[i] = mesh_rest + disp['mesh']
+    save_npz_atomic(out / 'testseq.npz', {
+        'images': images, 'images_clean': clean, 'times_s': times, 'breathing_level': field.level(times),
+        'dvf': dvf, 'centerlines_rest_mm': cl_rest, 'centerlines_mm': cls, 'centerline_branch': cl_branch,
+        'mesh_rest_mm': mesh_rest, 'mesh_vertices_mm': verts, 'mesh_faces': np.asarray(mesh.faces, np.int32)})
+    tree.save(out / 'anatomy.json')
+    manifest = {
+        'format': FORMAT, 'frames': c.frames, 'cycles': c.cycles, 'period_s': period, 'seed': c.seed,
+        'config': c.to_dict(), 'geometry': carm.to_dict(), 'P': carm.P.tolist(),
+        'image': {'shape': [h, w], 'quantity': 'line integral -log(I / I0)',
+                  'mode': 'contrast' if c.drr.contrast else 'non-contrast', 'photons_per_pixel': photons},
+        'dvf': {'grid': roi.to_dict(), 'units': 'mm',
+                'convention': 'Lagrangian: the preoperative tissue at x moves to x + u(x)'},
+        'motion': {'model': 'BreathingField', 'config': json.loads(json.dumps(dataclasses.asdict(field.config)))},
+        'displacement': {'centerlines': _stats(np.linalg.norm(cls - cl_rest, axis=-1)),
+                         'mesh': _stats(np.linalg.norm(verts - mesh_rest, axis=-1))},
+        'anatomy': 'anatomy.json', 'arrays': 'testseq.npz', 'seconds': time.perf_counter() - t0}
+    write_json_atomic(out / 'manifest.json', manifest)
+    return manifest
+
+
+def load_test_sequence(out_dir: str | Path) -> tuple[dict, dict[str, np.ndarray]]:
+    """(manifest, arrays) of a sequence written by :func:`build_test_sequence`."""
+    d = Path(out_dir)
+    try:
+        manifest = json.loads((d / 'manifest.json').read_text())
+    except FileNotFoundError:
+        raise ValueError(f'{d / "manifest.json"} not found: not a test-sequence folder') from None
+    if manifest.get('format') != FORMAT:
+        raise ValueError(f'{d}: format {manifest.get("format")!r}, expected {FORMAT!r}')
+    with np.load(d / 'testseq.npz') as z:
+        arrays = {k: z[k] for k in z.files}
+    return manifest, arrays

@@ -1,0 +1,152 @@
+"""Training-pair dataset (paper II-B.2): round trip of a small dataset, manifest, resume, determinism, CLI."""
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+import pytest
+import torch
+
+from fluoro_motion.core.dataset import (
+    DatasetConfig,
+    SampleMaker,
+    config_from_dict,
+    generate_dataset,
+    load_shard,
+    read_manifest,
+    roi_grid,
+    shard_name,
+    truncate_polyline,
+    wire_paths,
+)
+from guidewire_sim.core.carm import CArm
+from guidewire_sim.core.drr import DRRConfig
+
+torch.set_num_threads(1)
+
+SMALL = DatasetConfig(seed=3, shard_size=2, image_binning=4, drr=DRRConfig(oversample=1),
+                      wire_probability=0.5, noise_probability=0.5)
+
+
+@pytest.fixture(scope='module')
+def dataset(tmp_path_factory):
+    out = tmp_path_factory.mktemp('ds')
+    summary = generate_dataset(out, 4, SMALL, workers=0, progress=False)
+    return out, summary
+
+
+@pytest.mark.unit
+def test_round_trip_and_manifest(dataset):
+    out, summary = dataset
+    assert summary['shards'] == 2 and summary['shards_written'] == 2 and summary['samples_generated'] == 4
+    m = read_manifest(out)
+    assert m['complete'] and m['samples'] == 4 and m['samples_written'] == 4 and m['seed'] == 3
+    assert [s['samples'] for s in m['shards']] == [2, 2] and [s['file'] for s in m['shards']] == [
+        shard_name(0), shard_name(1)]
+    carm = CArm(SMALL.carm.binned(4))
+    np.testing.assert_allclose(m['P'], carm.P)
+    assert m['image']['shape'] == [64, 64] and m['image']['mode'] == 'non-contrast'
+    assert m['dvf']['grid'] == roi_grid().to_dict()
+    assert config_from_dict(m['config']) == SMALL
+    json.dumps(m)
+    index = []
+    for s in m['shards']:
+        z = load_shard(out, s['index'])
+        n = s['samples']
+        assert z['images'].shape == (n, 64, 64) and z['images'].dtype == np.float16
+        assert z['dvf'].shape == (n, 3, *roi_grid().shape_zyx) and z['dvf'].dtype == np.float16
+        assert np.all(np.isfinite(z['images'].astype(float))) and np.all(np.isfinite(z['dvf'].astype(float)))
+        assert np.all(z['min_jacobian'] > 0)
+        mag = np.linalg.norm(z['dvf'].astype(float), axis=1)
+        np.testing.assert_allclose(mag.reshape(n, -1).max(1), z['max_displacement_mm'], rtol=2e-3, atol=2e-2)
+        assert np.all(np.abs(z['scale']) <= 1) and np.all(z['max_displacement_mm'] < 1.5 * 25.0)
+        # images are line integrals of the abdomen: 0 (air) to ~6
+        assert 3.0 < float(z['images'].astype(float).max()) < 8.0
+        index += list(z['index'])
+    assert index == [0, 1, 2, 3]
+
+
+@pytest.mark.unit
+def test_resume_skips_finished_shards_and_regenerates_identically(dataset):
+    out, _ = dataset
+    before = load_shard(out, 1)
+    stamp = os.stat(out / shard_name(0)).st_mtime_ns
+    again = generate_dataset(out, 4, SMALL, workers=0, progress=False)
+    assert again['shards_skipped'] == 2 and again['shards_written'] == 0 and again['samples_generated'] == 0
+    assert os.stat(out / shard_name(0)).st_mtime_ns == stamp
+    os.remove(out / shard_name(1))
+    (out / shard_name(1)).with_suffix('.npz.tmp').write_bytes(b'half written')     # an interrupted write
+    redo = generate_dataset(out, 4, SMALL, workers=0, progress=False)
+    assert redo['shards_skipped'] == 1 and redo['shards_written'] == 1
+    after = load_shard(out, 1)
+    for k in before:
+        assert np.array_equal(before[k], after[k]), k
+    assert read_manifest(out)['complete']
+
+
+@pytest.mark.unit
+def test_another_configuration_is_refused(dataset):
+    out, _ = dataset
+    with pytest.raises(ValueError, match='another configuration'):
+        generate_dataset(out, 4, DatasetConfig(seed=4, shard_size=2, image_binning=4), workers=0, progress=False)
+    with pytest.raises(ValueError, match='another configuration'):
+        generate_dataset(out, 6, SMALL, workers=0, progress=False)
+
+
+@pytest.mark.numerical
+def test_stored_dvf_is_the_rendered_field_on_the_roi():
+    """The ROI block cut from the field grid equals the rendered field sampled at the ROI nodes."""
+    maker = SampleMaker(SMALL, [])
+    f = maker.fields.sample(np.random.default_rng(0))
+    roi = roi_grid()
+    crop = f.dvf.values[maker._crop]
+    pts = torch.tensor(roi.points_mm(), dtype=torch.float32)
+    sampled = f.dvf.sample(pts).permute(3, 0, 1, 2)
+    assert float((crop - sampled).abs().max()) < 1e-4
+    assert float(crop.norm(dim=0).max()) > 0.1
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize('anatomy', ['ybif', 'liver'])
+def test_wire_paths_follow_the_tree(anatomy):
+    from guidewire_sim.core.scenes import build_tree
+    tree = build_tree(anatomy)
+    paths = wire_paths(tree, 100.0)
+    leaves = [b for b in tree.branches if b.id not in {c.parent for c in tree.branches}]
+    assert len(paths) == len(leaves)
+    ins, d = tree.insertion.point, tree.insertion.direction
+    for (poly, s0), leaf in zip(paths, leaves):
+        np.testing.assert_allclose(poly[0], ins - 100.0 * d, atol=1e-9)
+        s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(poly, axis=0), axis=1))])
+        k = int(np.argmin(np.abs(s - s0)))
+        np.testing.assert_allclose(poly[k], ins, atol=1e-9)
+        np.testing.assert_allclose(poly[-1], leaf.points[-1])
+        assert np.all(np.linalg.norm(np.diff(poly, axis=0), axis=1) < 10.0)   # no jumps between branches
+        cut = truncate_polyline(poly, 123.4)
+        assert np.linalg.norm(np.diff(cut, axis=0), axis=1).sum() == pytest.approx(123.4)
+
+
+@pytest.mark.unit
+def test_cli_dataset(tmp_path, capsys):
+    from guidewire_bringup.cli import main
+    out = tmp_path / 'cli'
+    code = main(['motion', 'dataset', '--samples', '2', '--shard-size', '1', '--image-size', '64', '--workers', '0',
+                 '--wire-probability', '0', '--quiet', '--json', '--out', str(out)])
+    assert code == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res['samples'] == 2 and res['shards'] == 2 and res['samples_per_s'] > 0
+    assert main(['motion', 'dataset', '--samples', '0', '--out', str(out)]) == 2
+    assert 'gwnav: error:' in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_worker_pool_matches_in_process(dataset, tmp_path):
+    """Two spawned workers write the same shards as the in-process run (seeds do not depend on the workers)."""
+    out, _ = dataset
+    pooled = tmp_path / 'pool'
+    generate_dataset(pooled, 4, SMALL, workers=2, progress=False)
+    for i in range(2):
+        a, b = load_shard(out, i), load_shard(pooled, i)
+        for k in a:
+            assert np.array_equal(a[k], b[k]), (i, k)

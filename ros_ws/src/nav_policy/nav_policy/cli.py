@@ -1,0 +1,80 @@
+"""``gwnav policy``: SAC training, evaluation and the paper's Table I."""
+from __future__ import annotations
+
+import argparse
+import functools
+import json
+import shlex
+import sys
+from pathlib import Path
+
+PACKAGE_DIR = Path(__file__).resolve().parent
+#: the shipped policy (trained by the command in its training.json)
+DEFAULT_POLICY = PACKAGE_DIR / 'models' / 'sac_policy.zip'
+
+
+def cli_errors(func):
+    """Bad input (a ValueError, KeyError or missing file anywhere below) -> one line on stderr, exit 2."""
+    @functools.wraps(func)
+    def wrapper(args) -> int:
+        try:
+            return func(args)
+        except (ValueError, KeyError, FileNotFoundError) as exc:
+            msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else str(exc)
+            print(f'gwnav: error: {str(msg).strip().splitlines()[0] if str(msg).strip() else type(exc).__name__}',
+                  file=sys.stderr)
+            return 2
+    return wrapper
+
+
+def _positive_int(text: str) -> int:
+    v = int(text)
+    if v < 1:
+        raise argparse.ArgumentTypeError(f'must be >= 1, got {v}')
+    return v
+
+
+def register_policy(subparsers) -> None:
+    p = subparsers.add_parser('policy', help='navigation policy: SAC training, evaluation, Table I',
+                              description='SAC navigation controller of the paper (section II-A).')
+    sub = p.add_subparsers(dest='policy_command', metavar='{train,eval,table}', required=True)
+
+    t = sub.add_parser('train', help='train SAC on the procedural bifurcations (paper settings)',
+                       description='Train the SAC policy on procedural Y bifurcations with continuous shape '
+                                   'variation; writes policy.zip, logs, training.json and learning_curve.png.')
+    t.add_argument('--out', default='out/policy_train', help='output folder (default: %(default)s)')
+    t.add_argument('--steps', type=_positive_int, default=175_000, help='environment steps (default: %(default)s)')
+    t.add_argument('--seed', type=int, default=0, help='seed (default: %(default)s)')
+    t.add_argument('--threads', type=_positive_int, default=1,
+                   help='torch threads of the learner (default: %(default)s; 2 only on an otherwise idle machine)')
+    t.add_argument('--eval-every', type=_positive_int, default=12_500,
+                   help='steps between held-out evaluations (default: %(default)s)')
+    t.add_argument('--eval-episodes', type=int, default=10, help='episodes per held-out evaluation')
+    t.add_argument('--learning-starts', type=int, default=1_000, help='random steps before learning')
+    t.add_argument('--json', action='store_true', help='print the summary as JSON')
+    t.set_defaults(func=cli_errors(_train))
+
+    from .evaluation_cli import add_eval_commands
+    add_eval_commands(sub)
+
+
+def _train(args) -> int:
+    from .core.training import SacConfig, TrainConfig, train
+    if args.eval_episodes < 0 or args.learning_starts < 0:
+        raise ValueError('--eval-episodes and --learning-starts must be >= 0')
+    sac = SacConfig(total_steps=args.steps, seed=args.seed, torch_threads=args.threads,
+                    eval_every_steps=args.eval_every, eval_episodes=args.eval_episodes,
+                    learning_starts=args.learning_starts)
+    cfg = TrainConfig(sac=sac)
+    command = 'gwnav ' + ' '.join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv else ''
+    summary = train(cfg, args.out, progress=True, command=command)
+    brief = {k: v for k, v in summary.items() if k != 'config'}
+    brief['out'] = str(Path(args.out).resolve())
+    if args.json:
+        print(json.dumps(brief))
+    else:
+        print(f"trained {summary['steps']} steps in {summary['wall_time_s'] / 60:.1f} min "
+              f"(env {summary['env_time_s']:.0f} s, learner {summary['learner_time_s']:.0f} s); "
+              f"policy in {Path(args.out) / 'policy.zip'}")
+    return 0
+

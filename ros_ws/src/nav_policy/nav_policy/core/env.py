@@ -1,0 +1,160 @@
+"""Gymnasium environment: the policy turns the guidewire while an insertion driver advances it (paper II-A).
+
+Action: one number in [-1, 1], the proximal rotation rate as a fraction of ``max_rotation_rad_s`` (2 pi rad/s,
+one turn per second, by default). Insertion is not the policy's: :class:`InsertionDriver` advances the wire at a
+speed drawn uniformly in ``insertion_mm_s_range`` and redrawn at random instants (a Poisson process of rate
+``speed_change_rate_hz``), and pulls back for ``retract_s`` when the tip is caught (moved less than 1 mm in
+0.4 s), as a clinician or a robot's insertion routine does.
+
+Observation and reward: :mod:`observation` (the paper's Omega and r); the three reward terms are in ``info``.
+Episode outcome: the judge of ``guidewire_sim.core.episode`` (ARCHITECTURE.md), on the *true* current vessels;
+``terminated`` on success or failure, ``truncated`` on timeout. All randomness comes from the environment's seeded
+generator (``reset(seed=...)``).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import gymnasium as gym
+import numpy as np
+
+from guidewire_sim.core.episode import EpisodeJudge
+
+from .observation import ObservationBuilder, ObservationConfig, reward_terms
+from .scenarios import Episode, ProceduralScenarios
+from .shape_sources import SENSED_LENGTH_MM, TrueShapeSource
+
+
+@dataclass(frozen=True)
+class DriverConfig:
+    insertion_mm_s_range: tuple[float, float] = (8.0, 20.0)
+    speed_change_rate_hz: float = 0.5
+    stall_window_s: float = 0.4
+    stall_distance_mm: float = 1.0
+    retract_s: float = 0.3
+
+    def __post_init__(self) -> None:
+        lo, hi = self.insertion_mm_s_range
+        if not (0 < lo <= hi <= 50):
+            raise ValueError('insertion_mm_s_range must satisfy 0 < lo <= hi <= 50 mm/s')
+        if self.speed_change_rate_hz < 0 or self.stall_window_s <= 0 or self.retract_s < 0:
+            raise ValueError('speed_change_rate_hz >= 0, stall_window_s > 0, retract_s >= 0 needed')
+
+
+class InsertionDriver:
+    """Random variable insertion speed with pull-back when the tip is caught."""
+
+    def __init__(self, config: DriverConfig, dt_s: float) -> None:
+        self.config, self.dt_s = config, dt_s
+        self._window = max(1, int(round(config.stall_window_s / dt_s)))
+
+    def reset(self, rng: np.random.Generator) -> None:
+        self._rng = rng
+        self.speed_mm_s = float(rng.uniform(*self.config.insertion_mm_s_range))
+        self._tips: list[np.ndarray] = []
+        self._retract_left_s = 0.0
+
+    def command(self, tip_mm: np.ndarray) -> float:
+        """Insertion speed (mm/s) for the next step, given the current tip position."""
+        cfg = self.config
+        if self._rng.random() < cfg.speed_change_rate_hz * self.dt_s:
+            self.speed_mm_s = float(self._rng.uniform(*cfg.insertion_mm_s_range))
+        if self._retract_left_s > 0.0:
+            self._retract_left_s -= self.dt_s
+            return -self.speed_mm_s
+        self._tips.append(np.array(tip_mm, float))
+        if len(self._tips) > self._window:
+            self._tips.pop(0)
+            if np.linalg.norm(self._tips[-1] - self._tips[0]) < cfg.stall_distance_mm:
+                self._retract_left_s = cfg.retract_s
+                self._tips.clear()
+        return self.speed_mm_s
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    max_rotation_rad_s: float = 2.0 * math.pi
+    driver: DriverConfig = field(default_factory=DriverConfig)
+    observation: ObservationConfig = field(default_factory=ObservationConfig)
+    sensed_length_mm: float = SENSED_LENGTH_MM
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.max_rotation_rad_s) and self.max_rotation_rad_s > 0):
+            raise ValueError('max_rotation_rad_s must be > 0')
+        if not self.sensed_length_mm > 0:
+            raise ValueError('sensed_length_mm must be > 0')
+
+
+class GuidewireNavEnv(gym.Env):
+    """Rotation control of a guidewire advanced through a (moving) vessel tree.
+
+    ``scenarios``: anything with ``sample(rng) -> Episode`` (default: the procedural training distribution);
+    ``shape_source``: state -> wire polyline the controller sees (default: the simulator's truth over the distal
+    ``sensed_length_mm``; :class:`~nav_policy.core.shape_sources.FbgShapeSource` for the FBG reconstruction)."""
+
+    metadata = {'render_modes': []}
+
+    def __init__(self, scenarios=None, config: EnvConfig = EnvConfig(), shape_source=None) -> None:
+        super().__init__()
+        self.config = config
+        self.shape_source = shape_source or TrueShapeSource(config.sensed_length_mm)
+        self.scenarios = scenarios if scenarios is not None else ProceduralScenarios()
+        low, high = config.observation.bounds()
+        self.observation_space = gym.spaces.Box(low, high, dtype=np.float32)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
+        self.episode: Episode | None = None
+        self._driver: InsertionDriver | None = None
+
+    # ------------------------------------------------------------------ gym API
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        rng = self.np_random
+        ep = self.scenarios.sample(rng)
+        self.episode = ep
+        sim = ep.sim
+        sim.reset(initial_rotation_rad=ep.initial_rotation_rad, time_s=ep.start_time_s)
+        self._t0 = sim.time_s
+        dt = sim.config.dt_s
+        self._driver = InsertionDriver(self.config.driver, dt)
+        self._driver.reset(rng)
+        self.shape_source.reset(int(rng.integers(2 ** 31)))
+        self._judge = EpisodeJudge(ep.tree, ep.target)
+        wire = sim.wire
+        self._obs = ObservationBuilder(ep.tree, ep.target, wire.tip_length_mm, dt, self.config.observation)
+        self._action = 0.0
+        ob = self._obs.update(self.shape_source(sim.state), ep.centerlines(sim), 0.0)
+        self._last = ob
+        return ob.vector, self._info(ob, 'running', '')
+
+    def step(self, action):
+        ep = self.episode
+        if ep is None:
+            raise RuntimeError('call reset() before step()')
+        a = float(np.asarray(action, dtype=float).reshape(-1)[0])
+        if not math.isfinite(a):
+            raise ValueError(f'non-finite action {action!r}')
+        a = min(max(a, -1.0), 1.0)
+        sim = ep.sim
+        v = self._driver.command(sim.state.tip_mm)
+        res = sim.step(v, a * self.config.max_rotation_rad_s)
+        st = res.state
+        verdict = self._judge.evaluate(st.tip_mm, st.out_of_vessel, sim.time_s - self._t0,
+                                       sim.centerline_points_now() if ep.moving else None)
+        ob = self._obs.update(self.shape_source(st), ep.centerlines(sim), a)
+        self._last = ob
+        terms = reward_terms(ob.omega, ob.lambda_t, a)
+        reward = float(sum(terms.values()))
+        terminated = verdict.outcome in ('success', 'failure')
+        truncated = verdict.outcome == 'timeout'
+        info = self._info(ob, verdict.outcome, verdict.reason)
+        info.update(terms)
+        info['insertion_mm_s'] = v
+        info['converged'] = res.converged
+        return ob.vector, reward, terminated, truncated, info
+
+    def _info(self, ob, outcome: str, reason: str) -> dict:
+        ep = self.episode
+        return {'outcome': outcome, 'reason': reason, 'target': ep.target, 'omega': ob.omega,
+                'lambda': ob.lambda_t, 'next_junction': ob.next_junction,
+                'elapsed_s': ep.sim.time_s - self._t0, 'tip_mm': ep.sim.state.tip_mm.copy()}

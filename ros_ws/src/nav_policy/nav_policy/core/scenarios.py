@@ -1,0 +1,137 @@
+"""Where episodes happen: the procedural training distribution (paper II-A.3) and the test anatomies.
+
+A scenario gives, per episode, a simulator (vessel motion + wire), a target, and the centerlines the controller
+sees (the *condition*): ``static`` (no motion), ``dynamic`` (the anatomy moves, the controller keeps the
+preoperative centerlines), ``dynamic-update`` (the controller gets the current centerlines: the true ones, or
+any provider such as the motion network's prediction).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from guidewire_sim.core.anatomy import Insertion, VesselTree
+from guidewire_sim.core.procedural import BifurcationSet, ShapeSetConfig, ShapeVariation, ShapeVariationConfig
+from guidewire_sim.core.simulator import SimConfig, Simulator
+from guidewire_sim.core.wire import HEART_WIRE, GuidewireConfig
+
+CONDITIONS = ('static', 'dynamic', 'dynamic-update')
+#: episodes in a moving anatomy start at a random phase in [0, this) seconds (>= one heart beat / breath)
+MOTION_PHASE_RANGE_S = 4.0
+
+#: provider of the controller's centerlines: (simulator) -> (P, 3) points in all_points() order
+CenterlineProvider = Callable[[Simulator], np.ndarray]
+
+
+def _true_centerlines(sim: Simulator) -> np.ndarray:
+    return sim.centerline_points_now()
+
+
+@dataclass
+class Episode:
+    sim: Simulator
+    target: str
+    initial_rotation_rad: float
+    centerlines: CenterlineProvider      # what the controller sees
+    moving: bool                         # the true anatomy moves (the judge follows it)
+    tree: VesselTree                     # topology and radii (rest shape)
+    start_time_s: float = 0.0            # phase of the motion at the start of the episode
+
+
+class _TiltedInsertion:
+    """A tree motion whose introducer direction is tilted (the wire's orientation relative to the centerline)."""
+
+    def __init__(self, motion, direction: np.ndarray) -> None:
+        self._motion = motion
+        t = motion.tree
+        self.tree = VesselTree(t.name, Insertion(t.insertion.point, direction), t.branches, t.targets)
+        self.max_displacement_mm = motion.max_displacement_mm
+
+    def points_at(self, t_s: float) -> np.ndarray:
+        return self._motion.points_at(t_s)
+
+
+def tilt(direction: np.ndarray, max_deg: float, rng: np.random.Generator) -> np.ndarray:
+    """``direction`` tilted by a random angle in [0, max_deg] towards a random side."""
+    d = np.asarray(direction, float) / np.linalg.norm(direction)
+    ref = np.array([1.0, 0.0, 0.0]) if abs(d[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    e1 = np.cross(d, ref)
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(d, e1)
+    phi = rng.uniform(0.0, 2 * math.pi)
+    ang = math.radians(rng.uniform(0.0, max_deg))
+    return math.cos(ang) * d + math.sin(ang) * (math.cos(phi) * e1 + math.sin(phi) * e2)
+
+
+@dataclass(frozen=True)
+class ProceduralConfig:
+    """Training distribution: a random subset B_k of the procedural set, its continuous shape variation in time
+    (period drawn in ``period_range_s``), a random target, a random initial rotation and introducer tilt."""
+
+    shapes: ShapeSetConfig = field(default_factory=ShapeSetConfig)
+    period_range_s: tuple[float, float] = (2.0, 6.0)
+    tilt_max_deg: float = 10.0
+    wire: GuidewireConfig = HEART_WIRE
+
+    def __post_init__(self) -> None:
+        lo, hi = self.period_range_s
+        if not (0 < lo <= hi):
+            raise ValueError('period_range_s must be 0 < lo <= hi')
+        if not 0 <= self.tilt_max_deg < 45:
+            raise ValueError('tilt_max_deg must be in [0, 45)')
+
+
+class ProceduralScenarios:
+    """Episodes on the procedural bifurcations, shapes varying in time (paper II-A.3)."""
+
+    def __init__(self, config: ProceduralConfig = ProceduralConfig(), sim_config: SimConfig = SimConfig()) -> None:
+        self.config = config
+        self.sim_config = sim_config
+        self.shapes = BifurcationSet(config.shapes)
+
+    def sample(self, rng: np.random.Generator) -> Episode:
+        cfg = self.config
+        subset = self.shapes.sample_subset(rng)
+        var = ShapeVariation(subset, ShapeVariationConfig(period_s=float(rng.uniform(*cfg.period_range_s)),
+                                                          seed=int(rng.integers(2 ** 31))))
+        motion = _TiltedInsertion(var, tilt(var.tree.insertion.direction, cfg.tilt_max_deg, rng))
+        sim = Simulator(motion, cfg.wire, config=self.sim_config)
+        target = str(rng.choice([t.name for t in motion.tree.targets]))
+        return Episode(sim, target, float(rng.uniform(-math.pi, math.pi)), _true_centerlines, True,
+                       motion.tree, float(rng.uniform(0.0, var.config.period_s)))
+
+
+class AnatomyScenarios:
+    """Episodes in one anatomy (heart, liver or any ``guidewire-anatomy/1`` tree) under a condition.
+
+    ``motion``: the anatomy's motion (a TreeMotion; ignored for ``static``); ``centerlines``: provider for
+    ``dynamic-update`` (default: the true current centerlines)."""
+
+    def __init__(self, tree: VesselTree, wire: GuidewireConfig, condition: str, motion=None,
+                 centerlines: CenterlineProvider | None = None, sim_config: SimConfig = SimConfig(),
+                 targets: list[str] | None = None) -> None:
+        if condition not in CONDITIONS:
+            raise ValueError(f'unknown condition {condition!r}; choose from {CONDITIONS}')
+        if condition != 'static' and motion is None:
+            raise ValueError(f'condition {condition!r} needs a motion model')
+        if not tree.targets:
+            raise ValueError(f'anatomy {tree.name!r} has no targets')
+        self.tree, self.wire, self.condition = tree, wire, condition
+        self.targets = targets or [t.name for t in tree.targets]
+        self.sim = Simulator(tree if condition == 'static' else motion, wire, config=sim_config)
+        rest = tree.all_points()
+        if condition == 'static':
+            self._provider = lambda sim: rest
+        elif condition == 'dynamic':
+            self._provider = lambda sim: rest
+        else:
+            self._provider = centerlines or _true_centerlines
+
+    def sample(self, rng: np.random.Generator) -> Episode:
+        target = str(self.targets[int(rng.integers(len(self.targets)))])
+        start = float(rng.uniform(0.0, MOTION_PHASE_RANGE_S)) if self.condition != 'static' else 0.0
+        return Episode(self.sim, target, float(rng.uniform(-math.pi, math.pi)), self._provider,
+                       self.condition != 'static', self.tree, start)

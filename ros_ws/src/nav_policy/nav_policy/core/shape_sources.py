@@ -1,0 +1,75 @@
+"""Where the controller's wire shape comes from: the simulator's truth, or the FBG fibre as a real system reads it.
+
+A shape source maps the simulator's :class:`~guidewire_sim.core.simulator.WireState` to the polyline (K, 3),
+proximal -> distal, that :class:`~nav_policy.core.observation.ObservationBuilder` consumes. ``FbgShapeSource``
+goes through the whole sensing chain of issue 6: simulated Bragg shifts of a multi-core fibre (noise, drift) ->
+``fbg_shape`` reconstruction from the fibre's known proximal pose -> positions along the distal wire.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+#: the wire shape the controller sees: this much of the distal wire (what an FBG fibre senses)
+SENSED_LENGTH_MM = 30.0
+
+
+def wire_shape(state, sensed_length_mm: float = SENSED_LENGTH_MM) -> np.ndarray:
+    """The distal ``sensed_length_mm`` of the simulated wire (K, 3), proximal -> distal (simulator truth)."""
+    s = state.arc_length_mm
+    first = int(np.searchsorted(s, s[-1] - sensed_length_mm))
+    return state.positions_mm[max(first - 1, 0):]
+
+
+class TrueShapeSource:
+    """The simulator's node polyline (what the paper's simulation gives its controller)."""
+
+    name = 'truth'
+
+    def __init__(self, sensed_length_mm: float = SENSED_LENGTH_MM) -> None:
+        self.sensed_length_mm = sensed_length_mm
+
+    def reset(self, seed: int) -> None:
+        return None
+
+    def __call__(self, state) -> np.ndarray:
+        return wire_shape(state, self.sensed_length_mm)
+
+
+class FbgShapeSource:
+    """The reconstructed FBG shape, resampled every ``step_mm`` over the distal ``sensed_length_mm``. Where the
+    reconstructed span (reference pose at the introducer -> tip) is shorter, the introducer's straight line
+    before the reference pose completes it (the wire lies on it there)."""
+
+    name = 'fbg'
+
+    def __init__(self, wire, noise_pm: float = 1.0, sensed_length_mm: float = SENSED_LENGTH_MM,
+                 step_mm: float = 0.5) -> None:
+        from fbg_shape.core.evaluation import FibreDesign
+        from fbg_shape.core.fibre import FibreCalibration
+        from guidewire_sim.core.fbg_sensor import FbgSensor
+        self.design = FibreDesign(noise_pm=noise_pm)
+        self.wire = wire
+        self.sensed_length_mm, self.step_mm = sensed_length_mm, step_mm
+        self._sensor_cls = FbgSensor
+        self.sensor = FbgSensor(self.design.layout(), wire, self.design.sensor_config(0))
+        self.calibration = FibreCalibration.from_layout(self.sensor.layout)
+
+    def reset(self, seed: int) -> None:
+        self.sensor = self._sensor_cls(self.design.layout(), self.wire, self.design.sensor_config(int(seed)))
+
+    def __call__(self, state) -> np.ndarray:
+        from fbg_shape.core.reconstruct import ReferencePose, reconstruct_shape
+        meas = self.sensor.measure(state)
+        ref = ReferencePose(meas.reference_arc_length_mm, meas.reference_position_mm, meas.reference_frame)
+        est = reconstruct_shape(meas.wavelength_shift_pm, meas.arc_length_mm, self.calibration, ref,
+                                meas.tip_arc_length_mm, self.design.reconstruction_config())
+        s0, s1 = float(est.arc_length_mm[0]), float(est.arc_length_mm[-1])
+        start = max(s0, s1 - self.sensed_length_mm)
+        n = max(2, int(np.ceil((s1 - start) / self.step_mm)) + 1)
+        pts = est.position_at(np.linspace(start, s1, n))
+        missing = self.sensed_length_mm - (s1 - start)
+        if missing > 1e-9:
+            t_ref = est.frames[0][:, 2]
+            back = np.arange(np.ceil(missing / self.step_mm), 0, -1) * self.step_mm
+            pts = np.concatenate([est.positions_mm[0] - back[:, None] * t_ref, pts])
+        return pts

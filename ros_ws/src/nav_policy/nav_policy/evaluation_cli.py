@@ -1,0 +1,222 @@
+"""``gwnav policy eval`` and ``gwnav policy table`` (the paper's Table I)."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+ANATOMY_HELP = 'heart, liver, or a guidewire-anatomy/1 JSON file'
+
+
+def _nonneg_int(text: str) -> int:
+    v = int(text)
+    if v < 0:
+        raise ValueError(f'must be >= 0, got {v}')
+    return v
+
+
+def add_eval_commands(sub) -> None:
+    from .cli import DEFAULT_POLICY, _positive_int, cli_errors
+    from .core.scenarios import CONDITIONS
+
+    e = sub.add_parser('eval', help='evaluate a policy on an anatomy under a condition',
+                       description='Evaluate the policy: N episodes with random targets and initial rotations; '
+                                   'success rate with 95%% CI, random baseline, time to target, per target.')
+    e.add_argument('--policy', default=str(DEFAULT_POLICY), help='policy .zip (default: the shipped one)')
+    e.add_argument('--anatomy', required=True, help=ANATOMY_HELP)
+    e.add_argument('--condition', choices=CONDITIONS, default='static')
+    e.add_argument('--episodes', type=_positive_int, default=100)
+    e.add_argument('--seed', type=int, default=0)
+    e.add_argument('--anatomy-seed', type=int, default=0, help='seed of the grown CT trees (default 0)')
+    e.add_argument('--wire', choices=('heart', 'liver'), help='wire (default: by anatomy; heart for files)')
+    e.add_argument('--motion', choices=('none', 'sway', 'heart', 'breathing'), help='motion of a FILE anatomy')
+    e.add_argument('--shape', choices=('truth', 'fbg'), default='truth',
+                   help="the controller's wire shape: simulator truth or the FBG reconstruction (default truth)")
+    e.add_argument('--fbg-noise-pm', type=float, default=1.0, help='interrogator noise of the FBG fibre (pm)')
+    e.add_argument('--random-episodes', type=_nonneg_int, default=0,
+                   help='also measure the random-action baseline with this many episodes')
+    e.add_argument('--out', help='folder for eval.json and eval.png')
+    e.add_argument('--json', action='store_true', help='print one JSON object')
+    e.set_defaults(func=cli_errors(_eval))
+
+    t = sub.add_parser('table', help="the paper's Table I: heart and liver x three conditions",
+                       description="Run Table I (heart, liver x static, dynamic, dynamic-update) and write "
+                                   "table1.md, table1.json and table1.png beside the paper's numbers.")
+    t.add_argument('--policy', default=str(DEFAULT_POLICY))
+    t.add_argument('--episodes', type=_positive_int, default=100)
+    t.add_argument('--seed', type=int, default=0)
+    t.add_argument('--random-episodes', type=_nonneg_int, default=100,
+                   help='episodes of the measured random baseline per anatomy (static)')
+    t.add_argument('--anatomies', default='heart,liver', help='comma-separated (default: %(default)s)')
+    t.add_argument('--jobs', type=_positive_int, default=1, help='cells evaluated in parallel (processes)')
+    t.add_argument('--out', default='out/table1')
+    t.add_argument('--json', action='store_true')
+    t.set_defaults(func=cli_errors(_table))
+
+
+def load_policy(path: str):
+    import torch
+    from stable_baselines3 import SAC
+    torch.set_num_threads(1)
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f'policy file not found: {p}')
+    return SAC.load(str(p), device='cpu')
+
+
+def _progress(total: int, desc: str):
+    from tqdm import tqdm
+    return tqdm(total=total, desc=desc, unit='ep', leave=False)
+
+
+def _eval(args) -> int:
+    from .core.evaluation import EvalSpec, RandomPolicy, build_scenarios, evaluate
+    spec = EvalSpec(args.anatomy, args.condition, args.episodes, args.seed, args.anatomy_seed, args.wire,
+                    args.motion, args.shape, args.fbg_noise_pm)
+    policy = load_policy(args.policy)
+    scen = build_scenarios(spec)
+    with _progress(spec.episodes, f'{args.anatomy} {args.condition}') as bar:
+        res = evaluate(policy, spec, progress=bar, scenarios=scen)
+    res['policy'] = str(args.policy)
+    if args.random_episodes:
+        rspec = EvalSpec(args.anatomy, args.condition, args.random_episodes, args.seed + 1, args.anatomy_seed,
+                         args.wire, args.motion)
+        with _progress(rspec.episodes, 'random actions') as bar:
+            rnd = evaluate(RandomPolicy(args.seed + 1), rspec, progress=bar, scenarios=scen)
+        res['random_measured'] = {'success_rate': rnd['success_rate'], 'success_ci95': rnd['success_ci95'],
+                                  'episodes': rnd['episodes']}
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / 'eval.json').write_text(json.dumps(res, indent=2))
+        _plot_targets(res, out / 'eval.png')
+    if args.json:
+        print(json.dumps(res))
+    else:
+        lo, hi = res['success_ci95']
+        print(f"{res['anatomy']} {res['condition']} ({res['shape']} shape): success {100 * res['success_rate']:.0f}% "
+              f"(95% CI {100 * lo:.0f}-{100 * hi:.0f}%) over {res['episodes']} episodes; "
+              f"random baseline {100 * res['random_baseline']:.1f}%")
+        for name, t in res['per_target'].items():
+            if t['episodes']:
+                print(f"  {name} ({t['bifurcations']} bifurcations): {t['successes']}/{t['episodes']}")
+    return 0
+
+
+def _plot_targets(res: dict, png: Path) -> None:
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    names = [n for n, t in res['per_target'].items() if t['episodes']]
+    rates = [100 * res['per_target'][n]['success_rate'] for n in names]
+    fig, ax = plt.subplots(figsize=(5, 3.2))
+    ax.bar(names, rates, color='C0')
+    ax.axhline(100 * res['success_rate'], color='C3', ls='--', label=f"all: {100 * res['success_rate']:.0f}%")
+    ax.axhline(100 * res['random_baseline'], color='0.5', ls=':', label='random (analytic)')
+    ax.set_ylim(0, 105)
+    ax.set_ylabel('success rate [%]')
+    ax.set_title(f"{res['anatomy']} {res['condition']} ({res['episodes']} episodes)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(png, dpi=110)
+    plt.close(fig)
+
+
+def _table(args) -> int:
+    from .core.evaluation import PAPER_TABLE
+    from .core.scenarios import CONDITIONS
+    anatomies = [a.strip() for a in args.anatomies.split(',') if a.strip()]
+    for a in anatomies:
+        if a not in PAPER_TABLE:
+            raise ValueError(f'table anatomies must be among {sorted(PAPER_TABLE)}, got {a!r}')
+    load_policy(args.policy)            # fail fast on a bad path
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    tasks = []
+    for a in anatomies:
+        for cond in CONDITIONS:
+            tasks.append((a, cond, args.episodes, args.seed, args.policy, False))
+        if args.random_episodes:
+            tasks.append((a, 'static', args.random_episodes, args.seed + 1, args.policy, True))
+    cells: dict = {a: {} for a in anatomies}
+    from tqdm import tqdm
+    with tqdm(total=len(tasks), desc='Table I cells', unit='cell') as bar:
+        if args.jobs > 1:
+            import multiprocessing as mp
+            with mp.get_context('spawn').Pool(min(args.jobs, len(tasks))) as pool:
+                for key, res in pool.imap_unordered(_table_cell, tasks):
+                    cells[key[0]][key[1]] = res
+                    bar.update(1)
+        else:
+            for task in tasks:
+                key, res = _table_cell(task)
+                cells[key[0]][key[1]] = res
+                bar.update(1)
+    cells = {a: {k: cells[a][k] for k in (*CONDITIONS, 'random_measured') if k in cells[a]} for a in anatomies}
+    result = {'policy': args.policy, 'episodes': args.episodes, 'seed': args.seed, 'cells': cells,
+              'paper': PAPER_TABLE}
+    (out / 'table1.json').write_text(json.dumps(result, indent=2))
+    (out / 'table1.md').write_text(table_markdown(result))
+    _plot_table(result, out / 'table1.png')
+    if args.json:
+        print(json.dumps({a: {c: cells[a][c]['success_rate'] for c in CONDITIONS} for a in anatomies}
+                         | {'out': str(out.resolve())}))
+    else:
+        print(table_markdown(result))
+    return 0
+
+
+def _table_cell(task):
+    """One cell of Table I (runs in a worker process when --jobs > 1)."""
+    from .core.evaluation import EvalSpec, RandomPolicy, evaluate
+    anatomy, condition, episodes, seed, policy_path, random = task
+    spec = EvalSpec(anatomy, condition, episodes, seed)
+    policy = RandomPolicy(seed) if random else load_policy(policy_path)
+    return (anatomy, 'random_measured' if random else condition), evaluate(policy, spec)
+
+
+def table_markdown(result: dict) -> str:
+    from .core.evaluation import PAPER_TABLE
+    from .core.scenarios import CONDITIONS
+    lines = ['| anatomy | condition | ours [%] (95% CI) | paper [%] | random, analytic [%] | random, measured [%] |',
+             '|---|---|---|---|---|---|']
+    for a, cells in result['cells'].items():
+        rnd = cells.get('random_measured')
+        for cond in CONDITIONS:
+            if cond not in cells:
+                continue
+            c = cells[cond]
+            lo, hi = c['success_ci95']
+            meas = f"{100 * rnd['success_rate']:.0f}" if rnd and cond == 'static' else ''
+            lines.append(f"| {a} | {cond} | {100 * c['success_rate']:.0f} ({100 * lo:.0f}-{100 * hi:.0f}) | "
+                         f"{PAPER_TABLE[a][cond]:.0f} | {100 * c['random_baseline']:.1f} | {meas} |")
+    return '\n'.join(lines) + '\n'
+
+
+def _plot_table(result: dict, png: Path) -> None:
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from .core.evaluation import PAPER_TABLE
+    from .core.scenarios import CONDITIONS
+    anatomies = list(result['cells'])
+    fig, axes = plt.subplots(1, len(anatomies), figsize=(5 * len(anatomies), 3.6), squeeze=False)
+    x = np.arange(len(CONDITIONS))
+    for ax, a in zip(axes[0], anatomies):
+        ours = [100 * result['cells'][a][c]['success_rate'] for c in CONDITIONS]
+        err = np.array([[100 * (result['cells'][a][c]['success_rate'] - result['cells'][a][c]['success_ci95'][0]),
+                         100 * (result['cells'][a][c]['success_ci95'][1] - result['cells'][a][c]['success_rate'])]
+                        for c in CONDITIONS]).T
+        ax.bar(x - 0.2, ours, 0.4, yerr=err, capsize=3, label='ours', color='C0')
+        ax.bar(x + 0.2, [PAPER_TABLE[a][c] for c in CONDITIONS], 0.4, label='paper', color='0.7')
+        ax.axhline(100 * result['cells'][a][CONDITIONS[0]]['random_baseline'], color='C3', ls=':', label='random')
+        ax.set_xticks(x, CONDITIONS)
+        ax.set_ylim(0, 105)
+        ax.set_title(a)
+        ax.set_ylabel('success rate [%]')
+        ax.legend(fontsize=8, loc='lower left')
+    fig.suptitle("Table I: navigation success")
+    fig.tight_layout()
+    fig.savefig(png, dpi=110)
+    plt.close(fig)

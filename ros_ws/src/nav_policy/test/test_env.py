@@ -1,0 +1,121 @@
+"""The gymnasium environment: API checks, determinism, reward terms, the insertion driver, outcomes."""
+import numpy as np
+import pytest
+
+from guidewire_sim.core.procedural import ybif_tree
+from guidewire_sim.core.wire import HEART_WIRE
+from nav_policy.core.env import DriverConfig, EnvConfig, GuidewireNavEnv, InsertionDriver
+from nav_policy.core.scenarios import AnatomyScenarios, ProceduralScenarios
+
+
+@pytest.mark.unit
+def test_passes_gymnasium_and_sb3_env_checkers():
+    from gymnasium.utils.env_checker import check_env
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+    check_env(GuidewireNavEnv(), skip_render_check=True)
+    sb3_check_env(GuidewireNavEnv(), warn=True)
+
+
+@pytest.mark.unit
+def test_spaces_and_observation_bounds():
+    env = GuidewireNavEnv()
+    assert env.action_space.shape == (1,) and env.action_space.dtype == np.float32
+    assert float(env.action_space.low[0]) == -1.0 and float(env.action_space.high[0]) == 1.0
+    obs, _ = env.reset(seed=4)
+    for _ in range(60):
+        assert env.observation_space.contains(obs), obs
+        obs, *_ = env.step(np.array([0.7], np.float32))
+
+
+def rollout(seed: int, steps: int = 120):
+    env = GuidewireNavEnv()
+    obs, info = env.reset(seed=seed)
+    rng = np.random.default_rng(99)
+    traj = [obs]
+    rewards = []
+    for _ in range(steps):
+        obs, r, term, trunc, info = env.step(rng.uniform(-1, 1, 1).astype(np.float32))
+        traj.append(obs)
+        rewards.append(r)
+        if term or trunc:
+            break
+    return np.array(traj), np.array(rewards), info['target']
+
+
+@pytest.mark.unit
+def test_deterministic_under_a_seed():
+    a, ra, ta = rollout(11)
+    b, rb, tb = rollout(11)
+    assert ta == tb and np.array_equal(a, b) and np.array_equal(ra, rb)
+    c, _, _ = rollout(12)
+    assert c.shape != a.shape or not np.array_equal(a, c)
+
+
+@pytest.mark.unit
+def test_reward_is_the_sum_of_its_three_terms():
+    env = GuidewireNavEnv()
+    env.reset(seed=2)
+    for a in np.linspace(-1, 1, 25):
+        _, r, term, trunc, info = env.step(np.array([a], np.float32))
+        assert r == pytest.approx(info['r_direction'] + info['r_progress'] + info['r_action'], abs=1e-12)
+        assert info['r_action'] == pytest.approx(-0.2 * abs(np.float32(a)), abs=1e-6)
+        if term or trunc:
+            break
+
+
+@pytest.mark.unit
+def test_insertion_driver_speed_range_changes_and_pull_back():
+    cfg = DriverConfig(insertion_mm_s_range=(8.0, 20.0), speed_change_rate_hz=5.0)
+    d = InsertionDriver(cfg, 0.01)
+    d.reset(np.random.default_rng(0))
+    speeds = set()
+    tip = np.zeros(3)
+    for k in range(200):                       # moving: only forward speeds in range, several of them
+        v = d.command(tip + [0, 0, 0.15 * k])
+        assert 8.0 <= v <= 20.0
+        speeds.add(v)
+    assert len(speeds) > 3
+    pulls = [d.command(np.zeros(3)) for _ in range(100)]     # caught: the tip no longer moves
+    assert min(pulls) < 0.0
+
+
+@pytest.mark.unit
+def test_static_y_episode_reaches_an_outcome_and_reports_it():
+    env = GuidewireNavEnv(AnatomyScenarios(ybif_tree(), HEART_WIRE, 'static'))
+    obs, info = env.reset(seed=0)
+    done, n = False, 0
+    while not done:
+        obs, r, term, trunc, info = env.step(np.array([0.0], np.float32))
+        done = term or trunc
+        n += 1
+    assert info['outcome'] in ('success', 'failure', 'timeout')
+    assert (info['outcome'] == 'timeout') == trunc
+    assert n < 3000
+
+
+@pytest.mark.unit
+def test_non_finite_action_is_refused():
+    env = GuidewireNavEnv()
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match='non-finite'):
+        env.step(np.array([np.nan], np.float32))
+
+
+@pytest.mark.unit
+def test_training_distribution_varies_shapes_targets_and_tilt():
+    scen = ProceduralScenarios()
+    rng = np.random.default_rng(5)
+    eps = [scen.sample(rng) for _ in range(8)]
+    assert len({e.target for e in eps}) == 2
+    dirs = np.array([e.tree.insertion.direction for e in eps])
+    assert np.ptp(dirs, axis=0).max() > 1e-3           # introducer tilt differs
+    assert all(e.moving and e.sim.motion.max_displacement_mm > 0 for e in eps)
+    assert len({round(e.initial_rotation_rad, 6) for e in eps}) == 8
+
+
+@pytest.mark.unit
+def test_env_config_validation():
+    with pytest.raises(ValueError):
+        EnvConfig(max_rotation_rad_s=0.0)
+    with pytest.raises(ValueError):
+        DriverConfig(insertion_mm_s_range=(10.0, 5.0))

@@ -1,0 +1,45 @@
+"""The shipped SAC policy: provenance, and a regression check of its success on a few fixed-seed episodes."""
+import json
+
+import pytest
+
+from nav_policy.cli import DEFAULT_POLICY
+from nav_policy.core.evaluation import EvalSpec, RandomPolicy, evaluate
+from nav_policy.evaluation_cli import load_policy
+
+MODELS = DEFAULT_POLICY.parent
+#: successes out of EPISODES with seed 0 measured when the policy was shipped (see the closing note / README);
+#: the thresholds sit below them but above what random actions reach on the same episodes
+EPISODES = 8
+MIN_SUCCESSES = {'ybif': 6, 'heart': 2, 'liver': 2}
+
+
+@pytest.fixture(scope='module')
+def policy():
+    return load_policy(str(DEFAULT_POLICY))
+
+
+@pytest.mark.unit
+def test_policy_ships_with_its_command_seed_config_and_curve():
+    assert DEFAULT_POLICY.is_file() and DEFAULT_POLICY.stat().st_size < 20e6
+    info = json.loads((MODELS / 'training.json').read_text())
+    assert info['command'].startswith('gwnav policy train') and info['seed'] == 0 and info['steps'] == 175_000
+    sac = info['config']['sac']
+    assert (sac['learning_rate'], sac['buffer_size'], sac['batch_size'], sac['gamma']) == (1e-4, 10_000, 256, 0.98)
+    assert sac['net_arch'] == [256, 256, 256]
+    assert (MODELS / 'learning_curve.png').is_file()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize('anatomy', ['ybif', 'heart', 'liver'])
+def test_shipped_policy_success_does_not_regress(policy, anatomy):
+    res = evaluate(policy, EvalSpec(anatomy, 'static', EPISODES, seed=0))
+    assert res['outcomes']['success'] >= MIN_SUCCESSES[anatomy], res['per_target']
+
+
+@pytest.mark.slow
+def test_shipped_policy_beats_random_actions_in_the_y(policy):
+    spec = EvalSpec('ybif', 'static', EPISODES, seed=1)
+    ours = evaluate(policy, spec)['outcomes']['success']
+    rnd = evaluate(RandomPolicy(1), spec)['outcomes']['success']
+    assert ours > rnd

@@ -1,0 +1,81 @@
+"""SAC training smoke test, evaluation statistics, and the gwnav policy commands."""
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from nav_policy.core.evaluation import EvalSpec, RandomPolicy, evaluate, summarize, wilson_interval
+from nav_policy.core.training import SacConfig, TrainConfig, train
+
+
+@pytest.mark.numerical
+def test_wilson_interval_known_values():
+    lo, hi = wilson_interval(97, 100)
+    assert lo == pytest.approx(0.9154, abs=1e-3) and hi == pytest.approx(0.9897, abs=1e-3)
+    assert wilson_interval(0, 10)[0] == pytest.approx(0.0, abs=1e-12)
+    assert wilson_interval(10, 10)[1] == pytest.approx(1.0)
+
+
+@pytest.mark.unit
+def test_short_training_run_writes_a_loadable_policy(tmp_path):
+    cfg = TrainConfig(sac=SacConfig(total_steps=400, learning_starts=100, eval_every_steps=200, eval_episodes=1,
+                                    buffer_size=1000, batch_size=64))
+    summary = train(cfg, tmp_path, progress=False, command='test')
+    for name in ('policy.zip', 'training.json', 'learning_curve.png', 'episodes.csv', 'evaluations.csv'):
+        assert (tmp_path / name).is_file(), name
+    saved = json.loads((tmp_path / 'training.json').read_text())
+    assert saved['steps'] == 400 and saved['config']['sac']['gamma'] == 0.98
+    assert saved['config']['sac']['net_arch'] == [256, 256, 256]
+    assert summary['wall_time_s'] >= summary['env_time_s'] > 0
+    from stable_baselines3 import SAC
+    model = SAC.load(tmp_path / 'policy.zip', device='cpu')
+    assert model.gamma == 0.98 and model.batch_size == 64
+    obs = np.zeros(model.observation_space.shape, np.float32)
+    a, _ = model.predict(obs, deterministic=True)
+    assert a.shape == (1,) and -1 <= float(a[0]) <= 1
+
+
+@pytest.mark.unit
+def test_evaluation_counts_and_random_baseline_on_the_y():
+    spec = EvalSpec('ybif', 'static', episodes=6, seed=3)
+    res = evaluate(RandomPolicy(0), spec)
+    assert res['episodes'] == 6 and sum(res['outcomes'].values()) == 6
+    assert res['random_baseline'] == pytest.approx(0.5)
+    assert sum(t['episodes'] for t in res['per_target'].values()) == 6
+    lo, hi = res['success_ci95']
+    assert lo <= res['success_rate'] <= hi
+
+
+@pytest.mark.unit
+def test_summary_breaks_down_targets():
+    from guidewire_sim.core.procedural import ybif_tree
+    tree = ybif_tree()
+    results = [{'outcome': 'success', 'target': 'T1', 'time_s': 4.0, 'reason': ''},
+               {'outcome': 'failure', 'target': 'T2', 'time_s': 3.0, 'reason': 'tip 5 mm into branch 1 (off the path'},
+               {'outcome': 'success', 'target': 'T2', 'time_s': 6.0, 'reason': ''}]
+    res = summarize(results, tree, EvalSpec('ybif', 'static', 3))
+    assert res['success_rate'] == pytest.approx(2 / 3) and res['mean_time_to_target_s'] == pytest.approx(5.0)
+    assert res['per_target']['T2'] == {'episodes': 2, 'successes': 1, 'success_rate': 0.5, 'bifurcations': 1}
+    assert res['failure_kinds'] == {'wrong branch': 1}
+
+
+@pytest.mark.unit
+def test_eval_spec_validation():
+    with pytest.raises(ValueError, match='condition'):
+        EvalSpec('heart', 'moving')
+    with pytest.raises(ValueError, match='episodes'):
+        EvalSpec('heart', 'static', episodes=0)
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize('argv', [['policy', 'eval', '--anatomy', 'ybif', '--condition', 'dynamic', '--motion', 'none'],
+                                  ['policy', 'eval', '--anatomy', 'ybif', '--policy', '/nonexistent.zip'],
+                                  ['policy', 'eval', '--anatomy', 'nowhere.json']])
+def test_policy_cli_bad_input_is_one_line_exit_2(argv):
+    p = subprocess.run([sys.executable, '-m', 'guidewire_bringup.cli', *argv], capture_output=True, text=True,
+                       timeout=120)
+    assert p.returncode == 2, p.stderr
+    lines = [ln for ln in p.stderr.strip().splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith('gwnav: error:'), p.stderr
