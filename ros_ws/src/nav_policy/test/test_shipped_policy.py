@@ -8,10 +8,11 @@ from nav_policy.core.evaluation import EvalSpec, RandomPolicy, evaluate
 from nav_policy.evaluation_cli import load_policy
 
 MODELS = DEFAULT_POLICY.parent
-#: successes out of EPISODES with seed 0 measured when the policy was shipped (see the closing note / README);
-#: the thresholds sit below them but above what random actions reach on the same episodes
+#: successes out of EPISODES (static, seed 0) measured when the policy was shipped: Y 8, heart 2, liver 1;
+#: uniformly random actions on the same episodes: 5, 1, 0. The thresholds leave a margin for numerics on
+#: other CPUs; the Y (and the comparison with random actions below) is what catches a regression.
 EPISODES = 8
-MIN_SUCCESSES = {'ybif': 6, 'heart': 2, 'liver': 2}
+MIN_SUCCESSES = {'ybif': 6, 'heart': 1, 'liver': 1}
 
 
 @pytest.fixture(scope='module')

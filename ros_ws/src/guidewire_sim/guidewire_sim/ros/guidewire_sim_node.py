@@ -64,6 +64,7 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray
 
@@ -294,6 +295,11 @@ def main(args=None) -> int:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except _rclpy.RCLError:
+        # SIGINT shuts the context down while a timer callback may still be publishing: that publish fails
+        # with "context is invalid"; only a middleware error with the context still up is a real one
+        if rclpy.ok():
+            raise
     finally:
         if node is not None:
             node.destroy_node()
