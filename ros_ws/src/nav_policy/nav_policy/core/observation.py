@@ -122,10 +122,13 @@ class ObservationBuilder:
         self.tip_length_mm = float(tip_length_mm)
         self.path = PathPolyline(tree, target)
         self.from_tip_mm = np.linspace(0.0, tip_length_mm, config.n_tip_points)
-        self._mid = np.array([0.0, 0.5 * tip_length_mm, tip_length_mm])
         h = config.tangent_half_width_mm
-        self._tan_lo = self.from_tip_mm + h
-        self._tan_hi = np.maximum(self.from_tip_mm - h, 0.0)
+        n = config.n_tip_points
+        # every wire point one update needs, sampled in one pass: the N tip points, the distal and proximal
+        # ends of their tangent chords, and the tip's start, middle and end (for the curvature direction k)
+        self._samples_mm = np.concatenate([self.from_tip_mm, np.maximum(self.from_tip_mm - h, 0.0),
+                                           self.from_tip_mm + h, [0.0, 0.5 * tip_length_mm, tip_length_mm]])
+        self._split = (n, 2 * n, 3 * n)
         self.reset()
 
     def reset(self) -> None:
@@ -152,8 +155,8 @@ class ObservationBuilder:
         arc = wire_arc(shape)
         if arc[-1] < self.tip_length_mm:
             raise ValueError(f'wire shape shorter ({arc[-1]:.2f} mm) than the curved tip ({self.tip_length_mm} mm)')
-        x = wire_point_from_tip(shape, arc, self.from_tip_mm)                       # (N, 3), x[0] = tip
-        t = wire_point_from_tip(shape, arc, self._tan_hi) - wire_point_from_tip(shape, arc, self._tan_lo)
+        x, t_hi, t_lo, p = np.split(wire_point_from_tip(shape, arc, self._samples_mm), self._split)  # x[0] = tip
+        t = t_hi - t_lo
         t /= np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-12)
         near = None if self._s_prev is None else self._s_prev
         s, dist = path.project(x, near, cfg.projection_window_mm)
@@ -181,7 +184,6 @@ class ObservationBuilder:
         lam = min(dist_goal / lam0, cfg.lambda_clip)
         # omega: tip curvature direction vs the wrong branch, both on the plane normal to the path at the tip
         n_gamma = path.tangent_at(np.array([s_tip]))[0]
-        p = wire_point_from_tip(shape, arc, self._mid)
         kvec = p[0] + p[2] - 2.0 * p[1]
         kn = np.linalg.norm(kvec)
         if k < njunc and kn > 1e-9:

@@ -14,6 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from guidewire_sim.core.anatomy import _closest_on_polyline as closest_on_polyline
+
 
 @dataclass(frozen=True)
 class PathJunction:
@@ -92,7 +94,7 @@ class PathPolyline:
         # target: fixed vertex fraction on the last path branch
         pts0 = self._gather(tree.all_points())
         arc0 = _arc(pts0)
-        k, t, _ = _closest(pts0, self.target.point)
+        k, t, _, _ = closest_on_polyline(pts0, self.target.point)
         self.target_arc_rest_mm = float(arc0[k] + t * (arc0[k + 1] - arc0[k]))
         self._target_kt = (k, t, self.target.point - ((1 - t) * pts0[k] + t * pts0[k + 1]))
         self.points = pts0
@@ -191,15 +193,6 @@ class PathPolyline:
 
 def _arc(points: np.ndarray) -> np.ndarray:
     return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
-
-
-def _closest(points: np.ndarray, q: np.ndarray) -> tuple[int, float, float]:
-    a, b = points[:-1], points[1:]
-    ab = b - a
-    t = np.clip(((q - a) * ab).sum(1) / np.maximum((ab * ab).sum(1), 1e-12), 0.0, 1.0)
-    d = np.linalg.norm(a + t[:, None] * ab - q, axis=1)
-    k = int(np.argmin(d))
-    return k, float(t[k]), float(d[k])
 
 
 def wire_arc(shape_mm: np.ndarray) -> np.ndarray:

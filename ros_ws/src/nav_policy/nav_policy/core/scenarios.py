@@ -123,12 +123,10 @@ class AnatomyScenarios:
         self.targets = targets or [t.name for t in tree.targets]
         self.sim = Simulator(tree if condition == 'static' else motion, wire, config=sim_config)
         rest = tree.all_points()
-        if condition == 'static':
-            self._provider = lambda sim: rest
-        elif condition == 'dynamic':
-            self._provider = lambda sim: rest
-        else:
+        if condition == 'dynamic-update':
             self._provider = centerlines or _true_centerlines
+        else:                   # static, or dynamic with the preoperative centerlines
+            self._provider = lambda sim: rest
 
     def sample(self, rng: np.random.Generator) -> Episode:
         target = str(self.targets[int(rng.integers(len(self.targets)))])
