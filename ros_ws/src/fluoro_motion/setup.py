@@ -12,6 +12,7 @@ setup(
         ('share/' + package_name, ['package.xml']),
     ],
     include_package_data=True,
+    package_data={package_name: ['models/*.pt', 'models/*.json', 'models/*.png', 'models/*.csv', 'models/*.md']},
     install_requires=['setuptools'],
     zip_safe=False,
     python_requires='>=3.10',

@@ -7,6 +7,11 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
+
+PACKAGE_DIR = Path(__file__).resolve().parent
+#: the shipped weights (see models/README.md for the command that made them)
+DEFAULT_MODEL = PACKAGE_DIR / 'models' / 'motion_net.pt'
 
 
 def _error(msg: str) -> int:
@@ -25,11 +30,12 @@ def cmd_dataset(args) -> int:
 
     import torch
 
-    from .core.dataset import DatasetConfig, generate_dataset
+    from .core.dataset import MOTION_VIEW, DatasetConfig, generate_dataset
     from .core.random_fields import RandomFieldConfig
     torch.set_num_threads(1)
     try:
         config = DatasetConfig(seed=args.seed, shard_size=args.shard_size, image_binning=256 // args.image_size,
+                               carm=dataclasses.replace(MOTION_VIEW, lao_deg=args.lao, cranial_deg=args.cranial),
                                field=dataclasses.replace(RandomFieldConfig(), max_amplitude_mm=args.max_amplitude),
                                wire_probability=args.wire_probability, noise_probability=args.noise_probability)
         summary = generate_dataset(args.out, args.samples, config, workers=args.workers, progress=not args.quiet)
@@ -48,12 +54,17 @@ def cmd_dataset(args) -> int:
 def cmd_testseq(args) -> int:
     if args.image_size not in (64, 128, 256):
         return _error('--image-size must be 64, 128 or 256')
+    import dataclasses
+
     import torch
 
+    from .core.dataset import MOTION_VIEW
     from .core.testseq import BreathingSequenceConfig, build_test_sequence
     torch.set_num_threads(1)
     try:
         config = BreathingSequenceConfig(frames=args.frames, cycles=args.cycles, seed=args.seed,
+                                         carm=dataclasses.replace(MOTION_VIEW, lao_deg=args.lao,
+                                                                  cranial_deg=args.cranial),
                                          image_binning=256 // args.image_size, dose_per_mm2=args.dose)
     except ValueError as exc:
         return _error(str(exc))
@@ -68,6 +79,93 @@ def cmd_testseq(args) -> int:
         print(f'{args.out}: {manifest["frames"]} frames over {manifest["cycles"]:g} breathing cycles; centerline '
               f'displacement {d["mean_mm"]:.2f} +- {d["std_mm"]:.2f} mm (max {d["max_mm"]:.1f}); '
               f'{manifest["seconds"]:.1f} s')
+    return 0
+
+
+def cmd_train(args) -> int:
+    import dataclasses
+
+    from .core.dataset import read_manifest
+    from .core.network import MotionNetConfig
+    from .core.training import TrainConfig, train
+    try:
+        manifest = read_manifest(args.data)
+        h, w = manifest['image']['shape']
+        grid_zyx = manifest['dvf']['grid']['shape_zyx']
+        net = dataclasses.replace(MotionNetConfig(), image_hw=(h, w), grid_shape=tuple(grid_zyx[::-1]),
+                                  encoder_width=args.width, decoder_width=args.width)
+        config = TrainConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, seed=args.seed,
+                             threads=args.threads, val_shards=args.val_shards, val_samples=args.val_samples,
+                             eval_every_steps=args.eval_every, checkpoint_every_steps=args.checkpoint_every,
+                             log_every_steps=args.log_every, warmup_steps=args.warmup)
+        command = 'gwnav motion train ' + ' '.join(sys.argv[3:]) if sys.argv[1:3] == ['motion', 'train'] else None
+        summary = train(args.data, args.out, config, net, max_minutes=args.max_minutes,
+                        stop_after_steps=args.max_steps, progress=not args.quiet,
+                        command=command, init_from=args.init_from)
+    except (ValueError, FloatingPointError) as exc:
+        return _error(str(exc))
+    if args.json:
+        print(json.dumps({k: summary[k] for k in ('out', 'step', 'total_steps', 'complete', 'epochs',
+                                                   'train_seconds', 'seconds_per_step', 'best_val_tre_inplane_mm',
+                                                   'final_validation')}))
+    else:
+        state = 'done' if summary['complete'] else 'stopped (run the same command to resume)'
+        print(f'{summary["out"]}: {state} at step {summary["step"]}/{summary["total_steps"]} '
+              f'({summary["epochs"]:.2f} epochs, {summary["train_seconds"] / 60:.1f} min of training); best '
+              f'validation in-plane TRE {summary["best_val_tre_inplane_mm"]:.2f} mm')
+    return 0
+
+
+def cmd_eval(args) -> int:
+    import dataclasses
+
+    import numpy as np
+    import torch
+
+    from .core.evaluation import evaluate_sequence, plot_sequence
+    from .core.model_io import MotionPredictor, load_model
+    from .core.testseq import BreathingSequenceConfig, build_test_sequence
+    torch.set_num_threads(1)
+    out = Path(args.out)
+    try:
+        model, provenance = load_model(args.model)
+        predictor = MotionPredictor(model, along_ray=args.along_ray)
+        sequence = args.sequence
+        if sequence is None:
+            # the model's own C-arm pose and image size: the sequence is a deterministic function of them
+            from guidewire_sim.core.carm import CArmConfig
+            carm = provenance.get('dataset', {}).get('config', {}).get('carm', {})
+            binning = provenance.get('dataset', {}).get('config', {}).get('image_binning', 2)
+            config = BreathingSequenceConfig(
+                image_binning=int(binning), seed=args.seed,
+                carm=dataclasses.replace(CArmConfig(), **{k: tuple(v) if isinstance(v, list) else v
+                                                          for k, v in carm.items()}))
+            sequence = out / 'testseq'
+            if not (sequence / 'manifest.json').exists():
+                build_test_sequence(sequence, config, progress=not args.quiet)
+        frames = None
+        if args.frames is not None:
+            if args.frames < 1:
+                return _error('--frames must be >= 1')
+            # evenly spaced over the whole sequence (not a multiple of the 10-frame breathing period)
+            frames = sorted({int(round(v)) for v in np.linspace(0, 49, min(args.frames, 50))})
+        result = evaluate_sequence(predictor, sequence, frames, progress=not args.quiet)
+    except ValueError as exc:
+        return _error(str(exc))
+    out.mkdir(parents=True, exist_ok=True)
+    png = plot_sequence(result, out / 'motion_eval.png')
+    result.pop('_arrays')
+    result.update({'model': str(args.model), 'figure': str(png)})
+    (out / 'motion_eval.json').write_text(json.dumps(result, indent=1))
+    if args.json:
+        print(json.dumps(result))
+    else:
+        t, d = result['tre_centerline_mm'], result['mean_displacement_mm']['centerline']
+        m = result['tre_mesh_mm']
+        ax = ', '.join(f'{k} {v:.2f}' for k, v in result['tre_axis_mm'].items())
+        print(f'{result["frames"]} frames: centerline TRE {t["mean"]:.2f} +- {t["std"]:.2f} mm ({ax}), mesh TRE '
+              f'{m["mean"]:.2f} +- {m["std"]:.2f} mm, displacement {d["mean"]:.2f} +- {d["std"]:.2f} mm; '
+              f'inference {result["inference_ms"]:.1f} ms/frame on 1 core; {png}')
     return 0
 
 
@@ -86,6 +184,9 @@ def add_dataset_commands(sub) -> None:
     d.add_argument('--max-amplitude', type=float, default=25.0, help='max velocity amplitude, mm (default 25)')
     d.add_argument('--wire-probability', type=float, default=0.5, help='share of samples with a guidewire')
     d.add_argument('--noise-probability', type=float, default=0.9, help='share of samples with quantum noise')
+    d.add_argument('--lao', type=float, default=90.0,
+                   help='C-arm LAO angle, deg (default 90: lateral, the plane of breathing motion)')
+    d.add_argument('--cranial', type=float, default=0.0, help='C-arm cranial angle, deg (default 0)')
     d.add_argument('--quiet', action='store_true', help='no progress bar')
     d.add_argument('--json', action='store_true', help='print one JSON object')
     d.set_defaults(func=cmd_dataset)
@@ -98,15 +199,70 @@ def add_dataset_commands(sub) -> None:
     t.add_argument('--seed', type=int, default=0, help='noise seed')
     t.add_argument('--image-size', type=int, default=128, help='64, 128 (default) or 256 pixels')
     t.add_argument('--dose', type=float, default=4e5, help='unattenuated photons per mm^2 (default 4e5)')
+    t.add_argument('--lao', type=float, default=90.0,
+                   help='C-arm LAO angle, deg (default 90: lateral, the plane of breathing motion)')
+    t.add_argument('--cranial', type=float, default=0.0, help='C-arm cranial angle, deg (default 0)')
     t.add_argument('--quiet', action='store_true', help='no progress bar')
     t.add_argument('--json', action='store_true', help='print one JSON object')
     t.set_defaults(func=cmd_testseq)
 
 
+def add_train_command(sub) -> None:
+    from .core.training import TrainConfig
+    d = TrainConfig()
+    p = sub.add_parser('train', help='train the motion network on a dataset (resumable)',
+                       description='Train the 2D-encoder / back-projection / 3D-decoder network with the in-plane '
+                                   'MSE loss. Writes checkpoint.pt (resume: run the same command again), best.pt '
+                                   'and final.pt model files, log.csv, loss.png and training.json to --out.')
+    p.add_argument('--data', required=True, help='dataset folder of `gwnav motion dataset`')
+    p.add_argument('--out', required=True, help='output folder')
+    p.add_argument('--epochs', type=float, default=d.epochs,
+                   help=f'passes over the training split (default {d.epochs:g})')
+    p.add_argument('--batch-size', type=int, default=d.batch_size, help=f'default {d.batch_size}')
+    p.add_argument('--lr', type=float, default=d.lr, help=f'peak Adam learning rate (default {d.lr:g})')
+    p.add_argument('--warmup', type=int, default=d.warmup_steps, help=f'warm-up steps (default {d.warmup_steps})')
+    p.add_argument('--seed', type=int, default=d.seed)
+    p.add_argument('--threads', type=int, default=d.threads, help='torch threads (default 1)')
+    p.add_argument('--width', type=float, default=1.0, help='channel-width multiplier of the network (default 1)')
+    p.add_argument('--val-shards', type=int, default=d.val_shards, help='last shards held out (default 2)')
+    p.add_argument('--val-samples', type=int, default=d.val_samples, help='validation samples (default 250)')
+    p.add_argument('--eval-every', type=int, default=d.eval_every_steps, help='steps between validations')
+    p.add_argument('--checkpoint-every', type=int, default=d.checkpoint_every_steps, help='steps between checkpoints')
+    p.add_argument('--log-every', type=int, default=d.log_every_steps, help='steps between log rows')
+    p.add_argument('--max-minutes', type=float, default=None, help='stop with a checkpoint after this wall time')
+    p.add_argument('--max-steps', type=int, default=None, help='stop with a checkpoint after this many steps')
+    p.add_argument('--init-from', default=None, help='model file whose weights start the run (fine-tuning)')
+    p.add_argument('--quiet', action='store_true', help='no progress bar')
+    p.add_argument('--json', action='store_true', help='print one JSON object')
+    p.set_defaults(func=cmd_train)
+
+
+def add_eval_command(sub) -> None:
+    p = sub.add_parser('eval', help='TRE of a motion network on the breathing test sequence',
+                       description='Predict the displacement field from every frame of the breathing test sequence '
+                                   '(5 cycles, 50 frames, never used in training); TRE of the hepatic-vein '
+                                   'centerlines and mesh, per axis, against the uncorrected displacement; '
+                                   'inference time on one core. Writes motion_eval.json and motion_eval.png.')
+    p.add_argument('--model', default=str(DEFAULT_MODEL), help='model file (default: the shipped weights)')
+    p.add_argument('--sequence', default=None,
+                   help='test-sequence folder (default: render it into OUT/testseq for the model\'s C-arm pose)')
+    p.add_argument('--out', default='out/motion_eval', help='output folder (default out/motion_eval)')
+    p.add_argument('--frames', type=int, default=None, help='evaluate an evenly spaced subset of N frames')
+    p.add_argument('--seed', type=int, default=0, help='noise seed of a rendered sequence (default 0)')
+    p.add_argument('--along-ray', choices=('zero', 'keep'), default='zero',
+                   help='along-ray component of the prediction: zero (default; unobservable) or keep')
+    p.add_argument('--quiet', action='store_true', help='no progress bar')
+    p.add_argument('--json', action='store_true', help='print one JSON object')
+    p.set_defaults(func=cmd_eval)
+
+
 def register_motion(subparsers) -> argparse.ArgumentParser:
     """The ``motion`` group; returns its parser."""
-    p = subparsers.add_parser('motion', help='3D vessel motion from fluoroscopy: data (and later train, eval)',
-                              description='Motion network data: training pairs and the breathing test sequence.')
+    p = subparsers.add_parser('motion', help='3D vessel motion from fluoroscopy: data, training, evaluation',
+                              description='Motion network: training pairs, the breathing test sequence, '
+                                          'training and evaluation.')
     sub = p.add_subparsers(dest='motion_command', metavar='COMMAND')
     add_dataset_commands(sub)
+    add_train_command(sub)
+    add_eval_command(sub)
     return p

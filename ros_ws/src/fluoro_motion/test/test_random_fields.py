@@ -170,3 +170,27 @@ def test_bad_region_raises():
         RandomFieldGenerator(grid, np.zeros(3), np.zeros(3))
     with pytest.raises(ValueError):
         RandomFieldGenerator(grid, np.full(3, 100.0), np.full(3, 200.0))
+
+
+@pytest.mark.numerical
+def test_velocity_weight_keeps_static_tissue_still():
+    """Zero weight on the x < 0 half: no motion there beyond the flow's reach, motion on the other half, the
+    normalisation taken after the weighting."""
+    grid = GridSpec((-120.0, -120.0, -120.0), (8.0, 8.0, 8.0), (31, 31, 31))
+    x = grid.points_mm()[..., 0]
+    weight = np.clip((x - 0.0) / 24.0, 0.0, 1.0)                      # 0 for x <= 0, 1 beyond 24 mm
+    cfg = RandomFieldConfig(max_amplitude_mm=20.0)
+    gen = RandomFieldGenerator(grid, np.full(3, -60.0), np.full(3, 60.0), cfg, velocity_weight=weight)
+    rng = np.random.default_rng(4)
+    for _ in range(3):
+        f = gen.sample(rng)
+        u = f.dvf.values.norm(dim=0).numpy()
+        reach = f.max_displacement_mm + 8.0
+        assert u[x < -reach].max() < 1e-4
+        assert u[x > 30.0].max() > 0.2 * abs(f.params.scale) * 20.0
+        v = gen.velocity(f.params).permute(1, 2, 3, 0)[gen._in_region].norm(dim=-1).max()
+        assert float(v) == pytest.approx(abs(f.params.scale) * 20.0, rel=1e-4)
+    with pytest.raises(ValueError, match='velocity_weight'):
+        RandomFieldGenerator(grid, np.full(3, -60.0), np.full(3, 60.0), cfg, velocity_weight=weight[:, :, :5])
+    with pytest.raises(ValueError, match='velocity_weight'):
+        RandomFieldGenerator(grid, np.full(3, -60.0), np.full(3, 60.0), cfg, velocity_weight=2.0 * weight)

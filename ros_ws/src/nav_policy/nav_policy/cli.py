@@ -51,6 +51,7 @@ def register_policy(subparsers) -> None:
                    help='steps between held-out evaluations (default: %(default)s)')
     t.add_argument('--eval-episodes', type=int, default=10, help='episodes per held-out evaluation')
     t.add_argument('--learning-starts', type=int, default=1_000, help='random steps before learning')
+    t.add_argument('--learning-rate', type=float, default=1e-4, help="SAC learning rate (default 1e-4, the paper's)")
     t.add_argument('--json', action='store_true', help='print the summary as JSON')
     t.set_defaults(func=cli_errors(_train))
 
@@ -64,7 +65,7 @@ def _train(args) -> int:
         raise ValueError('--eval-episodes and --learning-starts must be >= 0')
     sac = SacConfig(total_steps=args.steps, seed=args.seed, torch_threads=args.threads,
                     eval_every_steps=args.eval_every, eval_episodes=args.eval_episodes,
-                    learning_starts=args.learning_starts)
+                    learning_starts=args.learning_starts, learning_rate=args.learning_rate)
     cfg = TrainConfig(sac=sac)
     command = 'gwnav ' + ' '.join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv else ''
     summary = train(cfg, args.out, progress=True, command=command)

@@ -32,6 +32,11 @@ def add_eval_commands(sub) -> None:
     e.add_argument('--shape', choices=('truth', 'fbg'), default='truth',
                    help="the controller's wire shape: simulator truth or the FBG reconstruction (default truth)")
     e.add_argument('--fbg-noise-pm', type=float, default=1.0, help='interrogator noise of the FBG fibre (pm)')
+    e.add_argument('--centerlines', choices=('truth', 'predicted'), default='truth',
+                   help='dynamic-update: the true current centerlines, or the motion network\'s prediction from '
+                        'the simulated fluoroscopy frame (default truth)')
+    e.add_argument('--motion-model', help='motion-network file for --centerlines predicted (default: the shipped one)')
+    e.add_argument('--update-hz', type=float, default=10.0, help='frame rate of the predicted update (default 10)')
     e.add_argument('--random-episodes', type=_nonneg_int, default=0,
                    help='also measure the random-action baseline with this many episodes')
     e.add_argument('--out', help='folder for eval.json and eval.png')
@@ -48,6 +53,9 @@ def add_eval_commands(sub) -> None:
                    help='episodes of the measured random baseline per anatomy (static)')
     t.add_argument('--anatomies', default='heart,liver', help='comma-separated (default: %(default)s)')
     t.add_argument('--jobs', type=_positive_int, default=1, help='cells evaluated in parallel (processes)')
+    t.add_argument('--liver-update', choices=('truth', 'predicted'), default='predicted',
+                   help="liver dynamic-update centerlines: the motion network's prediction from fluoroscopy "
+                        '(default, as the paper) or the truth')
     t.add_argument('--out', default='out/table1')
     t.add_argument('--json', action='store_true')
     t.set_defaults(func=cli_errors(_table))
@@ -71,7 +79,7 @@ def _progress(total: int, desc: str):
 def _eval(args) -> int:
     from .core.evaluation import EvalSpec, RandomPolicy, build_scenarios, evaluate
     spec = EvalSpec(args.anatomy, args.condition, args.episodes, args.seed, args.anatomy_seed, args.wire,
-                    args.motion, args.shape, args.fbg_noise_pm)
+                    args.motion, args.shape, args.fbg_noise_pm, args.centerlines, args.motion_model, args.update_hz)
     policy = load_policy(args.policy)
     scen = build_scenarios(spec)
     with _progress(spec.episodes, f'{args.anatomy} {args.condition}') as bar:
@@ -134,9 +142,10 @@ def _table(args) -> int:
     tasks = []
     for a in anatomies:
         for cond in CONDITIONS:
-            tasks.append((a, cond, args.episodes, args.seed, args.policy, False))
+            source = args.liver_update if (a == 'liver' and cond == 'dynamic-update') else 'truth'
+            tasks.append((a, cond, args.episodes, args.seed, args.policy, False, source))
         if args.random_episodes:
-            tasks.append((a, 'static', args.random_episodes, args.seed + 1, args.policy, True))
+            tasks.append((a, 'static', args.random_episodes, args.seed + 1, args.policy, True, 'truth'))
     cells: dict = {a: {} for a in anatomies}
     from tqdm import tqdm
     with tqdm(total=len(tasks), desc='Table I cells', unit='cell') as bar:
@@ -168,8 +177,8 @@ def _table(args) -> int:
 def _table_cell(task):
     """One cell of Table I (runs in a worker process when --jobs > 1)."""
     from .core.evaluation import EvalSpec, RandomPolicy, evaluate
-    anatomy, condition, episodes, seed, policy_path, random = task
-    spec = EvalSpec(anatomy, condition, episodes, seed)
+    anatomy, condition, episodes, seed, policy_path, random, centerlines = task
+    spec = EvalSpec(anatomy, condition, episodes, seed, centerlines=centerlines)
     policy = RandomPolicy(seed) if random else load_policy(policy_path)
     return (anatomy, 'random_measured' if random else condition), evaluate(policy, spec)
 
@@ -187,7 +196,8 @@ def table_markdown(result: dict) -> str:
             c = cells[cond]
             lo, hi = c['success_ci95']
             meas = f"{100 * rnd['success_rate']:.0f}" if rnd and cond == 'static' else ''
-            lines.append(f"| {a} | {cond} | {100 * c['success_rate']:.0f} ({100 * lo:.0f}-{100 * hi:.0f}) | "
+            label = f"{cond} ({c['centerlines']})" if c.get('centerlines') else cond
+            lines.append(f"| {a} | {label} | {100 * c['success_rate']:.0f} ({100 * lo:.0f}-{100 * hi:.0f}) | "
                          f"{PAPER_TABLE[a][cond]:.0f} | {100 * c['random_baseline']:.1f} | {meas} |")
     return '\n'.join(lines) + '\n'
 

@@ -2,9 +2,10 @@
 
 Every sample: a random diffeomorphic field (:mod:`fluoro_motion.core.random_fields`) on the *field grid* (8 mm,
 covering the CT and the ROI), the non-contrast CT deformed by it and rendered for the fixed C-arm pose
-(:class:`guidewire_sim.core.drr.SlabProjector`), optionally a guidewire along a random hepatic-vein path moved
-with the tissue, optionally quantum noise at a random dose; the target is the field on the *ROI grid*
-(a sub-block of the field grid, so its values are exactly those the renderer used).
+(:data:`MOTION_VIEW`, lateral by default; :class:`guidewire_sim.core.drr.SlabProjector`), optionally a
+guidewire along a random hepatic-vein path moved with the tissue, optionally quantum noise at a random dose;
+the target is the field on the *ROI grid* (a sub-block of the field grid, so its values are exactly those the
+renderer used).
 
 Resolution, chosen for a 2-core CPU (issue 5 trains on it within a session): images 128 x 128 (the default
 256 x 256 C-arm binned 2 x 2: 2.4 mm pixels, ~1.6 mm at the isocenter, rendered with 2 x 2 sub-rays per pixel),
@@ -50,6 +51,16 @@ FORMAT = 'fluoro-motion-dataset/1'
 #: ROI of the network's displacement grid: 32^3 nodes, 8 mm, centred on the isocenter (see the module docstring)
 ROI_SPACING_MM = 8.0
 ROI_SHAPE_ZYX = (32, 32, 32)
+#: C-arm pose of the motion network: lateral (LAO 90 deg, the beam along the patient's left-right axis). A single
+#: frame cannot see motion along its rays; breathing moves the liver mostly inferior-superior and antero-posterior
+#: (the test sequence: mean |IS| 9.8 mm, |AP| 4.3 mm, |LR| 1.0 mm), so a frontal (AP) view would leave 4.3 mm of
+#: unobservable motion on the table, a lateral view only the 1.0 mm of LR motion.
+MOTION_VIEW = CArmConfig(lao_deg=90.0)
+#: box (lo, hi) mm where the random fields' control points lie and over which their velocity is normalised to
+#: ``|s| A``: the liver's hepatic-vein tree (bounds (-11, -28, -273) to (88, 47, -196) mm) with ~30 mm of margin.
+#: Normalising over the whole 248 mm ROI instead left the veins with a mean |u| of ~1.8 mm per axis (p90 ~4.5 mm,
+#: 1 % of samples above 8 mm IS), far below the breathing test motion (9.8 mm IS on average).
+FOCUS_BOX_MM = ((-40.0, -60.0, -305.0), (120.0, 80.0, -165.0))
 
 
 def roi_grid(isocenter_mm=CArmConfig().isocenter_mm) -> GridSpec:
@@ -66,7 +77,7 @@ class DatasetConfig:
     seed: int = 0
     shard_size: int = 250
     image_binning: int = 2                      #: of the default 256 x 256 detector: 2 -> 128 x 128
-    carm: CArmConfig = CArmConfig()
+    carm: CArmConfig = MOTION_VIEW
     drr: DRRConfig = DRRConfig(oversample=2)
     field: RandomFieldConfig = RandomFieldConfig()
     wire_probability: float = 0.5
@@ -75,6 +86,10 @@ class DatasetConfig:
     wire: WireImageConfig = WireImageConfig()
     wire_min_length_mm: float = 20.0            #: inserted length beyond the insertion point, uniform up to a leaf
     wire_proximal_mm: float = 200.0             #: wire drawn back along the insertion direction (IVC, heart)
+    focus_box_mm: tuple | None = FOCUS_BOX_MM   #: control points and normalisation box (None: the whole ROI)
+    #: multiply the random velocity by the sliding weight map of the CT (guidewire_sim.core.motion_models:
+    #: 0 at the bones and under the skin, 1 deep in the body): the skeleton and body wall do not deform
+    static_bones: bool = True
 
     def __post_init__(self) -> None:
         if not (isinstance(self.seed, int) and self.seed >= 0):
@@ -90,6 +105,11 @@ class DatasetConfig:
             raise ValueError(f'dose_range_per_mm2 must satisfy 0 < lo <= hi, got {self.dose_range_per_mm2}')
         if not (self.wire_min_length_mm > 0 and self.wire_proximal_mm >= 0):
             raise ValueError('wire_min_length_mm must be > 0 and wire_proximal_mm >= 0')
+        if self.focus_box_mm is not None:
+            box = np.asarray(self.focus_box_mm, float)
+            if box.shape != (2, 3) or not np.all(np.isfinite(box)) or not np.all(box[1] > box[0]):
+                raise ValueError(f'focus_box_mm must be ((lo x, y, z), (hi x, y, z)) with lo < hi, got '
+                                 f'{self.focus_box_mm}')
 
     def to_dict(self) -> dict:
         return json.loads(json.dumps(dataclasses.asdict(self)))
@@ -159,7 +179,18 @@ class SampleMaker:
         self.field_grid = field_grid(vol.corners_mm(), self.roi)
         lo = np.asarray(self.roi.origin_mm)
         hi = lo + (np.array(self.roi.shape_xyz) - 1) * ROI_SPACING_MM
-        self.fields = RandomFieldGenerator(self.field_grid, lo, hi, c.field)
+        weight = None
+        if c.static_bones:
+            from guidewire_sim.core.ct import load_ct
+            from guidewire_sim.core.motion_models import sliding_weight_map
+            wmap = sliding_weight_map(load_ct())
+            weight = np.clip(wmap(self.field_grid.points_mm().reshape(-1, 3)), 0.0, 1.0).reshape(
+                self.field_grid.shape_zyx)
+        region_lo, region_hi = lo, hi
+        if c.focus_box_mm is not None:
+            box = np.asarray(c.focus_box_mm, float)
+            region_lo, region_hi = np.maximum(box[0], lo), np.minimum(box[1], hi)
+        self.fields = RandomFieldGenerator(self.field_grid, region_lo, region_hi, c.field, velocity_weight=weight)
         off = np.rint((lo - np.asarray(self.field_grid.origin_mm)) / ROI_SPACING_MM).astype(int)
         nx, ny, nz = self.roi.shape_xyz
         self._crop = (slice(None), slice(off[2], off[2] + nz), slice(off[1], off[1] + ny), slice(off[0], off[0] + nx))
@@ -254,7 +285,9 @@ def base_manifest(config: DatasetConfig, samples: int) -> dict:
                       'mode': 'contrast' if c.drr.contrast else 'non-contrast', 'renderer': 'SlabProjector'},
             'dvf': {'grid': roi.to_dict(), 'dtype': 'float16', 'units': 'mm',
                     'convention': 'Lagrangian: the preoperative tissue at x moves to x + u(x)'},
-            'ranges': {'max_amplitude_mm': c.field.max_amplitude_mm, 'sigma_mm': list(c.field.sigma_mm),
+            'ranges': {'max_amplitude_mm': c.field.max_amplitude_mm, 'focus_box_mm': c.focus_box_mm,
+                       'static_bones': c.static_bones,
+                       'sigma_mm': list(c.field.sigma_mm),
                        'control_points': list(c.field.control_points), 'global_scale': [-1.0, 1.0],
                        'dose_per_mm2': list(c.dose_range_per_mm2), 'wire_probability': c.wire_probability,
                        'noise_probability': c.noise_probability},

@@ -192,11 +192,18 @@ class RandomField:
 
 class RandomFieldGenerator:
     """Draws :class:`RandomField` s on ``grid``; control points in the box ``region_lo_mm``..``region_hi_mm``
-    (also the box over which the velocity is normalised)."""
+    (also the box over which the velocity is normalised). ``velocity_weight`` (optional, (nz, ny, nx) in [0, 1]
+    on ``grid``) multiplies the kernel sum before the normalisation: 0 where tissue must not move (bones)."""
 
-    def __init__(self, grid: GridSpec, region_lo_mm, region_hi_mm, config: RandomFieldConfig = RandomFieldConfig()
-                 ) -> None:
+    def __init__(self, grid: GridSpec, region_lo_mm, region_hi_mm, config: RandomFieldConfig = RandomFieldConfig(),
+                 velocity_weight: np.ndarray | None = None) -> None:
         self.grid, self.config = grid, config
+        self.velocity_weight = None
+        if velocity_weight is not None:
+            w = np.asarray(velocity_weight, np.float32)
+            if w.shape != tuple(grid.shape_zyx) or not np.all(np.isfinite(w)) or w.min() < 0 or w.max() > 1:
+                raise ValueError(f'velocity_weight must be {tuple(grid.shape_zyx)} values in [0, 1]')
+            self.velocity_weight = torch.from_numpy(w)[..., None]
         self.region_lo = np.asarray(region_lo_mm, float)
         self.region_hi = np.asarray(region_hi_mm, float)
         if self.region_lo.shape != (3,) or self.region_hi.shape != (3,) or not np.all(self.region_hi > self.region_lo):
@@ -213,6 +220,8 @@ class RandomFieldGenerator:
     def velocity(self, params: KernelParameters) -> torch.Tensor:
         """(3, nz, ny, nx) velocity mm of ``params`` (normalised over the region, times scale and amplitude)."""
         s = kernel_sum(params, self.flow.points_mm)
+        if self.velocity_weight is not None:
+            s = s * self.velocity_weight
         norm = float(s[self._in_region].norm(dim=-1).max())
         if not norm > 0:
             return torch.zeros(3, *self.grid.shape_zyx)

@@ -31,7 +31,7 @@ from guidewire_sim.core.carm import CArm, CArmConfig
 from guidewire_sim.core.drr import DisplacementGrid, DRRConfig, SlabProjector, ct_attenuation
 from guidewire_sim.core.fluoro_image import DEFAULT_DOSE_PER_MM2, photons_per_pixel, quantum_noise
 
-from .dataset import field_grid, roi_grid, save_npz_atomic, write_json_atomic
+from .dataset import MOTION_VIEW, field_grid, roi_grid, save_npz_atomic, write_json_atomic
 
 FORMAT = 'fluoro-motion-testseq/1'
 
@@ -45,7 +45,7 @@ class BreathingSequenceConfig:
     seed: int = 0
     image_binning: int = 2
     dose_per_mm2: float = DEFAULT_DOSE_PER_MM2
-    carm: CArmConfig = CArmConfig()
+    carm: CArmConfig = MOTION_VIEW
     drr: DRRConfig = DRRConfig(oversample=2)
     mesh_sections: int = 16
 

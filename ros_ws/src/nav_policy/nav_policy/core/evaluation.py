@@ -27,6 +27,9 @@ PAPER_TABLE = {
 }
 WIRES = {'heart': HEART_WIRE, 'liver': LIVER_WIRE}
 SHAPES = ('truth', 'fbg')
+#: where the dynamic-update controller's current centerlines come from: the simulator's truth, or the motion
+#: network's prediction from the simulated fluoroscopy frame (fluoro_motion, paper II-B; Table I f)
+CENTERLINE_SOURCES = ('truth', 'predicted')
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
@@ -51,6 +54,9 @@ class EvalSpec:
     motion: str | None = None    # motion kind for files (none | sway | heart | breathing)
     shape: str = 'truth'         # the controller's wire shape: simulator truth | fbg (reconstructed)
     fbg_noise_pm: float = 1.0
+    centerlines: str = 'truth'   # dynamic-update: true current centerlines | predicted by the motion network
+    motion_model: str | None = None   # motion-network file for 'predicted' (default: the shipped one)
+    update_hz: float = 10.0      # fluoroscopy frame rate of the 'predicted' centerline update
 
     def __post_init__(self) -> None:
         if self.condition not in CONDITIONS:
@@ -59,6 +65,13 @@ class EvalSpec:
             raise ValueError('episodes must be >= 1')
         if self.shape not in SHAPES:
             raise ValueError(f'unknown shape source {self.shape!r}; choose from {SHAPES}')
+        if self.centerlines not in CENTERLINE_SOURCES:
+            raise ValueError(f'unknown centerline source {self.centerlines!r}; choose from {CENTERLINE_SOURCES}')
+        if self.centerlines == 'predicted' and self.condition != 'dynamic-update':
+            raise ValueError("predicted centerlines are the 'dynamic-update' condition's; use --condition "
+                             "dynamic-update")
+        if not (math.isfinite(self.update_hz) and self.update_hz > 0):
+            raise ValueError('update_hz must be > 0')
         if self.wire is not None and self.wire not in WIRES:
             raise ValueError(f'unknown wire {self.wire!r}; choose from {sorted(WIRES)}')
 
@@ -74,7 +87,24 @@ def build_scenarios(spec: EvalSpec, centerlines=None) -> AnatomyScenarios:
         if kind is None or kind == 'none':
             raise ValueError(f'condition {spec.condition!r} needs a motion: pass --motion for {spec.anatomy!r}')
         motion = make_motion(tree, kind)
+    if centerlines is None and spec.centerlines == 'predicted':
+        centerlines = predicted_provider(spec, tree, motion)
     return AnatomyScenarios(tree, wire, spec.condition, motion, centerlines)
+
+
+def predicted_provider(spec: EvalSpec, tree, motion):
+    """The motion network's centerline update for ``tree`` moving with ``motion`` (frames rendered from the CT)."""
+    from fluoro_motion.cli import DEFAULT_MODEL
+    from fluoro_motion.core.live_update import predicted_centerlines
+    field = getattr(motion, 'field', None)
+    if field is None or not hasattr(field, 'modes'):
+        raise ValueError('predicted centerlines need a motion field the fluoroscopy renderer can deform the CT with')
+    provider = predicted_centerlines(spec.motion_model or DEFAULT_MODEL, tree, field, spec.update_hz, spec.seed)
+    inside = provider.predictor.grid.contains(tree.all_points())
+    if not inside.all():
+        raise ValueError(f'{int((~inside).sum())} of {inside.size} centerline points of {tree.name!r} lie outside '
+                         "the motion network's grid: it was trained for another region of the CT")
+    return provider
 
 
 class RandomPolicy:
@@ -119,7 +149,7 @@ def summarize(results: list[dict], tree, spec: EvalSpec) -> dict:
     reasons = Counter(_reason_kind(r['reason']) for r in results if r['outcome'] != 'success')
     return {
         'anatomy': spec.anatomy, 'condition': spec.condition, 'episodes': n, 'seed': spec.seed,
-        'shape': spec.shape,
+        'shape': spec.shape, 'centerlines': spec.centerlines if spec.condition == 'dynamic-update' else None,
         'success_rate': len(succ) / n, 'success_ci95': [lo, hi],
         'outcomes': {k: sum(r['outcome'] == k for r in results) for k in ('success', 'failure', 'timeout')},
         'random_baseline': tree.random_baseline(),

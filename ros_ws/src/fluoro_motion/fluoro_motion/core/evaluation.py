@@ -1,0 +1,133 @@
+"""Evaluation of a motion network on the breathing test sequence (paper III-B, Fig. 8).
+
+For every frame of the sequence (:mod:`fluoro_motion.core.testseq`, never used in training) the network predicts
+the displacement field from the noisy frame alone; the preoperative hepatic-vein centerline points and vessel-mesh
+vertices are moved by it (trilinear, ``p -> p + u(p)``) and compared with their true positions:
+
+* **TRE** (target registration error) per point, mean +- std over all points of all frames, and the mean absolute
+  error per patient axis (LR = x, AP = y, IS = z);
+* the same with no correction (the preoperative points): the **displacement** the network has to recover;
+* inference time of one frame on one core (:func:`fluoro_motion.core.network.measure_inference_ms`).
+
+Keys (ARCHITECTURE.md): ``tre_centerline_mm``, ``tre_mesh_mm``, ``tre_axis_mm``, ``mean_displacement_mm``,
+``inference_ms``.
+"""
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import numpy as np
+
+from .backproject import project_points
+from .loss import AXIS_NAMES, point_errors
+from .model_io import MotionPredictor
+from .network import measure_inference_ms
+from .testseq import load_test_sequence
+
+log = logging.getLogger(__name__)
+
+
+def _summary(errors) -> dict:
+    return {'mean': errors.mean_mm, 'std': errors.std_mm, 'axis': errors.axis_mean_mm}
+
+
+def evaluate_sequence(predictor: MotionPredictor, sequence_dir: str | Path, frames: list[int] | None = None,
+                      timing_repeats: int = 30, progress: bool = False) -> dict:
+    """Metrics (JSON-ready) plus ``'per_frame'`` arrays (for :func:`plot_sequence`) under ``'_arrays'``."""
+    manifest, arr = load_test_sequence(sequence_dir)
+    P = np.asarray(manifest['P'], float)
+    if not np.allclose(P / np.linalg.norm(P[2, :3]), predictor.P / np.linalg.norm(predictor.P[2, :3]), atol=1e-6):
+        raise ValueError('the test sequence was rendered for another C-arm pose than the network was trained for '
+                         '(regenerate it with `gwnav motion testseq` and the same --lao / --cranial)')
+    if tuple(manifest['image']['shape']) != predictor.image_hw:
+        raise ValueError(f'test frames are {manifest["image"]["shape"]}, the network takes {predictor.image_hw}')
+    n = len(arr['images'])
+    idx = list(range(n)) if frames is None else [int(i) for i in frames]
+    if not idx or min(idx) < 0 or max(idx) >= n:
+        raise ValueError(f'frames must be indices in [0, {n - 1}]')
+    cl_rest, mesh_rest = arr['centerlines_rest_mm'], arr['mesh_rest_mm']
+    cl_pred, mesh_pred = [], []
+    it = idx
+    if progress:
+        from tqdm import tqdm
+        it = tqdm(idx, desc='motion eval', unit='frame', dynamic_ncols=True)
+    for i in it:
+        field = predictor.predict(arr['images'][i])
+        cl_pred.append(predictor.displace(field, cl_rest))
+        mesh_pred.append(predictor.displace(field, mesh_rest))
+    cl_pred, mesh_pred = np.stack(cl_pred), np.stack(mesh_pred)
+    cl_true, mesh_true = arr['centerlines_mm'][idx], arr['mesh_vertices_mm'][idx]
+    cl_err = point_errors(cl_pred.reshape(-1, 3), cl_true.reshape(-1, 3))
+    mesh_err = point_errors(mesh_pred.reshape(-1, 3), mesh_true.reshape(-1, 3))
+    cl_none = point_errors(np.broadcast_to(cl_rest, cl_true.shape).reshape(-1, 3), cl_true.reshape(-1, 3))
+    mesh_none = point_errors(np.broadcast_to(mesh_rest, mesh_true.shape).reshape(-1, 3), mesh_true.reshape(-1, 3))
+    timing = (measure_inference_ms(predictor.model, repeats=timing_repeats, threads=1) if timing_repeats > 0
+              else {'median_ms': float('nan'), 'cpu_median_ms': float('nan')})
+    per_frame_tre = np.linalg.norm(cl_pred - cl_true, axis=-1).mean(axis=1)
+    per_frame_disp = np.linalg.norm(cl_true - cl_rest[None], axis=-1).mean(axis=1)
+    result = {
+        'frames': len(idx), 'sequence': str(sequence_dir),
+        'tre_centerline_mm': _summary(cl_err), 'tre_mesh_mm': _summary(mesh_err),
+        'tre_axis_mm': cl_err.axis_mean_mm,
+        'mean_displacement_mm': {'centerline': _summary(cl_none), 'mesh': _summary(mesh_none)},
+        'inference_ms': timing['median_ms'], 'inference_cpu_ms': timing['cpu_median_ms'],
+        'inference_threads': 1, 'along_ray': predictor.along_ray,
+        'per_frame': {'tre_centerline_mm': per_frame_tre.tolist(), 'displacement_mm': per_frame_disp.tolist()},
+    }
+    result['_arrays'] = {'frames': np.asarray(idx), 'images': arr['images'][idx], 'cl_rest': cl_rest,
+                         'cl_pred': cl_pred, 'cl_true': cl_true, 'times_s': arr['times_s'][idx], 'P': P}
+    return result
+
+
+def plot_sequence(result: dict, png_path: str | Path) -> Path:
+    """Fig. 8-like figure: the frame of largest displacement with the preoperative, predicted and true
+    centerlines projected on it; the predicted vs true IS / AP motion of the centerlines over time; TRE per frame."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    a = result['_arrays']
+    disp = np.asarray(result['per_frame']['displacement_mm'])
+    k = int(np.argmax(disp))
+    P = a['P']
+    fig, axes = plt.subplots(1, 3, figsize=(16, 5.2), gridspec_kw={'width_ratios': [1.15, 1, 1]})
+    ax = axes[0]
+    img = a['images'][k]
+    ax.imshow(img, cmap='gray_r', vmin=np.percentile(img, 1), vmax=np.percentile(img, 99.5))
+    for pts, style, label in ((a['cl_rest'], dict(color='tab:orange', s=2), 'preoperative'),
+                              (a['cl_true'][k], dict(color='tab:green', s=5), 'true'),
+                              (a['cl_pred'][k], dict(color='tab:blue', s=2), 'predicted')):
+        uv, _ = project_points(P, pts)
+        ax.scatter(uv[:, 0], uv[:, 1], label=label, **style)
+    ax.set_title(f'frame {int(a["frames"][k])} (t = {a["times_s"][k]:.1f} s): displacement {disp[k]:.1f} mm, '
+                 f'TRE {result["per_frame"]["tre_centerline_mm"][k]:.2f} mm', fontsize=9)
+    ax.legend(loc='lower right', fontsize=8, markerscale=3)
+    ax.set_axis_off()
+    ax = axes[1]
+    t = a['times_s']
+    for axis, color in ((2, 'tab:red'), (1, 'tab:purple'), (0, 'tab:grey')):
+        name = AXIS_NAMES[axis]
+        ax.plot(t, (a['cl_true'][..., axis] - a['cl_rest'][None, :, axis]).mean(1), '-', color=color,
+                label=f'{name} true')
+        ax.plot(t, (a['cl_pred'][..., axis] - a['cl_rest'][None, :, axis]).mean(1), 'o', ms=3, color=color,
+                label=f'{name} predicted')
+    ax.set_xlabel('time (s)')
+    ax.set_ylabel('mean centerline displacement (mm)')
+    ax.set_title('motion of the hepatic-vein centerlines')
+    ax.legend(fontsize=7, ncol=3)
+    ax.grid(alpha=0.3)
+    ax = axes[2]
+    ax.plot(t, disp, '--', color='grey', label='no correction (displacement)')
+    ax.plot(t, result['per_frame']['tre_centerline_mm'], 'o-', ms=3, label='network TRE')
+    tre = result['tre_centerline_mm']
+    ax.axhline(tre['mean'], color='tab:blue', lw=0.8)
+    ax.set_xlabel('time (s)')
+    ax.set_ylabel('mean centerline error (mm)')
+    ax.set_title(f'TRE {tre["mean"]:.2f} +- {tre["std"]:.2f} mm (displacement '
+                 f'{result["mean_displacement_mm"]["centerline"]["mean"]:.2f} mm)', fontsize=9)
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(png_path, dpi=110)
+    plt.close(fig)
+    return Path(png_path)

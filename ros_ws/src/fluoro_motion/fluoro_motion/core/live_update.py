@@ -1,0 +1,110 @@
+"""Closed-loop centerline update from simulated fluoroscopy (paper II-B in the loop, Table I f).
+
+:class:`FrameRenderer` renders the frame a motion network's C-arm sees of the preoperative CT deformed by the
+anatomy's motion field at time ``t`` (non-contrast, as the training data: the field on the 8 mm field grid,
+trilinear), with the guidewire drawn in and quantum noise. :class:`PredictedCenterlines` is a centerline provider
+for the navigation environment (``sim -> (P, 3)`` points in ``VesselTree.all_points`` order): every
+``1 / update_hz`` s of simulated time it renders the current frame, predicts the displacement field with the
+network and moves the *preoperative* centerlines by it; in between it returns the last prediction (a fluoroscopy
+rate of ``update_hz`` frames per second). The controller never sees the true current centerlines.
+"""
+from __future__ import annotations
+
+import logging
+import math
+
+import numpy as np
+import torch
+
+from guidewire_sim.core.carm import CArm, CArmConfig
+from guidewire_sim.core.drr import DisplacementGrid, DRRConfig, SlabProjector, ct_attenuation
+from guidewire_sim.core.fluoro_image import (
+    DEFAULT_DOSE_PER_MM2,
+    WireImageConfig,
+    photons_per_pixel,
+    quantum_noise,
+    wire_line_integral,
+)
+
+from .dataset import field_grid, roi_grid
+from .model_io import MotionPredictor
+
+log = logging.getLogger(__name__)
+
+
+def carm_of_model(provenance: dict) -> CArm:
+    """The (binned) C-arm a model was trained for, from its provenance's dataset configuration."""
+    cfg = provenance.get('dataset', {}).get('config', {})
+    if 'carm' not in cfg:
+        raise ValueError('the model file does not record the C-arm of its training data')
+    carm = CArmConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in cfg['carm'].items()})
+    return CArm(carm.binned(int(cfg.get('image_binning', 1))))
+
+
+class FrameRenderer:
+    """Non-contrast frames of the CT deformed by a ``SeparableField`` (``modes`` / ``weights``) at time t."""
+
+    def __init__(self, carm: CArm, field, drr: DRRConfig = DRRConfig(oversample=2),
+                 dose_per_mm2: float = DEFAULT_DOSE_PER_MM2, wire: WireImageConfig | None = WireImageConfig(),
+                 seed: int = 0) -> None:
+        if not (hasattr(field, 'modes') and hasattr(field, 'weights')):
+            raise ValueError('FrameRenderer needs a separable motion field (modes and weights)')
+        if not (math.isfinite(dose_per_mm2) and dose_per_mm2 > 0):
+            raise ValueError('dose_per_mm2 must be > 0')
+        self.carm, self.field, self.wire = carm, field, wire
+        vol = ct_attenuation(drr)
+        self.projector = SlabProjector(carm, vol, drr)
+        self.grid = field_grid(vol.corners_mm(), roi_grid(carm.config.isocenter_mm))
+        self._modes = field.modes(self.grid.points_mm().reshape(-1, 3))            # (K, N, 3)
+        self._photons = photons_per_pixel(carm, dose_per_mm2)
+        self._gen = torch.Generator().manual_seed(int(seed))
+
+    def render(self, t_s: float, wire_points_mm: np.ndarray | None = None, noise: bool = True) -> np.ndarray:
+        """(H, W) float32 line integrals of the frame at ``t_s`` (mm polyline of the wire drawn in if given)."""
+        u = np.einsum('k,knj->nj', self.field.weights(float(t_s)), self._modes).astype(np.float32)
+        u = u.reshape(*self.grid.shape_zyx, 3)
+        dvf = DisplacementGrid(torch.from_numpy(np.ascontiguousarray(np.moveaxis(u, -1, 0))), self.grid)
+        img = self.projector.render(dvf)
+        if wire_points_mm is not None and self.wire is not None:
+            img = img + wire_line_integral(self.carm, np.asarray(wire_points_mm, float), self.wire)
+        if noise:
+            img = quantum_noise(img, self._photons, self._gen)
+        return img.numpy().astype(np.float32)
+
+
+class PredictedCenterlines:
+    """Centerline provider: the preoperative tree moved by the network's prediction from the current frame."""
+
+    def __init__(self, predictor: MotionPredictor, tree, renderer: FrameRenderer, update_hz: float = 10.0) -> None:
+        if not (math.isfinite(update_hz) and update_hz > 0):
+            raise ValueError('update_hz must be > 0')
+        if not np.allclose(renderer.carm.P / np.linalg.norm(renderer.carm.P[2, :3]),
+                           predictor.P / np.linalg.norm(predictor.P[2, :3]), atol=1e-6):
+            raise ValueError("the renderer's C-arm differs from the one the network was trained for")
+        self.predictor, self.renderer = predictor, renderer
+        self.rest = tree.all_points()
+        self.period_s = 1.0 / update_hz
+        self._t: float | None = None
+        self._points = self.rest
+        self.frames = 0
+
+    def __call__(self, sim) -> np.ndarray:
+        t = float(sim.time_s)
+        if self._t is None or t < self._t or t - self._t >= self.period_s - 1e-9:
+            image = self.renderer.render(t, sim.state.positions_mm)
+            field = self.predictor.predict(image)
+            self._points = self.predictor.displace(field, self.rest)
+            self._t = t
+            self.frames += 1
+        return self._points
+
+
+def predicted_centerlines(model_path, tree, field, update_hz: float = 10.0, seed: int = 0) -> PredictedCenterlines:
+    """Provider for ``tree`` moving with ``field``, from a model file (its own C-arm and image size)."""
+    from .model_io import load_model
+    model, provenance = load_model(model_path)
+    drr = provenance.get('dataset', {}).get('config', {}).get('drr')
+    drr = DRRConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in drr.items()}) if drr else \
+        DRRConfig(oversample=2)
+    renderer = FrameRenderer(carm_of_model(provenance), field, drr=drr, seed=seed)
+    return PredictedCenterlines(MotionPredictor(model), tree, renderer, update_hz)

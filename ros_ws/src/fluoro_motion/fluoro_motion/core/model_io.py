@@ -1,0 +1,111 @@
+"""Motion-network model files and inference.
+
+A model file (``torch.save`` of a dict, format ``gwnav-motion-net/1``) holds everything needed to rebuild the
+network without the dataset: the architecture (:class:`MotionNetConfig`), the C-arm projection matrix ``P`` and
+the DVF grid the network was trained for, the weights (float32 ``state_dict``) and a provenance record (command,
+seed, configs, validation metrics). It is loaded with ``weights_only=True`` (plain tensors and containers only).
+
+:class:`MotionPredictor` turns a frame into a displacement field. The loss constrains only the components
+perpendicular to each voxel's projection ray (paper II-B), so the along-ray output is unconstrained: the
+predictor drops it (``along_ray='zero'``, the default), which estimates the unobservable component by zero, the
+mean of the training fields; ``'keep'`` returns the raw output.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+import torch
+
+from .field_sampling import VoxelGrid, sample_field
+from .loss import InPlaneMSELoss
+from .network import MotionNet, MotionNetConfig
+
+FORMAT = 'gwnav-motion-net/1'
+
+
+def save_model(path: str | Path, model: MotionNet, provenance: dict) -> Path:
+    """Write ``model`` (its config, geometry, weights) and ``provenance`` atomically."""
+    path = Path(path)
+    obj = {'format': FORMAT, 'config': json.loads(json.dumps(dataclasses.asdict(model.config))),
+           'P': model.backproject.P.tolist(), 'grid': model.grid.to_dict(),
+           'state_dict': {k: v.detach().cpu().clone() for k, v in model.state_dict().items()},
+           'provenance': json.loads(json.dumps(provenance))}
+    tmp = path.with_name(path.name + '.tmp')
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+    return path
+
+
+def load_model(path: str | Path) -> tuple[MotionNet, dict]:
+    """(eval-mode network, provenance) from a model file; a clear ``ValueError`` for anything else."""
+    path = Path(path)
+    try:
+        obj = torch.load(path, map_location='cpu', weights_only=True)
+    except FileNotFoundError:
+        raise ValueError(f'{path}: no such model file') from None
+    except Exception as exc:                      # pickle / zip errors of a damaged or foreign file
+        raise ValueError(f'{path}: not a readable model file ({type(exc).__name__}: {exc})') from None
+    if not isinstance(obj, dict) or obj.get('format') != FORMAT:
+        raise ValueError(f'{path}: not a {FORMAT} model file')
+    cfg = dict(obj['config'])
+    config = MotionNetConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in cfg.items()})
+    model = MotionNet(config, np.asarray(obj['P'], float), VoxelGrid.from_dict(obj['grid']))
+    try:
+        model.load_state_dict(obj['state_dict'])
+    except RuntimeError as exc:
+        raise ValueError(f'{path}: weights do not fit the stored architecture ({exc})') from None
+    model.eval()
+    return model, obj.get('provenance', {})
+
+
+class MotionPredictor:
+    """Frame (H, W) line integrals -> displacement field (3, nz, ny, nx) mm on ``grid`` (eval mode, no grad)."""
+
+    def __init__(self, model: MotionNet, along_ray: Literal['zero', 'keep'] = 'zero'):
+        if along_ray not in ('zero', 'keep'):
+            raise ValueError(f"along_ray must be 'zero' or 'keep', got {along_ray!r}")
+        self.model = model.eval()
+        self.grid: VoxelGrid = model.grid
+        self.P = model.backproject.P
+        self.along_ray = along_ray
+        self._in_plane = InPlaneMSELoss(self.P, self.grid)
+
+    @classmethod
+    def load(cls, path: str | Path, along_ray: Literal['zero', 'keep'] = 'zero') -> MotionPredictor:
+        return cls(load_model(path)[0], along_ray)
+
+    @property
+    def image_hw(self) -> tuple[int, int]:
+        return tuple(self.model.config.image_hw)
+
+    def check_image(self, image) -> torch.Tensor:
+        img = torch.as_tensor(np.asarray(image, np.float32) if not isinstance(image, torch.Tensor) else image)
+        if img.dim() != 2 or tuple(img.shape) != self.image_hw:
+            raise ValueError(f'image must be {self.image_hw[0]} x {self.image_hw[1]} line integrals, '
+                             f'got shape {tuple(img.shape)}')
+        if not torch.all(torch.isfinite(img)):
+            raise ValueError('image has non-finite pixels')
+        return img.float()
+
+    @torch.inference_mode()
+    def predict(self, image) -> torch.Tensor:
+        """(H, W) -> (3, nz, ny, nx) float32 mm."""
+        field = self.model(self.check_image(image)[None, None])
+        if self.along_ray == 'zero':
+            field = self._in_plane.in_plane(field)
+        return field[0]
+
+    def displace(self, field: torch.Tensor, points_mm: np.ndarray) -> np.ndarray:
+        """(N, 3) preoperative points moved by ``field`` (points outside the grid take its border value)."""
+        return np.asarray(points_mm, float) + sample_field(field.double().numpy(), self.grid, points_mm, 'border')
+
+    def update_tree(self, tree, field: torch.Tensor):
+        """The preoperative ``VesselTree`` moved by ``field``: same ids, radii and targets' branches; points,
+        insertion point and target points displaced (``guidewire-anatomy/1`` when saved)."""
+        values = field.double().numpy()
+        return tree.displaced(lambda p: sample_field(values, self.grid, np.asarray(p, float), 'border'))

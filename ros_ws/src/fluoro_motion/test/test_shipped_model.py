@@ -1,0 +1,46 @@
+"""The shipped motion network: loadable, its provenance complete, and its accuracy on the breathing test sequence.
+
+The thresholds sit a margin above what the shipped weights measured (models/README.md), so a regression of the
+network, the renderer, the test sequence or the evaluation shows up here."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from fluoro_motion.cli import DEFAULT_MODEL
+from fluoro_motion.core.model_io import load_model
+from fluoro_motion.core.network import weights_bytes
+
+#: measured on the 10 evenly spaced frames below: 3.84 mm at 10.78 mm displacement (models/README.md); + margin
+MAX_TRE_CENTERLINE_MM = 4.4
+MIN_CORRECTION_FRACTION = 0.42     # TRE must stay below this fraction of the uncorrected displacement (0.36)
+
+
+@pytest.mark.unit
+def test_shipped_model_loads_with_its_provenance():
+    model, prov = load_model(DEFAULT_MODEL)
+    assert DEFAULT_MODEL.stat().st_size < 20e6 and weights_bytes(model) < 20e6
+    for key in ('command', 'seed', 'train', 'network', 'dataset', 'validation', 'step'):
+        assert key in prov, key
+    assert prov['dataset']['samples'] == 18000
+    assert prov['dataset']['config']['carm']['lao_deg'] == 90.0
+
+
+@pytest.mark.numerical
+def test_shipped_model_accuracy_on_the_test_sequence(tmp_path):
+    out = subprocess.run([sys.executable, '-m', 'guidewire_bringup.cli', 'motion', 'eval', '--frames', '10',
+                          '--out', str(tmp_path), '--quiet', '--json'], capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr
+    res = json.loads(out.stdout)
+    for key in ('tre_centerline_mm', 'tre_mesh_mm', 'tre_axis_mm', 'mean_displacement_mm', 'inference_ms'):
+        assert key in res, key
+    assert res['frames'] == 10
+    tre = res['tre_centerline_mm']['mean']
+    disp = res['mean_displacement_mm']['centerline']['mean']
+    assert tre <= MAX_TRE_CENTERLINE_MM, f'centerline TRE {tre:.2f} mm (displacement {disp:.2f} mm)'
+    assert tre <= MIN_CORRECTION_FRACTION * disp
+    assert res['tre_mesh_mm']['mean'] <= MAX_TRE_CENTERLINE_MM + 0.3
+    assert (tmp_path / 'motion_eval.png').stat().st_size > 20_000
