@@ -30,14 +30,16 @@ def cmd_dataset(args) -> int:
 
     import torch
 
-    from .core.dataset import MOTION_VIEW, DatasetConfig, generate_dataset
+    from .core.dataset import FOCUS_BOX_MM, MOTION_VIEW, DatasetConfig, generate_dataset
     from .core.random_fields import RandomFieldConfig
     torch.set_num_threads(1)
     try:
         config = DatasetConfig(seed=args.seed, shard_size=args.shard_size, image_binning=256 // args.image_size,
                                carm=dataclasses.replace(MOTION_VIEW, lao_deg=args.lao, cranial_deg=args.cranial),
                                field=dataclasses.replace(RandomFieldConfig(), max_amplitude_mm=args.max_amplitude),
-                               wire_probability=args.wire_probability, noise_probability=args.noise_probability)
+                               wire_probability=args.wire_probability, noise_probability=args.noise_probability,
+                               focus_box_mm=None if args.whole_roi else FOCUS_BOX_MM,
+                               static_bones=not args.moving_bones)
         summary = generate_dataset(args.out, args.samples, config, workers=args.workers, progress=not args.quiet)
     except ValueError as exc:
         return _error(str(exc))
@@ -184,6 +186,10 @@ def add_dataset_commands(sub) -> None:
     d.add_argument('--max-amplitude', type=float, default=25.0, help='max velocity amplitude, mm (default 25)')
     d.add_argument('--wire-probability', type=float, default=0.5, help='share of samples with a guidewire')
     d.add_argument('--noise-probability', type=float, default=0.9, help='share of samples with quantum noise')
+    d.add_argument('--whole-roi', action='store_true',
+                   help='place and normalise the random kernels over the whole ROI instead of the vein focus box')
+    d.add_argument('--moving-bones', action='store_true',
+                   help='let the random fields move the skeleton and body wall too (no sliding weight map)')
     d.add_argument('--lao', type=float, default=90.0,
                    help='C-arm LAO angle, deg (default 90: lateral, the plane of breathing motion)')
     d.add_argument('--cranial', type=float, default=0.0, help='C-arm cranial angle, deg (default 0)')

@@ -150,3 +150,24 @@ def test_worker_pool_matches_in_process(dataset, tmp_path):
         a, b = load_shard(out, i), load_shard(pooled, i)
         for k in a:
             assert np.array_equal(a[k], b[k]), (i, k)
+
+
+@pytest.mark.unit
+def test_focus_box_and_static_bones_options_round_trip_and_validate():
+    import dataclasses
+
+    from fluoro_motion.core.dataset import FOCUS_BOX_MM, DatasetConfig, config_from_dict
+    plain = dataclasses.replace(DatasetConfig(), focus_box_mm=None, static_bones=False)
+    assert config_from_dict(plain.to_dict()) == plain
+    assert config_from_dict(DatasetConfig().to_dict()).focus_box_mm == FOCUS_BOX_MM
+    for bad in (((0, 0, 0), (0, 1, 1)), ((0, 0), (1, 1)), ((0, 0, float('nan')), (1, 1, 1))):
+        with pytest.raises(ValueError, match='focus_box_mm'):
+            dataclasses.replace(DatasetConfig(), focus_box_mm=bad)
+
+
+@pytest.mark.unit
+def test_default_focus_box_holds_the_liver_veins_with_margin():
+    from fluoro_motion.core.dataset import FOCUS_BOX_MM
+    from guidewire_sim.core.scenes import build_tree
+    lo, hi = build_tree('liver').bounds()
+    assert np.all(np.asarray(FOCUS_BOX_MM[0]) <= lo - 20.0) and np.all(np.asarray(FOCUS_BOX_MM[1]) >= hi + 20.0)
