@@ -119,13 +119,12 @@ def cmd_train(args) -> int:
 
 
 def cmd_eval(args) -> int:
-    import dataclasses
 
     import numpy as np
     import torch
 
     from .core.evaluation import evaluate_sequence, plot_sequence
-    from .core.model_io import MotionPredictor, load_model
+    from .core.model_io import MotionPredictor, load_model, training_data_config
     from .core.testseq import BreathingSequenceConfig, build_test_sequence
     torch.set_num_threads(1)
     out = Path(args.out)
@@ -135,13 +134,8 @@ def cmd_eval(args) -> int:
         sequence = args.sequence
         if sequence is None:
             # the model's own C-arm pose and image size: the sequence is a deterministic function of them
-            from guidewire_sim.core.carm import CArmConfig
-            carm = provenance.get('dataset', {}).get('config', {}).get('carm', {})
-            binning = provenance.get('dataset', {}).get('config', {}).get('image_binning', 2)
-            config = BreathingSequenceConfig(
-                image_binning=int(binning), seed=args.seed,
-                carm=dataclasses.replace(CArmConfig(), **{k: tuple(v) if isinstance(v, list) else v
-                                                          for k, v in carm.items()}))
+            data = training_data_config(provenance)
+            config = BreathingSequenceConfig(image_binning=data.image_binning, seed=args.seed, carm=data.carm)
             sequence = out / 'testseq'
             if not (sequence / 'manifest.json').exists():
                 build_test_sequence(sequence, config, progress=not args.quiet)

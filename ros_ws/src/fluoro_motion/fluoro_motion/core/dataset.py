@@ -116,13 +116,14 @@ class DatasetConfig:
 
 
 def config_from_dict(d: dict) -> DatasetConfig:
-    """Inverse of :meth:`DatasetConfig.to_dict`."""
+    """Inverse of :meth:`DatasetConfig.to_dict` (sections or fields absent from ``d`` take their defaults)."""
     def tup(v):
         return tuple(tup(x) for x in v) if isinstance(v, list) else v
     d = dict(d)
     sub = {'carm': CArmConfig, 'drr': DRRConfig, 'field': RandomFieldConfig, 'wire': WireImageConfig}
     for key, cls in sub.items():
-        d[key] = cls(**{k: tup(v) for k, v in d[key].items()})
+        if key in d:
+            d[key] = cls(**{k: tup(v) for k, v in d[key].items()})
     return DatasetConfig(**{k: tup(v) for k, v in d.items()})
 
 

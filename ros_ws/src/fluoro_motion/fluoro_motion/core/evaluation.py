@@ -21,7 +21,7 @@ import numpy as np
 
 from .backproject import project_points
 from .loss import AXIS_NAMES, point_errors
-from .model_io import MotionPredictor
+from .model_io import MotionPredictor, same_projection
 from .network import measure_inference_ms
 from .testseq import load_test_sequence
 
@@ -37,7 +37,7 @@ def evaluate_sequence(predictor: MotionPredictor, sequence_dir: str | Path, fram
     """Metrics (JSON-ready) plus ``'per_frame'`` arrays (for :func:`plot_sequence`) under ``'_arrays'``."""
     manifest, arr = load_test_sequence(sequence_dir)
     P = np.asarray(manifest['P'], float)
-    if not np.allclose(P / np.linalg.norm(P[2, :3]), predictor.P / np.linalg.norm(predictor.P[2, :3]), atol=1e-6):
+    if not same_projection(P, predictor.P):
         raise ValueError('the test sequence was rendered for another C-arm pose than the network was trained for '
                          '(regenerate it with `gwnav motion testseq` and the same --lao / --cranial)')
     if tuple(manifest['image']['shape']) != predictor.image_hw:

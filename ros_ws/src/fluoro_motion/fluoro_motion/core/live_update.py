@@ -16,7 +16,7 @@ import math
 import numpy as np
 import torch
 
-from guidewire_sim.core.carm import CArm, CArmConfig
+from guidewire_sim.core.carm import CArm
 from guidewire_sim.core.drr import DisplacementGrid, DRRConfig, SlabProjector, ct_attenuation
 from guidewire_sim.core.fluoro_image import (
     DEFAULT_DOSE_PER_MM2,
@@ -27,18 +27,15 @@ from guidewire_sim.core.fluoro_image import (
 )
 
 from .dataset import field_grid, roi_grid
-from .model_io import MotionPredictor
+from .model_io import MotionPredictor, same_projection, training_data_config
 
 log = logging.getLogger(__name__)
 
 
 def carm_of_model(provenance: dict) -> CArm:
     """The (binned) C-arm a model was trained for, from its provenance's dataset configuration."""
-    cfg = provenance.get('dataset', {}).get('config', {})
-    if 'carm' not in cfg:
-        raise ValueError('the model file does not record the C-arm of its training data')
-    carm = CArmConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in cfg['carm'].items()})
-    return CArm(carm.binned(int(cfg.get('image_binning', 1))))
+    cfg = training_data_config(provenance)
+    return CArm(cfg.carm.binned(cfg.image_binning))
 
 
 class FrameRenderer:
@@ -78,8 +75,7 @@ class PredictedCenterlines:
     def __init__(self, predictor: MotionPredictor, tree, renderer: FrameRenderer, update_hz: float = 10.0) -> None:
         if not (math.isfinite(update_hz) and update_hz > 0):
             raise ValueError('update_hz must be > 0')
-        if not np.allclose(renderer.carm.P / np.linalg.norm(renderer.carm.P[2, :3]),
-                           predictor.P / np.linalg.norm(predictor.P[2, :3]), atol=1e-6):
+        if not same_projection(renderer.carm.P, predictor.P):
             raise ValueError("the renderer's C-arm differs from the one the network was trained for")
         self.predictor, self.renderer = predictor, renderer
         self.rest = tree.all_points()
@@ -103,8 +99,5 @@ def predicted_centerlines(model_path, tree, field, update_hz: float = 10.0, seed
     """Provider for ``tree`` moving with ``field``, from a model file (its own C-arm and image size)."""
     from .model_io import load_model
     model, provenance = load_model(model_path)
-    drr = provenance.get('dataset', {}).get('config', {}).get('drr')
-    drr = DRRConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in drr.items()}) if drr else \
-        DRRConfig(oversample=2)
-    renderer = FrameRenderer(carm_of_model(provenance), field, drr=drr, seed=seed)
+    renderer = FrameRenderer(carm_of_model(provenance), field, drr=training_data_config(provenance).drr, seed=seed)
     return PredictedCenterlines(MotionPredictor(model), tree, renderer, update_hz)

@@ -21,6 +21,8 @@ from typing import Literal
 import numpy as np
 import torch
 
+from .backproject import normalize_projection
+from .dataset import DatasetConfig, config_from_dict
 from .field_sampling import VoxelGrid, sample_field
 from .loss import InPlaneMSELoss
 from .network import MotionNet, MotionNetConfig
@@ -61,6 +63,19 @@ def load_model(path: str | Path) -> tuple[MotionNet, dict]:
         raise ValueError(f'{path}: weights do not fit the stored architecture ({exc})') from None
     model.eval()
     return model, obj.get('provenance', {})
+
+
+def training_data_config(provenance: dict) -> DatasetConfig:
+    """The :class:`DatasetConfig` (C-arm, binning, renderer) of the data a model was trained on."""
+    cfg = provenance.get('dataset', {}).get('config')
+    if not cfg or 'carm' not in cfg:
+        raise ValueError('the model file does not record the C-arm of its training data')
+    return config_from_dict(cfg)
+
+
+def same_projection(P_a: np.ndarray, P_b: np.ndarray, atol: float = 1e-6) -> bool:
+    """Whether two projection matrices are the same C-arm pose (equal up to scale)."""
+    return bool(np.allclose(normalize_projection(P_a), normalize_projection(P_b), atol=atol))
 
 
 class MotionPredictor:
