@@ -167,7 +167,9 @@ def test_focus_box_and_static_bones_options_round_trip_and_validate():
 
 @pytest.mark.unit
 def test_default_focus_box_holds_the_liver_veins_with_margin():
+    """The box was the liver tree's bounds + 30 mm when the shipped weights were trained; the tree grown with
+    straight approaches since then comes to 15 mm of its top (the weights' box stays as it was trained)."""
     from fluoro_motion.core.dataset import FOCUS_BOX_MM
     from guidewire_sim.core.scenes import build_tree
     lo, hi = build_tree('liver').bounds()
-    assert np.all(np.asarray(FOCUS_BOX_MM[0]) <= lo - 20.0) and np.all(np.asarray(FOCUS_BOX_MM[1]) >= hi + 20.0)
+    assert np.all(np.asarray(FOCUS_BOX_MM[0]) <= lo - 10.0) and np.all(np.asarray(FOCUS_BOX_MM[1]) >= hi + 10.0)

@@ -14,7 +14,7 @@ from fluoro_motion.cli import DEFAULT_MODEL
 from fluoro_motion.core.model_io import load_model
 from fluoro_motion.core.network import weights_bytes
 
-#: measured on the 10 evenly spaced frames below: 3.84 mm at 10.78 mm displacement (models/README.md); + margin
+#: measured on the 10 evenly spaced frames below: 3.82 mm at 10.87 mm displacement (models/README.md); + margin
 MAX_TRE_CENTERLINE_MM = 4.4
 MIN_CORRECTION_FRACTION = 0.42     # TRE must stay below this fraction of the uncorrected displacement (0.36)
 

@@ -9,9 +9,26 @@ import pytest
 
 from guidewire_sim import anatomy_cli
 from guidewire_sim.core.anatomy import AnatomyError, VesselTree
-from guidewire_sim.core.anatomy_growth import bifurcation_angles, tube_clearance
+from guidewire_sim.core.anatomy_growth import (
+    GrowthParams,
+    approach_turns,
+    bifurcation_angles,
+    end_tangent,
+    grow_centerline,
+    max_turning_deg,
+    smooth_polyline,
+    tail,
+    tube_clearance,
+    turning_deg,
+)
 from guidewire_sim.core.ct_anatomy import build_anatomy, build_heart, build_liver, fallback_ybif
-from guidewire_sim.core.heart_anatomy import HeartConfig, heart_fields, surface_offset_error, validate_heart
+from guidewire_sim.core.heart_anatomy import (
+    HeartConfig,
+    heart_fields,
+    heart_surface_normal,
+    surface_offset_error,
+    validate_heart,
+)
 from guidewire_sim.core.liver_anatomy import LiverConfig, liver_fields, liver_margin_ok, validate_liver
 
 
@@ -177,3 +194,91 @@ def test_cli_help_on_every_level(capsys):
             anatomy_cli.main(argv)
         assert exc.value.code == 0
         assert 'usage' in capsys.readouterr().out
+
+
+# ------------------------------------------------------------------------------------- straight approaches
+def _arc(radius_mm: float, angle_rad: float, n: int) -> np.ndarray:
+    a = np.linspace(0.0, angle_rad, n)
+    return np.stack([radius_mm * np.cos(a), radius_mm * np.sin(a), np.zeros(n)], axis=1)
+
+
+@pytest.mark.numerical
+def test_turning_measures_against_analytic_curves():
+    line = np.stack([np.linspace(0, 9, 10), np.zeros(10), np.zeros(10)], 1)
+    assert turning_deg(line) == pytest.approx(0.0, abs=1e-9)
+    # a polygon of n chords inscribed in a circular arc of central angle A turns by A (n - 1) / n
+    assert turning_deg(_arc(20.0, np.radians(40.0), 15)) == pytest.approx(40.0 * 13 / 14, rel=1e-9)
+    last_15_deg = tail(_arc(20.0, np.radians(60.0), 601), 20.0 * np.radians(15.0))
+    assert turning_deg(last_15_deg) == pytest.approx(15.0, abs=0.1)
+    # an S-bend counts both arcs (its net change of direction is 0)
+    first = _arc(10.0, np.radians(30.0), 30)
+    s_bend = np.vstack([first, (2 * first[-1] - first[::-1])[1:]])     # point-mirrored about its end
+    assert turning_deg(s_bend) == pytest.approx(2 * 30.0 * 28 / 29, rel=1e-9)
+    # on a sphere of radius R a great circle does not turn within the surface and a circle of latitude
+    # phi turns by 2 pi sin(phi) (Gauss-Bonnet), while both turn by 2 pi in 3D
+    R, phi = 30.0, np.radians(35.0)
+    normal = lambda p: p / np.linalg.norm(p)                                    # noqa: E731
+    great = _arc(R, 2 * np.pi, 721)
+    lat = _arc(R * np.cos(phi), 2 * np.pi, 721) + np.array([0.0, 0.0, R * np.sin(phi)])
+    assert turning_deg(great, normal) == pytest.approx(0.0, abs=1e-6)
+    assert turning_deg(lat, normal) == pytest.approx(360.0 * np.sin(phi) * 719 / 720, rel=1e-3)
+    assert turning_deg(lat) == pytest.approx(360.0 * 719 / 720, rel=1e-6)
+    # a 60 degree corner is a kink over any window that holds it; a gentle arc is not
+    k = np.arange(1, 10.0)
+    corner = np.vstack([line, np.stack([9.0 + 0.5 * k, np.sqrt(0.75) * k, np.zeros(9)], 1)])
+    assert max_turning_deg(corner, 4.0) == pytest.approx(60.0, abs=1e-6)
+    assert max_turning_deg(_arc(40.0, 1.0, 41), 4.0) == pytest.approx(np.degrees(4.0 / 40.0), rel=0.05)
+
+
+@pytest.mark.unit
+def test_smoothing_keeps_ends_and_growth_ends_straight():
+    rng = np.random.default_rng(3)
+    pts = np.cumsum(rng.normal(size=(30, 3)), axis=0)
+    np.testing.assert_allclose(smooth_polyline(pts, 2.0)[[0, -1]], pts[[0, -1]])
+    line = np.outer(np.linspace(0, 1, 12), [3.0, -1.0, 2.0])
+    np.testing.assert_allclose(smooth_polyline(line, 2.0), line, atol=1e-12)
+    # a goal far to the side bends the branch, except over its last straight_end_mm
+    kw = dict(start=np.zeros(3), direction=np.array([0.0, 0.0, 1.0]), length_mm=40.0,
+              goal=np.array([200.0, 0.0, 0.0]), radius_mm=(3.0, 3.0),
+              params=GrowthParams(max_curvature_per_mm=0.03, goal_gain=0.6))
+    bent = grow_centerline(**kw)
+    straight = grow_centerline(**kw, straight_end_mm=18.0)
+    assert turning_deg(tail(bent, 12.0)) > 15.0
+    assert turning_deg(tail(straight, 12.0)) < 1.0
+    assert turning_deg(straight) > 20.0                    # it still turned towards the goal before
+    with pytest.raises(ValueError, match='straight_end_mm'):
+        grow_centerline(**kw, straight_end_mm=-1.0)
+    with pytest.raises(ValueError, match='step_mm'):
+        GrowthParams(step_mm=0.0)
+
+
+@pytest.mark.numerical
+@pytest.mark.parametrize('which, seed', [('liver', 0), ('liver', 1), ('heart', 0), ('heart', 1)])
+def test_bifurcations_are_approached_straight(which, seed, request):
+    """A wire's stiff shaft hugs the outer wall of a bend: every parent must reach its bifurcation straight.
+
+    Over the last ``approach_window_diameters`` diameters before each bifurcation (and the whole root
+    from the insertion point) the total turning stays within ``max_approach_turn_deg`` (liver: in 3D;
+    heart: within the epicardial surface, whose own bend is the same for both daughters). The liver
+    root is a straight line along the insertion direction. (The trees grown with steering up to the
+    junction turned by 20-90 degrees there.)
+    """
+    build = build_liver if which == 'liver' else build_heart
+    tree = request.getfixturevalue(which) if seed == 0 else build(seed)
+    cfg = LiverConfig() if which == 'liver' else HeartConfig()
+    normal = None if which == 'liver' else heart_surface_normal(heart_fields(cfg.surface_smoothing_mm))
+    turns = approach_turns(tree, cfg.approach_window_diameters, normal)
+    assert {p for p, _, _ in turns} == {b.parent for b in tree.branches if b.parent is not None}
+    for pid, window, turn in turns:
+        if pid != 0:
+            assert window == pytest.approx(2.0 * cfg.approach_window_diameters * tree.branch(pid).radius[-1])
+        assert turn <= cfg.max_approach_turn_deg, (pid, window, turn)
+    assert next(w for p, w, _ in turns if p == 0) > 10.0    # the root: all of it from the insertion point
+    if which == 'liver':
+        root = tree.branch(0)
+        assert turning_deg(root.points) < 1e-6
+        assert float(end_tangent(root.points) @ tree.insertion.direction) > np.cos(np.radians(0.5))
+        assert validate_liver(tree) == []
+    else:
+        assert max(max_turning_deg(b.points, cfg.kink_window_mm) for b in tree.branches) <= cfg.max_kink_deg
+        assert validate_heart(tree) == []

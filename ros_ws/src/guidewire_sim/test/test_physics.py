@@ -258,6 +258,37 @@ def test_pushing_into_a_dead_end_stalls_the_driver_and_stays_in_the_vessel():
     assert sim.failed_steps == 0
 
 
+@pytest.mark.unit
+def test_a_failed_plain_step_is_retried_over_damped_before_the_driver_stalls():
+    """The order of the fallbacks: one plain solve, then the same command over-damped (with substeps); the
+    driver only stalls (insertion, then rotation) when that fails too."""
+    from guidewire_sim.core import simulator as simmod
+    sim = Simulator(ybif_tree(), HEART_WIRE)
+    sim.reset(0.0)
+    calls, fail_first = [], {'n': 2}
+    real = sim._advance
+
+    def spy(start, ins, rot, t, restore_first=True, substeps=None, drag_scale=1.0):
+        calls.append((ins == sim.insertion_mm, substeps, drag_scale))
+        if fail_first['n'] > 0:
+            fail_first['n'] -= 1
+            return False, 80, 1
+        return real(start, ins, rot, t, restore_first, substeps, drag_scale)
+
+    sim._advance = spy
+    r = sim.step(10.0, 1.0)
+    # plain (no substeps) -> over-damped full command (failed too) -> over-damped without the insertion
+    assert calls[0] == (False, (), 1.0)
+    assert calls[1] == (False, None, simmod.SNAP_DRAG_SCALE)
+    assert calls[2] == (True, None, simmod.SNAP_DRAG_SCALE)
+    assert r.converged and r.info['stalled'] == 'insertion' and r.info['damped']
+    calls.clear()
+    fail_first['n'] = 1
+    r = sim.step(10.0, 1.0)
+    assert [c[2] for c in calls] == [1.0, simmod.SNAP_DRAG_SCALE] and r.info['stalled'] == ''
+    assert r.info['damped'] and sim._drag_scale == 1.0
+
+
 @pytest.mark.numerical
 def test_reference_rebase_preserves_material_frames_and_twist():
     """Re-basing the reference directors (space-parallel transport) leaves m1/m2 and every twist unchanged."""

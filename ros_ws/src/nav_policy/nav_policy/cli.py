@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import functools
 import json
 import shlex
@@ -52,6 +53,9 @@ def register_policy(subparsers) -> None:
     t.add_argument('--eval-episodes', type=int, default=10, help='episodes per held-out evaluation')
     t.add_argument('--learning-starts', type=int, default=1_000, help='random steps before learning')
     t.add_argument('--learning-rate', type=float, default=1e-4, help="SAC learning rate (default 1e-4, the paper's)")
+    t.add_argument('--chain-probability', type=float, default=None,
+                   help='fraction of training episodes on two Ys in series, a bifurcation behind a bend '
+                        '(default: ProceduralConfig, 0 = the paper\'s single Ys)')
     t.add_argument('--json', action='store_true', help='print the summary as JSON')
     t.set_defaults(func=cli_errors(_train))
 
@@ -60,13 +64,17 @@ def register_policy(subparsers) -> None:
 
 
 def _train(args) -> int:
+    from .core.scenarios import ProceduralConfig
     from .core.training import SacConfig, TrainConfig, train
     if args.eval_episodes < 0 or args.learning_starts < 0:
         raise ValueError('--eval-episodes and --learning-starts must be >= 0')
     sac = SacConfig(total_steps=args.steps, seed=args.seed, torch_threads=args.threads,
                     eval_every_steps=args.eval_every, eval_episodes=args.eval_episodes,
                     learning_starts=args.learning_starts, learning_rate=args.learning_rate)
-    cfg = TrainConfig(sac=sac)
+    procedural = ProceduralConfig()
+    if args.chain_probability is not None:
+        procedural = dataclasses.replace(procedural, chain_probability=args.chain_probability)
+    cfg = TrainConfig(sac=sac, procedural=procedural)
     command = 'gwnav ' + ' '.join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv else ''
     summary = train(cfg, args.out, progress=True, command=command)
     brief = {k: v for k, v in summary.items() if k != 'config'}

@@ -114,6 +114,41 @@ def test_training_distribution_varies_shapes_targets_and_tilt():
 
 
 @pytest.mark.unit
+def test_chained_training_trees_have_a_second_decision_and_clear_tubes():
+    from nav_policy.core.scenarios import CHAIN_MIN_CLEARANCE_DIAMETERS, ProceduralConfig
+    scen = ProceduralScenarios(ProceduralConfig(chain_probability=0.5))
+    rng = np.random.default_rng(3)
+    eps = [scen.sample(rng) for _ in range(12)]
+    chains = [e for e in eps if e.tree.name.startswith('procedural-chain')]
+    assert 0 < len(chains) < len(eps)                   # both kinds are drawn
+    for e in chains:
+        assert len(e.tree.branches) == 5 and e.sim.motion.max_displacement_mm > 0
+        assert e.sim.motion.clearance_mm >= CHAIN_MIN_CLEARANCE_DIAMETERS * 4.0
+        assert max(e.tree.bifurcations_to(t.name) for t in e.tree.targets) == 2
+    # the observation follows the path: after the first bifurcation, the second one is the next junction
+    env = GuidewireNavEnv(ProceduralScenarios(ProceduralConfig(chain_probability=1.0)))
+    junctions = set()
+    for seed in range(6):
+        env.reset(seed=seed)
+        if env.episode.target == 'T1':
+            continue
+        for _ in range(900):
+            _, _, term, trunc, info = env.step(np.array([1.0 if info_omega(env) > -0.15 else 0.0], np.float32))
+            junctions.add(info['next_junction'])
+            if term or trunc:
+                break
+        if len(junctions) >= 2:
+            break
+    assert len(junctions) >= 2
+    with pytest.raises(ValueError, match='chain_probability'):
+        ProceduralConfig(chain_probability=1.5)
+
+
+def info_omega(env) -> float:
+    return float(env._last.omega)
+
+
+@pytest.mark.unit
 def test_env_config_validation():
     with pytest.raises(ValueError):
         EnvConfig(max_rotation_rad_s=0.0)

@@ -2,8 +2,13 @@
 
 Distance fields on a cropped CT grid (looked up in patient mm), centerline growth helpers
 (bounded turning, smoothing, spline resampling), territory splitting and the geometric checks
-(bifurcation angles, branch lengths, tube clearance) that both builders and the tests use.
-All lengths in millimetres, points in the ``patient`` frame.
+(bifurcation angles, branch lengths, tube clearance, straight approaches, kinks) that both
+builders and the tests use. All lengths in millimetres, points in the ``patient`` frame.
+
+Straight approaches: a guidewire's stiff shaft hugs the outer wall of a bend, so a parent that still
+turns just before a bifurcation sends the wire into the outer daughter whatever the orientation of
+its tip. Parents are therefore grown without steering over their last few diameters
+(:func:`grow_centerline` ``straight_end_mm``) and checked with :func:`approach_turns`.
 """
 from __future__ import annotations
 
@@ -108,18 +113,21 @@ def rotate_towards(d: np.ndarray, want: np.ndarray, max_angle: float) -> np.ndar
 
 
 def smooth_polyline(points: np.ndarray, sigma_pts: float) -> np.ndarray:
-    """Gaussian-smoothed polyline (K, 3) with its first point kept exactly (it is the junction).
+    """Gaussian-smoothed polyline (K, 3) with both end points and end tangents kept.
 
-    The offsets from the first point are smoothed with the start mirrored oddly (``p0 - (p_i - p0)``),
-    so that the smoothed curve still leaves the junction along its original tangent.
+    Both ends are mirrored oddly (``p0 - (p_i - p0)``), so a straight stretch stays straight, the
+    smoothed curve still leaves the junction along its original tangent and still ends where (and
+    along the direction in which) the original ended. (Padding the end by repeating the last point
+    bunches the last samples up, and projecting those onto a surface bent the end into a hook.)
     """
     pts = np.asarray(points, float)
-    rel = pts - pts[0]
-    pad = min(len(pts) - 1, int(math.ceil(3 * sigma_pts)))
-    ext = np.vstack([-rel[pad:0:-1], rel])
-    sm = ndi.gaussian_filter1d(ext, sigma_pts, axis=0, mode='nearest')[pad:]
-    sm -= sm[0]
-    return sm + pts[0]
+    if len(pts) < 3 or sigma_pts <= 0:
+        return pts.copy()
+    pad = min(len(pts) - 1, int(4.0 * sigma_pts + 0.5))     # the kernel radius of gaussian_filter1d
+    ext = np.vstack([2 * pts[0] - pts[pad:0:-1], pts, 2 * pts[-1] - pts[-2:-pad - 2:-1]])
+    sm = ndi.gaussian_filter1d(ext, sigma_pts, axis=0, mode='nearest')[pad:pad + len(pts)]
+    sm[0], sm[-1] = pts[0], pts[-1]
+    return sm
 
 
 def resample(points: np.ndarray, spacing_mm: float = 1.0) -> np.ndarray:
@@ -172,6 +180,51 @@ def point_at_arc(points: np.ndarray, s_mm: float) -> np.ndarray:
     return np.array([np.interp(s_mm, s, points[:, a]) for a in range(3)])
 
 
+def tail(points: np.ndarray, length_mm: float) -> np.ndarray:
+    """The last ``length_mm`` of a polyline (K', 3), cut by interpolation (the whole polyline if shorter)."""
+    pts = np.asarray(points, float)
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
+    s0 = s[-1] - length_mm
+    if s0 <= 0.0:
+        return pts
+    i = int(np.searchsorted(s, s0, side='right'))
+    return np.vstack([point_at_arc(pts, s0)[None], pts[i:]])
+
+
+def turning_deg(points: np.ndarray, normal: Callable[[np.ndarray], np.ndarray] | None = None) -> float:
+    """Total turning (degrees) of a polyline (K, 3): the sum of the angles between consecutive segments.
+
+    The discrete integral of |curvature| ds (a polygon of n chords inscribed in an arc of central
+    angle A gives A (n - 1) / n), so an S-bend counts both of its arcs. With ``normal(p)`` (unit
+    surface normal) both segments are first projected onto the tangent plane at their common point:
+    only the geodesic (in-surface) turning counts, not the bending with the surface.
+    """
+    pts = np.asarray(points, float)
+    seg = np.diff(pts, axis=0)
+    keep = np.linalg.norm(seg, axis=1) > 1e-9
+    seg, joints = seg[keep], pts[1:][keep]
+    if len(seg) < 2:
+        return 0.0
+    a, b = seg[:-1], seg[1:]
+    if normal is not None:
+        nv = np.array([normal(p) for p in joints[:-1]])
+        a = a - np.einsum('ij,ij->i', a, nv)[:, None] * nv
+        b = b - np.einsum('ij,ij->i', b, nv)[:, None] * nv
+    # atan2(|a x b|, a . b): accurate for the tiny angles of an almost straight line (arccos is not)
+    return math.degrees(float(np.sum(np.arctan2(np.linalg.norm(np.cross(a, b), axis=1), np.einsum('ij,ij->i', a, b)))))
+
+
+def max_turning_deg(points: np.ndarray, window_mm: float) -> float:
+    """Largest total turning (degrees) of a polyline (K, 3) over any stretch of at least ``window_mm`` (kinks)."""
+    pts = np.asarray(points, float)
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
+    worst = 0.0
+    for i in range(len(pts) - 2):
+        j = int(np.searchsorted(s, s[i] + window_mm, side='left'))
+        worst = max(worst, turning_deg(pts[i:max(j + 1, i + 3)]))
+    return worst
+
+
 # ----------------------------------------------------------------------------------------- checks
 def bifurcation_angles(tree: VesselTree, chord_mm: float = 3.0) -> list[tuple[int, int, float]]:
     """(parent, child, angle in degrees) between the parent tangent at the junction and the child start."""
@@ -182,6 +235,34 @@ def bifurcation_angles(tree: VesselTree, chord_mm: float = 3.0) -> list[tuple[in
         d_par = end_tangent(upto, chord_mm)
         d_child = start_tangent(tree.branch(j.child).points, chord_mm)
         out.append((j.parent, j.child, math.degrees(math.acos(float(np.clip(d_par @ d_child, -1, 1))))))
+    return out
+
+
+def approach_turns(tree: VesselTree, window_diameters: float,
+                   normal: Callable[[np.ndarray], np.ndarray] | None = None) -> list[tuple[int, float, float]]:
+    """(parent, window mm, total turning in degrees) of each parent just before its bifurcation(s).
+
+    The window is ``window_diameters`` times the parent's diameter at the junction; for the root it is
+    the whole stretch from the insertion point on (the insertion segment must be straight too).
+    Children leaving at the same point of a parent count once. ``normal``: see :func:`turning_deg`.
+    """
+    out = []
+    seen = set()
+    ins = tree.closest(tree.insertion.point, branches=[0])
+    for j in tree.junctions:
+        key = (j.parent, j.index, round(j.t, 6))
+        if key in seen:
+            continue
+        seen.add(key)
+        par = tree.branch(j.parent)
+        upto = np.vstack([par.points[:j.index + 1], j.point[None]])
+        s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(upto, axis=0), axis=1))])
+        if j.parent == 0:
+            arc = par.arc_length
+            window = float(s[-1] - (arc[ins.index] + ins.t * (arc[ins.index + 1] - arc[ins.index])))
+        else:
+            window = 2.0 * window_diameters * float(np.interp(j.index + j.t, np.arange(len(par.points)), par.radius))
+        out.append((j.parent, window, turning_deg(tail(upto, window), normal)))
     return out
 
 
@@ -238,7 +319,9 @@ class GrowthParams:
     """How a centerline is grown: ``step_mm`` per step, turning bounded by ``max_curvature_per_mm``.
 
     ``goal_gain`` pulls towards the goal, ``avoid_gap_mm``/``avoid_gain`` push away from other
-    vessels whose tube surface comes closer than that gap, ``smooth_sigma_pts`` smooths the result.
+    vessels whose tube surface comes closer than that gap, ``smooth_sigma_pts`` smooths the result
+    and, for surface-following growth, ``surface_sigma_pts`` smooths it again after it has been put
+    back onto the surface (projecting onto a voxel-derived surface leaves a jagged curve).
     """
 
     step_mm: float = 1.0
@@ -247,6 +330,13 @@ class GrowthParams:
     avoid_gap_mm: float = 3.0
     avoid_gain: float = 1.5
     smooth_sigma_pts: float = 2.0
+    surface_sigma_pts: float = 2.5
+
+    def __post_init__(self) -> None:
+        if not (self.step_mm > 0 and self.max_curvature_per_mm > 0):
+            raise ValueError('step_mm and max_curvature_per_mm must be > 0')
+        if min(self.goal_gain, self.avoid_gap_mm, self.avoid_gain, self.smooth_sigma_pts, self.surface_sigma_pts) < 0:
+            raise ValueError('gains, avoid_gap_mm and smoothing widths must be >= 0')
 
 
 def grow_centerline(start: np.ndarray, direction: np.ndarray, length_mm: float, goal: np.ndarray,
@@ -254,31 +344,40 @@ def grow_centerline(start: np.ndarray, direction: np.ndarray, length_mm: float, 
                     wall: Callable[[np.ndarray, float], np.ndarray] | None = None,
                     normal: Callable[[np.ndarray], np.ndarray] | None = None,
                     project: Callable[[np.ndarray, float], np.ndarray] | None = None,
-                    obstacles: tuple[cKDTree, np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+                    obstacles: tuple[cKDTree, np.ndarray, np.ndarray] | None = None,
+                    straight_end_mm: float = 0.0) -> np.ndarray:
     """Grow a centerline (K, 3) from ``start`` along ``direction`` for ``length_mm``, steered to ``goal``.
 
     ``wall(p, r)`` returns a push (3,) away from a wall; ``normal(p)`` a unit surface normal (the
     steering is then kept in the tangent plane) and ``project(p, r)`` moves a point back onto the
     surface at offset ``r`` (surface-following growth). ``obstacles`` = (kd-tree, points (M, 3),
-    radii (M,)) of vessels to keep clear of. The result is smoothed and resampled at 1 mm.
+    radii (M,)) of vessels to keep clear of. The last ``straight_end_mm`` are grown without any
+    steering (on a surface: straight within the tangent plane, a geodesic), so that a bifurcation at
+    the end is approached straight. The result is smoothed and resampled at 1 mm.
     """
+    if not straight_end_mm >= 0:
+        raise ValueError(f'straight_end_mm must be >= 0, got {straight_end_mm}')
     p = np.asarray(start, float).copy()
     d = unit(np.asarray(direction, float))
     n = max(2, int(round(length_mm / params.step_mm)))
+    n_steered = n - int(round(straight_end_mm / params.step_mm))
     pts = [p.copy()]
     max_turn = params.max_curvature_per_mm * params.step_mm
     for i in range(n):
         r = radius_mm[0] + (radius_mm[1] - radius_mm[0]) * i / n
-        to_goal = goal - p
-        want = d + params.goal_gain * unit(to_goal) if np.linalg.norm(to_goal) > 1e-6 else d.copy()
-        if wall is not None:
-            want = want + wall(p, r)
-        if obstacles is not None:
-            kd, opts, orad = obstacles
-            dist, k = kd.query(p)
-            gap = dist - r - orad[k]
-            if gap < params.avoid_gap_mm and dist > 1e-9:
-                want = want + params.avoid_gain * (1 - gap / params.avoid_gap_mm) * (p - opts[k]) / dist
+        want = d.copy()
+        if i < n_steered:
+            to_goal = goal - p
+            if np.linalg.norm(to_goal) > 1e-6:
+                want = want + params.goal_gain * unit(to_goal)
+            if wall is not None:
+                want = want + wall(p, r)
+            if obstacles is not None:
+                kd, opts, orad = obstacles
+                dist, k = kd.query(p)
+                gap = dist - r - orad[k]
+                if gap < params.avoid_gap_mm and dist > 1e-9:
+                    want = want + params.avoid_gain * (1 - gap / params.avoid_gap_mm) * (p - opts[k]) / dist
         if normal is not None:
             nv = normal(p)
             want = want - (want @ nv) * nv
@@ -292,10 +391,11 @@ def grow_centerline(start: np.ndarray, direction: np.ndarray, length_mm: float, 
         pts.append(p.copy())
     out = smooth_polyline(np.array(pts), params.smooth_sigma_pts)
     if project is not None:
-        # smoothing pulls a surface curve inwards: put it back (all but the junction point)
+        # smoothing pulls a surface curve inwards: put it back (all but the junction point), then smooth
+        # the projection's jitter away (the curve stays well within the surface tolerance)
         rr = np.linspace(radius_mm[0], radius_mm[1], len(out))
         out[1:] = np.array([project(q, r) for q, r in zip(out[1:], rr[1:])])
-        out = smooth_polyline(out, 1.0)
+        out = smooth_polyline(resample(out, 1.0), params.surface_sigma_pts)
     return resample(out, 1.0)
 
 
@@ -311,9 +411,11 @@ class TreeReport:
     clearance_pair: tuple[int, int]
     depths: dict[str, int]
     random_baseline: float
+    max_approach_turn_deg: float
 
 
-def tree_report(tree: VesselTree, junction_zone_mm: float) -> TreeReport:
+def tree_report(tree: VesselTree, junction_zone_mm: float, approach_window_diameters: float = 2.5,
+                normal: Callable[[np.ndarray], np.ndarray] | None = None) -> TreeReport:
     root = tree.branch(0)
     ins = tree.closest(tree.insertion.point, branches=[0])
     angles = [a for _, _, a in bifurcation_angles(tree)]
@@ -327,18 +429,25 @@ def tree_report(tree: VesselTree, junction_zone_mm: float) -> TreeReport:
         clearance_pair=pair,
         depths={t.name: tree.bifurcations_to(t.name) for t in tree.targets},
         random_baseline=tree.random_baseline(),
+        max_approach_turn_deg=max((t for *_, t in approach_turns(tree, approach_window_diameters, normal)),
+                                  default=0.0),
     )
 
 
 def validate_tree(tree: VesselTree, n_targets: int, min_length_mm: float, min_radius_mm: float,
                   check_angle_deg: tuple[float, float], min_clearance_mm: float, junction_zone_mm: float,
                   branch_check: Callable[[object], str | None] | None = None,
-                  depth_range: tuple[int, int] = (2, 4)) -> list[str]:
+                  depth_range: tuple[int, int] = (2, 4), approach: tuple[float, float] | None = None,
+                  surface_normal: Callable[[np.ndarray], np.ndarray] | None = None,
+                  kink: tuple[float, float] | None = None) -> list[str]:
     """The rules both CT trees share; returns the violated ones (empty list: valid).
 
     Target count and depths (bifurcations from the insertion), branch lengths and radii, children
     never wider than their parent, bifurcation angles, tube clearance; ``branch_check(branch)`` adds
-    the organ's own per-branch rule (a reason string or None).
+    the organ's own per-branch rule (a reason string or None). ``approach`` = (window in diameters,
+    max turning in degrees): every bifurcation, and the first one from the insertion point, is
+    approached straight (:func:`approach_turns`, within the surface if ``surface_normal`` is given).
+    ``kink`` = (window mm, max turning in degrees): no branch turns by more over any such window.
     """
     problems = []
     if len(tree.targets) != n_targets:
@@ -354,11 +463,17 @@ def validate_tree(tree: VesselTree, n_targets: int, min_length_mm: float, min_ra
         why = branch_check(b) if branch_check is not None else None
         if why:
             problems.append(why)
+        if kink is not None and max_turning_deg(b.points, kink[0]) > kink[1]:
+            problems.append(f'branch {b.id} turns {max_turning_deg(b.points, kink[0]):.0f} deg within {kink[0]} mm')
         if b.parent is not None and b.radius[0] > tree.branch(b.parent).radius[-1] + 1e-9:
             problems.append(f'branch {b.id} is wider than its parent')
     for p, c, a in bifurcation_angles(tree):
         if not check_angle_deg[0] <= a <= check_angle_deg[1]:
             problems.append(f'bifurcation {p}->{c} angle {a:.1f} deg')
+    if approach is not None:
+        for pid, window, turn in approach_turns(tree, approach[0], surface_normal):
+            if turn > approach[1]:
+                problems.append(f'branch {pid} turns {turn:.1f} deg over the {window:.1f} mm before its bifurcation')
     gap, pair = tube_clearance(tree, junction_zone_mm)
     if gap <= min_clearance_mm:
         problems.append(f'branches {pair} only {gap:.2f} mm apart')
@@ -384,17 +499,32 @@ class TreeRules:
     max_attempts: int
     target_before_end_mm: float
     twist_deg: float = 20.0
+    #: a parent's last ``approach_window_diameters`` x its diameter before its bifurcation may turn by at
+    #: most ``max_approach_turn_deg`` in total; it is grown straight over that plus ``approach_margin_mm``
+    #: (the smoothing blurs the bend before the straight end into it)
+    approach_window_diameters: float = 2.5
+    max_approach_turn_deg: float = 10.0
+    approach_margin_mm: float = 5.0
+    #: no branch may turn by more than ``max_kink_deg`` over any ``kink_window_mm`` (a kink traps the tip)
+    kink_window_mm: float = 4.0
+    max_kink_deg: float = 180.0
+
+    def straight_end_mm(self, end_radius_mm: float) -> float:
+        """How much of a parent's end is grown without steering."""
+        return 2.0 * end_radius_mm * self.approach_window_diameters + self.approach_margin_mm
 
 
 @dataclass(frozen=True)
 class GrowthHooks:
     """Organ-specific parts of :func:`grow_plan_tree`.
 
-    ``length(parent_id, rng)`` -> mm; ``grow(start, d0, length, goal, (r0, r1), obstacles)`` -> (K, 3);
-    ``check(points, radius)`` -> reason or None; ``side(p_end, d_parent, centroid_a, centroid_b)`` ->
-    unit vector towards child a, perpendicular to ``d_parent``; ``split(parent_id, territory (N, 3),
-    p_end)`` -> (territory a, territory b); optional ``goals(parent_id, territory a, territory b)`` ->
-    (goal a, goal b) (default: the territory centroids).
+    ``length(parent_id, rng)`` -> mm; ``grow(start, d0, length, goal, (r0, r1), obstacles,
+    straight_end_mm)`` -> (K, 3) (see :func:`grow_centerline`); ``check(points, radius)`` -> reason or
+    None; ``side(p_end, d_parent, centroid_a, centroid_b)`` -> unit vector towards child a,
+    perpendicular to ``d_parent``; ``split(parent_id, territory (N, 3), p_end)`` -> (territory a,
+    territory b); optional ``goals(parent_id, territory a, territory b)`` -> (goal a, goal b)
+    (default: the territory centroids); optional ``surface_normal(p)`` -> unit normal: a surface
+    tree's approach turning is measured within the surface (see :func:`turning_deg`).
     """
 
     length: Callable
@@ -403,6 +533,7 @@ class GrowthHooks:
     side: Callable
     split: Callable
     goals: Callable | None = None
+    surface_normal: Callable | None = None
 
 
 def _obstacles(branches: list, junction: np.ndarray, zone_mm: float) -> tuple | None:
@@ -415,6 +546,26 @@ def _obstacles(branches: list, junction: np.ndarray, zone_mm: float) -> tuple | 
     return cKDTree(pts[keep]), pts[keep], rad[keep]
 
 
+def _shape_problem(pts: np.ndarray, d_par: np.ndarray, r_end: float, is_parent: bool, rules: TreeRules,
+                   normal: Callable | None) -> str | None:
+    """Why a grown child (K, 3) leaving a parent of end tangent ``d_par`` has the wrong shape (None: fine).
+
+    The bifurcation angle (as :func:`bifurcation_angles`: the junction is the child's first point, at the
+    parent's end), kinks and, for a parent-to-be, the straightness of its approach to its own bifurcation.
+    """
+    ang = math.degrees(math.acos(float(np.clip(d_par @ start_tangent(pts, 3.0), -1.0, 1.0))))
+    if not rules.check_angle_deg[0] <= ang <= rules.check_angle_deg[1]:
+        return f'angle {ang:.1f} deg'
+    kink = max_turning_deg(pts, rules.kink_window_mm)
+    if kink > rules.max_kink_deg:
+        return f'kink of {kink:.0f} deg'
+    if is_parent:
+        turn = turning_deg(tail(pts, 2.0 * r_end * rules.approach_window_diameters), normal)
+        if turn > rules.max_approach_turn_deg:
+            return f'approach turns {turn:.1f} deg'
+    return None
+
+
 def grow_plan_tree(name: str, insertion, root, plan: tuple, territory: np.ndarray, rng: np.random.Generator,
                    rules: TreeRules, hooks: GrowthHooks) -> VesselTree:
     """Grow the binary tree ``plan`` (pairs of children; leaves 'T' = target, None) from ``root``.
@@ -422,7 +573,9 @@ def grow_plan_tree(name: str, insertion, root, plan: tuple, territory: np.ndarra
     Breadth first: each parent's end gets two children, child a towards the centroid of its half of
     the parent's territory, bifurcation angle drawn from ``rules.angle_range_deg``. Each child is
     regrown up to ``rules.max_attempts`` times until ``hooks.check`` passes, its angle is within
-    ``rules.check_angle_deg`` and it is clear of every other branch; else :class:`GrowthRejected`.
+    ``rules.check_angle_deg``, it has no kink, a parent-to-be approaches its own bifurcation
+    straight (it is grown straight over its end, see :class:`TreeRules`) and it is clear of every
+    other branch; else :class:`GrowthRejected`.
     Targets sit ``target_before_end_mm`` before the end of the 'T' leaves, named T1.. by depth.
     """
     from .anatomy import Branch, Target
@@ -444,6 +597,8 @@ def grow_plan_tree(name: str, insertion, root, plan: tuple, territory: np.ndarra
         r_end = max(rules.min_radius_mm, r_start * rules.branch_taper)
         for sign, sub, terr_c, goal in ((1.0, node[0], t_a, g_a), (-1.0, node[1], t_b, g_b)):
             cid = len(branches)
+            is_parent = isinstance(sub, tuple)
+            straight = rules.straight_end_mm(r_end) if is_parent else 0.0
             for _ in range(rules.max_attempts):
                 ang = math.radians(rng.uniform(*rules.angle_range_deg))
                 twist = math.radians(rng.uniform(-rules.twist_deg, rules.twist_deg))
@@ -451,18 +606,16 @@ def grow_plan_tree(name: str, insertion, root, plan: tuple, territory: np.ndarra
                 d0 = math.cos(ang) * d_par + sign * math.sin(ang) * s_rot
                 length = hooks.length(pid, rng)
                 pts = hooks.grow(p_end, d0, length, goal, (r_start, r_end),
-                                 _obstacles(branches, p_end, rules.junction_zone_mm))
+                                 _obstacles(branches, p_end, rules.junction_zone_mm), straight)
                 rad = np.linspace(r_start, r_end, len(pts))
-                why = hooks.check(pts, rad)
+                why = hooks.check(pts, rad) or _shape_problem(pts, d_par, r_end, is_parent, rules, hooks.surface_normal)
                 if why is None:
                     cand = Branch(cid, pid, pts, rad)
-                    part = VesselTree(name, insertion, tuple(branches) + (cand,))
-                    gap, pair = tube_clearance(part, rules.junction_zone_mm)
-                    angles = [a for _, c, a in bifurcation_angles(part) if c == cid]
-                    ang_ok = all(rules.check_angle_deg[0] <= a <= rules.check_angle_deg[1] for a in angles)
-                    if gap >= rules.min_clearance_mm + 0.2 and ang_ok:
+                    gap, pair = tube_clearance(VesselTree(name, insertion, tuple(branches) + (cand,)),
+                                               rules.junction_zone_mm)
+                    if gap >= rules.min_clearance_mm + 0.2:
                         break
-                    why = f'clearance {gap:.2f} mm {pair}' if ang_ok else f'angle {angles}'
+                    why = f'clearance {gap:.2f} mm {pair}'
             else:
                 raise GrowthRejected(f'branch {cid} (parent {pid}) failed {rules.max_attempts} attempts: {why}')
             branches.append(cand)

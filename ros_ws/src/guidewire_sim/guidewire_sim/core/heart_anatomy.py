@@ -11,11 +11,18 @@ groove, the LAD runs to the heart's apex with diagonals towards the lateral wall
 follows the left atrioventricular groove round the back with obtuse marginals down the lateral
 wall, and the RCA the right atrioventricular groove towards the crux. Bifurcation angles 35-55
 degrees, segments 15-30 mm, radius 1.9 -> 1.5 mm. 4 targets T1..T4, 2-4 bifurcations deep, each
-``target_before_end_mm`` before its branch end. A tree is restarted (up to ``max_restarts``) until
-every check passes; deterministic from the seed.
+``target_before_end_mm`` before its branch end. The root runs straight within the surface (a
+geodesic, no steering) from the insertion point to the first bifurcation, and every parent's last
+``approach_window_diameters`` diameters are grown the same way: a guidewire's stiff shaft hugs the
+outer wall of a bend, and a bend just before a bifurcation sends it into the outer daughter whatever
+the orientation of its tip. That approach is measured within the surface (both daughters leave along
+the surface, so its bend towards the heart favours neither). No branch has a kink (projecting a curve
+onto the offset of a groove can fold it). A tree is restarted (up to ``max_restarts``) until every
+check passes; deterministic from the seed.
 """
 from __future__ import annotations
 
+import dataclasses
 import functools
 import logging
 import time
@@ -92,6 +99,13 @@ class HeartConfig:
     surface_tolerance_mm: float = 1.5
     surface_smoothing_mm: float = 2.0
     target_before_end_mm: float = 7.0   # the J tip leads with its bend: leave room to reach the target
+    #: straight approach: turning within the surface over the last approach_window_diameters diameters
+    approach_window_diameters: float = 2.5
+    max_approach_turn_deg: float = 10.0
+    approach_margin_mm: float = 5.0
+    #: no kinks: at most max_kink_deg of (3D) turning over any kink_window_mm (the tip jams in a kink)
+    kink_window_mm: float = 4.0
+    max_kink_deg: float = 35.0
     max_attempts: int = 25
     #: one restart takes ~0.3 s and succeeds about 1 time in 5, so 40 leave no seed behind (< 15 s)
     max_restarts: int = 40
@@ -113,6 +127,10 @@ class HeartConfig:
             raise ValueError('root_length_mm > insertion_offset_mm and positive attempt counts needed')
         if self.surface_tolerance_mm <= 0:
             raise ValueError('surface_tolerance_mm must be > 0')
+        if not (self.approach_window_diameters > 0 and self.max_approach_turn_deg > 0 and self.approach_margin_mm >= 0
+                and self.kink_window_mm > 0 and self.max_kink_deg > 0):
+            raise ValueError('need approach_window_diameters > 0, max_approach_turn_deg > 0, approach_margin_mm >= 0, '
+                             'kink_window_mm > 0 and max_kink_deg > 0')
 
     @property
     def junction_zone_mm(self) -> float:
@@ -120,9 +138,9 @@ class HeartConfig:
 
     @property
     def rules(self) -> TreeRules:
-        return TreeRules(self.angle_range_deg, self.check_angle_deg, self.min_clearance_mm, self.junction_zone_mm,
-                         self.min_radius_mm, self.child_radius_factor, self.branch_taper, self.max_attempts,
-                         self.target_before_end_mm)
+        """The growth rules: every :class:`TreeRules` field this config has (same names)."""
+        names = [f.name for f in dataclasses.fields(TreeRules) if hasattr(self, f.name)]
+        return TreeRules(**{n: getattr(self, n) for n in names})
 
 
 @dataclass(frozen=True)
@@ -188,16 +206,25 @@ def _projector(field: DistanceField):
     return normal, project
 
 
+def heart_surface_normal(fields: HeartFields):
+    """``normal(p)``: (3,) patient mm -> unit outward normal (3,) of the growth surface (heart ∪ aorta, smoothed)."""
+    return _projector(fields.smooth)[0]
+
+
 def _root(fields: HeartFields, cfg: HeartConfig) -> np.ndarray:
-    """Branch 0 (K, 3): down the front of the ascending aorta to the aortic root, on the surface."""
+    """Branch 0 (K, 3): down the front of the ascending aorta to the aortic root, on the surface.
+
+    Grown without steering (straight within the surface, a geodesic), so that the wire comes to the
+    first bifurcation along the insertion direction.
+    """
     normal, project = _projector(fields.smooth)
     c = fields.aorta_centroids
     k = int(np.argmin(np.abs(c[:, 2] - cfg.root_start_z_mm)))
     start = project(c[k] + np.array([0.0, 30.0, 0.0]), cfg.entry_radius_mm)
-    goal = start + np.array([0.0, 0.0, -60.0])
-    params = GrowthParams(max_curvature_per_mm=0.05, goal_gain=0.5, avoid_gap_mm=0.0, avoid_gain=0.0)
-    return grow_centerline(start, np.array([0.0, 0.0, -1.0]), cfg.root_length_mm, goal,
-                           (cfg.entry_radius_mm, cfg.entry_radius_mm), params, normal=normal, project=project)
+    params = GrowthParams(max_curvature_per_mm=0.05, goal_gain=0.0, avoid_gap_mm=0.0, avoid_gain=0.0)
+    return grow_centerline(start, np.array([0.0, 0.0, -1.0]), cfg.root_length_mm, start,
+                           (cfg.entry_radius_mm, cfg.entry_radius_mm), params, normal=normal, project=project,
+                           straight_end_mm=cfg.root_length_mm)
 
 
 def surface_offset_error(fields: HeartFields, pts: np.ndarray, rad: np.ndarray) -> np.ndarray:
@@ -259,9 +286,10 @@ def _grow_heart(fields: HeartFields, rng: np.random.Generator, cfg: HeartConfig,
 
     hooks = GrowthHooks(
         length=lambda pid, g: g.uniform(*(cfg.trunk_length_range_mm if pid == 0 else cfg.length_range_mm)),
-        grow=lambda p0, d0, length, goal, radii, obst: grow_centerline(
-            p0, d0, length, goal, radii, cfg.growth, normal=normal, project=project, obstacles=obst),
-        check=check, side=side, split=split, goals=goals)
+        grow=lambda p0, d0, length, goal, radii, obst, straight: grow_centerline(
+            p0, d0, length, goal, radii, cfg.growth, normal=normal, project=project, obstacles=obst,
+            straight_end_mm=straight),
+        check=check, side=side, split=split, goals=goals, surface_normal=normal)
     return grow_plan_tree(name, insertion, root, HEART_PLAN, fields.territory, rng, cfg.rules, hooks)
 
 
@@ -276,4 +304,6 @@ def validate_heart(tree: VesselTree, cfg: HeartConfig = HeartConfig(), fields: H
         return None
 
     return validate_tree(tree, 4, cfg.min_length_mm, cfg.min_radius_mm, cfg.check_angle_deg, cfg.min_clearance_mm,
-                         cfg.junction_zone_mm, branch_check=on_surface)
+                         cfg.junction_zone_mm, branch_check=on_surface,
+                         approach=(cfg.approach_window_diameters, cfg.max_approach_turn_deg),
+                         surface_normal=heart_surface_normal(fields), kink=(cfg.kink_window_mm, cfg.max_kink_deg))

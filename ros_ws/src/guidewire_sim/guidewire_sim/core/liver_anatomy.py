@@ -2,16 +2,22 @@
 
 Branch 0 is a 7 mm piece of the IVC just below the right atrium (label 63's upper end), traversed
 downwards as in a transjugular hepatic-vein access: the insertion point is in the IVC and the wire
-goes down it towards the liver. At the end of branch 0 two hepatic trunks leave into the liver and
+goes down it, straight along the insertion direction (a line fitted to the IVC's slice centroids),
+towards the liver. At the end of branch 0 two hepatic trunks leave into the liver and
 the tree is grown recursively: every parent ends where exactly two children start, each child heads
 for its half of the parent's liver territory (2-means split), bifurcation angles 35-55 degrees,
 branches 20-34 mm, radius tapering 3.5 -> >= 2.5 mm (a 0.35 mm wire with a 6.5 mm tip of curvature
 0.26 1/mm sweeps ~4.3 mm across, so narrower veins would not let it turn). Branches are regrown
 (rejection) until they are inside the liver with a margin of at least their radius, clear of every
-other branch, and within the angle/length limits. Deterministic from the seed.
+other branch, and within the angle/length limits. Every parent approaches its bifurcation straight:
+its last ``approach_window_diameters`` diameters are grown without steering and may turn by at most
+``max_approach_turn_deg`` (a guidewire's stiff shaft hugs the outer wall of a bend, and a bend just
+before a bifurcation sends it into the outer daughter whatever the orientation of its tip).
+Deterministic from the seed.
 """
 from __future__ import annotations
 
+import dataclasses
 import functools
 import logging
 import time
@@ -74,6 +80,10 @@ class LiverConfig:
     wall_safety_mm: float = 2.5
     wall_gain: float = 1.2
     target_before_end_mm: float = 8.0   # the J tip leads with its bend: leave room to reach the target
+    #: straight approach: total turning over the last approach_window_diameters diameters before a bifurcation
+    approach_window_diameters: float = 2.5
+    max_approach_turn_deg: float = 10.0
+    approach_margin_mm: float = 5.0
     max_attempts: int = 25
     max_restarts: int = 6
     growth: GrowthParams = field(default_factory=lambda: GrowthParams(max_curvature_per_mm=0.06, goal_gain=0.6))
@@ -91,6 +101,8 @@ class LiverConfig:
             raise ValueError('angle_range_deg must lie inside check_angle_deg')
         if self.root_length_mm <= self.insertion_offset_mm or self.max_attempts < 1 or self.max_restarts < 1:
             raise ValueError('root_length_mm > insertion_offset_mm and positive attempt counts needed')
+        if not (self.approach_window_diameters > 0 and self.max_approach_turn_deg > 0 and self.approach_margin_mm >= 0):
+            raise ValueError('need approach_window_diameters > 0, max_approach_turn_deg > 0, approach_margin_mm >= 0')
 
     @property
     def junction_zone_mm(self) -> float:
@@ -98,9 +110,9 @@ class LiverConfig:
 
     @property
     def rules(self) -> TreeRules:
-        return TreeRules(self.angle_range_deg, self.check_angle_deg, self.min_clearance_mm, self.junction_zone_mm,
-                         self.min_radius_mm, self.child_radius_factor, self.branch_taper, self.max_attempts,
-                         self.target_before_end_mm)
+        """The growth rules: every :class:`TreeRules` field this config has (same names)."""
+        names = [f.name for f in dataclasses.fields(TreeRules) if hasattr(self, f.name)]
+        return TreeRules(**{n: getattr(self, n) for n in names})
 
 
 @dataclass(frozen=True)
@@ -142,13 +154,17 @@ def liver_fields() -> LiverFields:
 
 
 def _root(fields: LiverFields, cfg: LiverConfig) -> np.ndarray:
-    """Branch 0 (K, 3): the upper IVC from just below the atrium downwards, 1 mm spacing."""
+    """Branch 0 (K, 3): the upper IVC from just below the atrium downwards, a straight line, 1 mm spacing.
+
+    A line in z through the slice centroids (2.5 mm slices, jittery): the insertion segment runs
+    straight along the insertion direction up to the first bifurcation (a quadratic fit turned by
+    ~35 degrees over these 18 mm, which steered the wire into one trunk).
+    """
     cl = fields.ivc_centerline
     z_top = cl[:, 2].max() - cfg.ivc_top_offset_mm
     sel = (cl[:, 2] <= z_top + 8) & (cl[:, 2] >= z_top - cfg.root_length_mm - 8)
     z = cl[sel, 2]
-    # a quadratic in z smooths the slice-centroid jitter (2.5 mm slices) into a gentle curve
-    cx, cy = np.polyfit(z, cl[sel, 0], 2), np.polyfit(z, cl[sel, 1], 2)
+    cx, cy = np.polyfit(z, cl[sel, 0], 1), np.polyfit(z, cl[sel, 1], 1)
     zz = np.linspace(z_top, z_top - cfg.root_length_mm, int(round(cfg.root_length_mm)) + 1)
     return np.stack([np.polyval(cx, zz), np.polyval(cy, zz), zz], axis=1)
 
@@ -217,8 +233,8 @@ def _grow_liver(fields: LiverFields, rng: np.random.Generator, cfg: LiverConfig,
 
     hooks = GrowthHooks(
         length=lambda pid, g: g.uniform(*(cfg.trunk_length_range_mm if pid == 0 else cfg.length_range_mm)),
-        grow=lambda p0, d0, length, goal, radii, obst: grow_centerline(p0, d0, length, goal, radii, cfg.growth,
-                                                                    wall=wall, obstacles=obst),
+        grow=lambda p0, d0, length, goal, radii, obst, straight: grow_centerline(
+            p0, d0, length, goal, radii, cfg.growth, wall=wall, obstacles=obst, straight_end_mm=straight),
         check=lambda pts, rad: _check_branch(fields, pts, rad, cfg),
         side=side,
         split=lambda pid, terr, p_end: split_territory(terr))
@@ -235,4 +251,5 @@ def validate_liver(tree: VesselTree, cfg: LiverConfig = LiverConfig(), fields: L
         return None
 
     return validate_tree(tree, 5, cfg.min_length_mm, cfg.min_radius_mm, cfg.check_angle_deg, cfg.min_clearance_mm,
-                         cfg.junction_zone_mm, branch_check=in_liver)
+                         cfg.junction_zone_mm, branch_check=in_liver,
+                         approach=(cfg.approach_window_diameters, cfg.max_approach_turn_deg))

@@ -255,39 +255,43 @@ class Simulator:
         target_rot = self.rotation_rad + w * cfg.dt_s
         target_t = self.time_s + cfg.dt_s
         start = self._save()
-        converged, iters, substeps = self._advance(start, target_ins, target_rot, target_t, restore_first=False)
+        # one plain solve first; if it fails, the same command over-damped (with the substeps): a failing
+        # quasi-static step is almost always a snap-through (a twisted J tip letting go, the shaft jumping
+        # to the other wall), which has no nearby equilibrium; over-damped, it happens over a few steps, as
+        # blood and the wire's inertia would slow a real whip. (Stalling the driver there instead stopped
+        # the wire at ~0.4 N of push, a jam that was not physical, and retrying plain substeps first cost
+        # ~1,700 Newton iterations per such step.)
+        converged, iters, substeps = self._advance(start, target_ins, target_rot, target_t, restore_first=False,
+                                                   substeps=())
+        damped = False
+        if not converged:
+            converged, it2, substeps = self._advance(start, target_ins, target_rot, target_t,
+                                                     drag_scale=SNAP_DRAG_SCALE)
+            iters += it2
+            damped = converged
+        drag = SNAP_DRAG_SCALE if damped else 1.0
         stalled = ''
         if converged and target_ins != start['ins']:
             # the driver's force limit: it does not push (or pull) harder than max_push_force_n
             push = -self.rod.axial_force_n(self.rod.c) * math.copysign(1.0, target_ins - start['ins'])
             if push > cfg.max_push_force_n:
-                ok, it2, sub2 = self._advance(start, start['ins'], target_rot, target_t)
+                ok, it2, sub2 = self._advance(start, start['ins'], target_rot, target_t, drag_scale=drag)
                 iters += it2
                 if ok:
                     converged, substeps, stalled = True, sub2, 'force limit'
                 else:
-                    self._restore(start)
-                    converged, it3, substeps = self._advance(start, target_ins, target_rot, target_t)
+                    converged, it3, substeps = self._advance(start, target_ins, target_rot, target_t, drag_scale=drag)
                     iters += it3
-        # the wire cannot follow the command (jammed against a branch end, caught while turning): the
-        # driver stalls like a force/torque-limited robot: first the insertion is not applied, then neither
-        # is the rotation; the vessels move on regardless
+        # the wire cannot follow the command even over-damped (jammed against a branch end, caught while
+        # turning): the driver stalls like a force/torque-limited robot: first the insertion is not applied,
+        # then neither is the rotation; the vessels move on regardless
         for stall, (ins_k, rot_k) in (('insertion', (start['ins'], target_rot)),
                                        ('insertion+rotation', (start['ins'], start['rot']))):
             if converged or (ins_k, rot_k) == (target_ins, target_rot):
                 continue
-            converged, it2, substeps = self._advance(start, ins_k, rot_k, target_t)
+            converged, it2, substeps = self._advance(start, ins_k, rot_k, target_t, drag_scale=SNAP_DRAG_SCALE)
             iters += it2
             stalled = stall if converged else ''
-        damped = False
-        if not converged:
-            # a snap-through (a jammed, twisted wire letting go) has no nearby quasi-static equilibrium:
-            # let it happen over several steps, with the drag raised (over-damped dynamics, as blood and
-            # the wire's inertia would slow a real whip)
-            self._drag_scale = SNAP_DRAG_SCALE
-            converged, it2, substeps = self._advance(start, target_ins, target_rot, target_t)
-            self._drag_scale = 1.0
-            iters += it2
             damped = converged
         if not converged:
             # never accept a non-converged state: keep the last converged configuration
@@ -308,11 +312,22 @@ class Simulator:
                           {'stalled': stalled, 'damped': damped})
 
     def _advance(self, start: dict, target_ins: float, target_rot: float, target_t: float,
-                 restore_first: bool = True) -> tuple[bool, int, int]:
-        """Solve the step from ``start`` to the targets, in 1 substep or, failing that, more
-        (``restore_first=False``: the simulator is still exactly at ``start``)."""
+                 restore_first: bool = True, substeps: tuple[int, ...] | None = None,
+                 drag_scale: float = 1.0) -> tuple[bool, int, int]:
+        """Solve the step from ``start`` to the targets, in 1 substep or, failing that, more (``substeps``,
+        default ``substeps_on_failure``), with the drag times ``drag_scale`` (``restore_first=False``: the
+        simulator is still exactly at ``start``)."""
+        self._drag_scale = drag_scale
+        try:
+            return self._advance_substeps(start, target_ins, target_rot, target_t, restore_first,
+                                          self.config.substeps_on_failure if substeps is None else substeps)
+        finally:
+            self._drag_scale = 1.0
+
+    def _advance_substeps(self, start: dict, target_ins: float, target_rot: float, target_t: float,
+                          restore_first: bool, substeps: tuple[int, ...]) -> tuple[bool, int, int]:
         iters, n_sub = 0, 1
-        for attempt, n_sub in enumerate((1,) + tuple(self.config.substeps_on_failure)):
+        for attempt, n_sub in enumerate((1,) + tuple(substeps)):
             if attempt or restore_first:
                 self._restore(start)
                 # a retry starts from the last solution itself: the motion that just failed is no guess

@@ -14,13 +14,25 @@ from typing import Callable
 import numpy as np
 
 from guidewire_sim.core.anatomy import Insertion, VesselTree
-from guidewire_sim.core.procedural import BifurcationSet, ShapeSetConfig, ShapeVariation, ShapeVariationConfig
+from guidewire_sim.core.procedural import (
+    BifurcationGeometry,
+    BifurcationSet,
+    ShapeSetConfig,
+    ShapeVariation,
+    ShapeVariationConfig,
+)
+from guidewire_sim.core.procedural_chain import ChainedVariation
 from guidewire_sim.core.simulator import SimConfig, Simulator
 from guidewire_sim.core.wire import HEART_WIRE, GuidewireConfig
 
 CONDITIONS = ('static', 'dynamic', 'dynamic-update')
 #: episodes in a moving anatomy start at a random phase in [0, this) seconds (>= one heart beat / breath)
 MOTION_PHASE_RANGE_S = 4.0
+
+#: a chained second Y is placed (outlet, roll) up to this many times until its centerlines stay this many vessel
+#: diameters away from the rest of the first Y at all times (tubes one diameter apart)
+CHAIN_PLACEMENT_TRIES = 8
+CHAIN_MIN_CLEARANCE_DIAMETERS = 2.0
 
 #: provider of the controller's centerlines: (simulator) -> (P, 3) points in all_points() order
 CenterlineProvider = Callable[[Simulator], np.ndarray]
@@ -53,6 +65,11 @@ class _TiltedInsertion:
     def points_at(self, t_s: float) -> np.ndarray:
         return self._motion.points_at(t_s)
 
+    def __getattr__(self, name: str):
+        if name == '_motion':          # not set yet (unpickling, copying): no recursion
+            raise AttributeError(name)
+        return getattr(self._motion, name)     # e.g. a chain's clearance_mm
+
 
 def tilt(direction: np.ndarray, max_deg: float, rng: np.random.Generator) -> np.ndarray:
     """``direction`` tilted by a random angle in [0, max_deg] towards a random side."""
@@ -69,12 +86,19 @@ def tilt(direction: np.ndarray, max_deg: float, rng: np.random.Generator) -> np.
 @dataclass(frozen=True)
 class ProceduralConfig:
     """Training distribution: a random subset B_k of the procedural set, its continuous shape variation in time
-    (period drawn in ``period_range_s``), a random target, a random initial rotation and introducer tilt."""
+    (period drawn in ``period_range_s``), a random target, a random initial rotation and introducer tilt.
+
+    With probability ``chain_probability`` the episode's tree is two Ys in series
+    (:class:`~guidewire_sim.core.procedural_chain.ChainedVariation`): a second subset's Y, with a
+    ``chain_inlet_mm`` inlet, continues a random outlet of the first, so the policy also meets a bifurcation
+    behind a bend (0 = the paper's single Ys only)."""
 
     shapes: ShapeSetConfig = field(default_factory=ShapeSetConfig)
     period_range_s: tuple[float, float] = (2.0, 6.0)
     tilt_max_deg: float = 10.0
     wire: GuidewireConfig = HEART_WIRE
+    chain_probability: float = 0.0
+    chain_inlet_mm: float = 12.0
 
     def __post_init__(self) -> None:
         lo, hi = self.period_range_s
@@ -82,6 +106,10 @@ class ProceduralConfig:
             raise ValueError('period_range_s must be 0 < lo <= hi')
         if not 0 <= self.tilt_max_deg < 45:
             raise ValueError('tilt_max_deg must be in [0, 45)')
+        if not 0 <= self.chain_probability <= 1:
+            raise ValueError('chain_probability must be in [0, 1]')
+        if not 8.0 <= self.chain_inlet_mm <= 40.0:
+            raise ValueError('chain_inlet_mm must be in [8, 40] mm')
 
 
 class ProceduralScenarios:
@@ -91,17 +119,27 @@ class ProceduralScenarios:
         self.config = config
         self.sim_config = sim_config
         self.shapes = BifurcationSet(config.shapes)
+        # the second Y of a chain: the same shape set with a short inlet (it continues an outlet of the first)
+        self.chain_shapes = BifurcationSet(config.shapes, BifurcationGeometry(inlet_length_mm=config.chain_inlet_mm))
 
     def sample(self, rng: np.random.Generator) -> Episode:
         cfg = self.config
         subset = self.shapes.sample_subset(rng)
-        var = ShapeVariation(subset, ShapeVariationConfig(period_s=float(rng.uniform(*cfg.period_range_s)),
-                                                          seed=int(rng.integers(2 ** 31))))
+        period_s = float(rng.uniform(*cfg.period_range_s))
+        var = ShapeVariation(subset, ShapeVariationConfig(period_s=period_s, seed=int(rng.integers(2 ** 31))))
+        if cfg.chain_probability > 0 and rng.random() < cfg.chain_probability:
+            second = ShapeVariation(self.chain_shapes.sample_subset(rng),
+                                    ShapeVariationConfig(period_s=period_s, seed=int(rng.integers(2 ** 31))))
+            for _ in range(CHAIN_PLACEMENT_TRIES):    # a placement whose tubes stay apart (else the single Y)
+                chain = ChainedVariation(var, second, int(rng.integers(1, 3)), float(rng.uniform(-math.pi, math.pi)))
+                if chain.clearance_mm >= CHAIN_MIN_CLEARANCE_DIAMETERS * chain.first.geometry.diameter_mm:
+                    var = chain
+                    break
         motion = _TiltedInsertion(var, tilt(var.tree.insertion.direction, cfg.tilt_max_deg, rng))
         sim = Simulator(motion, cfg.wire, config=self.sim_config)
         target = str(rng.choice([t.name for t in motion.tree.targets]))
         return Episode(sim, target, float(rng.uniform(-math.pi, math.pi)), _true_centerlines, True,
-                       motion.tree, float(rng.uniform(0.0, var.config.period_s)))
+                       motion.tree, float(rng.uniform(0.0, period_s)))
 
 
 class AnatomyScenarios:
