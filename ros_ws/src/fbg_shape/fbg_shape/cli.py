@@ -207,7 +207,7 @@ def register_fbg(subparsers) -> None:
     e.add_argument('--episodes', type=int, default=1, help='oracle runs per target (default 1)')
     e.add_argument('--max-steps', type=int, default=800, help='control steps per run at most (default 800)')
     e.add_argument('--sample-every', type=int, default=20, help='keep a state every N steps (default 20)')
-    e.add_argument('--seed', type=int, default=0)
+    e.add_argument('--seed', type=int, default=0, help='seed of the oracle runs and the sensor noise (default 0)')
     e.add_argument('--out', default='out/fbg', help='output folder for fbg_eval.json and the PNGs')
     e.add_argument('--no-progress', action='store_true', help='no progress bars')
     e.add_argument('--json', action='store_true', help='print one JSON object')

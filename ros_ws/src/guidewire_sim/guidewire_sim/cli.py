@@ -123,7 +123,7 @@ def register_sim(subparsers) -> None:
     b.add_argument('--scenes', default='ybif,heart,liver', help='comma-separated scenes (default: all three)')
     b.add_argument('--steps', type=int, default=2000, help='timed steps per scene (default 2000)')
     b.add_argument('--static', action='store_true', help='no vessel motion')
-    b.add_argument('--seed', type=int, default=0)
+    b.add_argument('--seed', type=int, default=0, help='seed of the CT tree and the initial rotations (default 0)')
     b.add_argument('--json', action='store_true', help='print one JSON object')
     b.set_defaults(func=cmd_bench)
     r = sub.add_parser('run', help='one oracle navigation run, rendered to PNG + JSON',
@@ -132,7 +132,7 @@ def register_sim(subparsers) -> None:
     r.add_argument('--target', default=None, help='target name (default: the first)')
     r.add_argument('--moving', action='store_true', help='anatomy moves (Y sway, beating heart, breathing liver)')
     r.add_argument('--rotation', type=float, default=None, help='initial rotation rad (default: random)')
-    r.add_argument('--seed', type=int, default=0)
+    r.add_argument('--seed', type=int, default=0, help='seed of the CT tree and the initial rotation (default 0)')
     r.add_argument('--out', default='out/sim_run.png', help='PNG path (JSON written beside it)')
     r.add_argument('--json', action='store_true', help='print one JSON object')
     r.set_defaults(func=cmd_run)

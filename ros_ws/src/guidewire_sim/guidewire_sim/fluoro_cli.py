@@ -236,7 +236,8 @@ def register_fluoro(subparsers) -> None:
     r.add_argument('--frames', type=int, default=16, help='frames (default 16)')
     r.add_argument('--cycles', type=float, default=1.0, help='breathing cycles covered (default 1)')
     r.add_argument('--size', type=int, default=256, help='image size, 64, 128 or 256 (default 256)')
-    r.add_argument('--mode', choices=('both',) + MODES, default='both')
+    r.add_argument('--mode', choices=('both',) + MODES, default='both',
+                   help='contrast, non-contrast or both (default: %(default)s)')
     r.add_argument('--dose', type=float, default=4e5,
                    help='unattenuated photons per mm^2 (default 4e5; 0: no quantum noise)')
     r.add_argument('--wire', action='store_true', help='draw a guidewire simulated in the breathing liver (T1)')
@@ -252,7 +253,7 @@ def register_fluoro(subparsers) -> None:
                                    'check it against diffdrr (static) and the reference ray marcher (deformed).')
     b.add_argument('--size', type=int, default=256, help='image size, 64, 128 or 256 (default 256)')
     b.add_argument('--frames', type=int, default=30, help='timed frames (default 30)')
-    b.add_argument('--mode', choices=MODES, default='non-contrast')
+    b.add_argument('--mode', choices=MODES, default='non-contrast', help='rendering mode (default: %(default)s)')
     b.add_argument('--threads', type=int, default=1, help='torch threads (default 1)')
     b.add_argument('--no-accuracy', action='store_true', help='skip the 64x64 accuracy checks (~5 s)')
     b.add_argument('--json', action='store_true', help='print one JSON object')

@@ -56,6 +56,13 @@ def register_policy(subparsers) -> None:
     t.add_argument('--chain-probability', type=float, default=None,
                    help='fraction of training episodes on two Ys in series, a bifurcation behind a bend '
                         '(default: ProceduralConfig, 0 = the paper\'s single Ys)')
+    t.add_argument('--inlet-mm', type=float, default=None,
+                   help='inlet chord length of the training Ys (default: BifurcationGeometry, 40 mm)')
+    t.add_argument('--outlet-mm', type=float, default=None,
+                   help='outlet chord length of the training Ys (default: BifurcationGeometry, 35 mm)')
+    t.add_argument('--nu-max-deg', type=float, default=None,
+                   help='largest endpoint-tangent deviation nu of the shape set, i.e. how curved the branches get '
+                        '(default: ShapeSetConfig, 40 deg)')
     t.add_argument('--json', action='store_true', help='print the summary as JSON')
     t.set_defaults(func=cli_errors(_train))
 
@@ -74,6 +81,15 @@ def _train(args) -> int:
     procedural = ProceduralConfig()
     if args.chain_probability is not None:
         procedural = dataclasses.replace(procedural, chain_probability=args.chain_probability)
+    geometry = procedural.geometry
+    if args.inlet_mm is not None:
+        geometry = dataclasses.replace(geometry, inlet_length_mm=args.inlet_mm)
+    if args.outlet_mm is not None:
+        geometry = dataclasses.replace(geometry, outlet_lengths_mm=(args.outlet_mm, args.outlet_mm))
+    shapes = procedural.shapes
+    if args.nu_max_deg is not None:
+        shapes = dataclasses.replace(shapes, nu_max_deg=args.nu_max_deg)
+    procedural = dataclasses.replace(procedural, geometry=geometry, shapes=shapes)
     cfg = TrainConfig(sac=sac, procedural=procedural)
     command = 'gwnav ' + ' '.join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv else ''
     summary = train(cfg, args.out, progress=True, command=command)

@@ -23,9 +23,11 @@ def add_eval_commands(sub) -> None:
                                    'success rate with 95%% CI, random baseline, time to target, per target.')
     e.add_argument('--policy', default=str(DEFAULT_POLICY), help='policy .zip (default: the shipped one)')
     e.add_argument('--anatomy', required=True, help=ANATOMY_HELP)
-    e.add_argument('--condition', choices=CONDITIONS, default='static')
-    e.add_argument('--episodes', type=_positive_int, default=100)
-    e.add_argument('--seed', type=int, default=0)
+    e.add_argument('--condition', choices=CONDITIONS, default='static',
+                   help='static, dynamic (preoperative centerlines) or dynamic-update (default: %(default)s)')
+    e.add_argument('--episodes', type=_positive_int, default=100, help='episodes (default: %(default)s)')
+    e.add_argument('--seed', type=int, default=0,
+                   help='seed of the targets, initial rotations and motion phases (default: %(default)s)')
     e.add_argument('--anatomy-seed', type=int, default=0, help='seed of the grown CT trees (default 0)')
     e.add_argument('--wire', choices=('heart', 'liver'), help='wire (default: by anatomy; heart for files)')
     e.add_argument('--motion', choices=('none', 'sway', 'heart', 'breathing'), help='motion of a FILE anatomy')
@@ -46,9 +48,9 @@ def add_eval_commands(sub) -> None:
     t = sub.add_parser('table', help="the paper's Table I: heart and liver x three conditions",
                        description="Run Table I (heart, liver x static, dynamic, dynamic-update) and write "
                                    "table1.md, table1.json and table1.png beside the paper's numbers.")
-    t.add_argument('--policy', default=str(DEFAULT_POLICY))
-    t.add_argument('--episodes', type=_positive_int, default=100)
-    t.add_argument('--seed', type=int, default=0)
+    t.add_argument('--policy', default=str(DEFAULT_POLICY), help='policy .zip (default: the shipped one)')
+    t.add_argument('--episodes', type=_positive_int, default=100, help='episodes per cell (default: %(default)s)')
+    t.add_argument('--seed', type=int, default=0, help='seed of every cell (default: %(default)s)')
     t.add_argument('--random-episodes', type=_nonneg_int, default=100,
                    help='episodes of the measured random baseline per anatomy (static)')
     t.add_argument('--anatomies', default='heart,liver', help='comma-separated (default: %(default)s)')
@@ -56,8 +58,9 @@ def add_eval_commands(sub) -> None:
     t.add_argument('--liver-update', choices=('truth', 'predicted'), default='predicted',
                    help="liver dynamic-update centerlines: the motion network's prediction from fluoroscopy "
                         '(default, as the paper) or the truth')
-    t.add_argument('--out', default='out/table1')
-    t.add_argument('--json', action='store_true')
+    t.add_argument('--out', default='out/table1',
+                   help='folder for table1.md, table1.json and table1.png (default: %(default)s)')
+    t.add_argument('--json', action='store_true', help='print the table as one JSON object')
     t.set_defaults(func=cli_errors(_table))
 
 

@@ -144,6 +144,31 @@ def test_chained_training_trees_have_a_second_decision_and_clear_tubes():
         ProceduralConfig(chain_probability=1.5)
 
 
+@pytest.mark.unit
+def test_training_y_geometry_and_curvature_are_configurable():
+    from guidewire_sim.core.procedural import BifurcationGeometry, ShapeSetConfig
+    from nav_policy.core.scenarios import ProceduralConfig
+
+    def chord_lengths(tree):
+        return [float(np.linalg.norm(b.points[-1] - b.points[0])) for b in tree.branches]
+
+    short = ProceduralScenarios(ProceduralConfig(
+        geometry=BifurcationGeometry(inlet_length_mm=25.0, outlet_lengths_mm=(28.0, 28.0)),
+        shapes=ShapeSetConfig(nu_max_deg=60.0)))
+    default = ProceduralScenarios()
+    for i in (0, 99, 199):
+        inlet, out1, out2 = chord_lengths(short.shapes.tree(i))
+        assert inlet == pytest.approx(25.0, rel=0.02) and out1 == pytest.approx(28.0, rel=0.02)
+        assert out2 == pytest.approx(28.0, rel=0.02)
+        assert chord_lengths(default.shapes.tree(i))[0] == pytest.approx(40.0, rel=0.02)
+    # a chained second Y keeps its own short inlet whatever the first Y's geometry
+    assert chord_lengths(short.chain_shapes.tree(5))[0] == pytest.approx(12.0, rel=0.02)
+    assert short.shapes.config.nu_max_deg == 60.0
+    env = GuidewireNavEnv(short)
+    obs, _ = env.reset(seed=2)
+    assert env.observation_space.contains(obs)
+
+
 def info_omega(env) -> float:
     return float(env._last.omega)
 

@@ -72,7 +72,9 @@ def test_eval_spec_validation():
 @pytest.mark.unit
 @pytest.mark.parametrize('argv', [['policy', 'eval', '--anatomy', 'ybif', '--condition', 'dynamic', '--motion', 'none'],
                                   ['policy', 'eval', '--anatomy', 'ybif', '--policy', '/nonexistent.zip'],
-                                  ['policy', 'eval', '--anatomy', 'nowhere.json']])
+                                  ['policy', 'eval', '--anatomy', 'nowhere.json'],
+                                  ['policy', 'train', '--inlet-mm', '-5', '--steps', '10', '--out', '/tmp/gwnav-x'],
+                                  ['policy', 'train', '--nu-max-deg', '95', '--steps', '10', '--out', '/tmp/gwnav-x']])
 def test_policy_cli_bad_input_is_one_line_exit_2(argv):
     p = subprocess.run([sys.executable, '-m', 'guidewire_bringup.cli', *argv], capture_output=True, text=True,
                        timeout=120)

@@ -7,6 +7,7 @@ any provider such as the motion network's prediction).
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from typing import Callable
@@ -94,6 +95,8 @@ class ProceduralConfig:
     behind a bend (0 = the paper's single Ys only)."""
 
     shapes: ShapeSetConfig = field(default_factory=ShapeSetConfig)
+    #: chord lengths, diameter and target offsets of the Ys (the paper fixes only the 4 mm diameter)
+    geometry: BifurcationGeometry = field(default_factory=BifurcationGeometry)
     period_range_s: tuple[float, float] = (2.0, 6.0)
     tilt_max_deg: float = 10.0
     wire: GuidewireConfig = HEART_WIRE
@@ -118,9 +121,10 @@ class ProceduralScenarios:
     def __init__(self, config: ProceduralConfig = ProceduralConfig(), sim_config: SimConfig = SimConfig()) -> None:
         self.config = config
         self.sim_config = sim_config
-        self.shapes = BifurcationSet(config.shapes)
+        self.shapes = BifurcationSet(config.shapes, config.geometry)
         # the second Y of a chain: the same shape set with a short inlet (it continues an outlet of the first)
-        self.chain_shapes = BifurcationSet(config.shapes, BifurcationGeometry(inlet_length_mm=config.chain_inlet_mm))
+        self.chain_shapes = BifurcationSet(config.shapes, dataclasses.replace(config.geometry,
+                                                                             inlet_length_mm=config.chain_inlet_mm))
 
     def sample(self, rng: np.random.Generator) -> Episode:
         cfg = self.config
