@@ -5,6 +5,10 @@ import json
 from pathlib import Path
 
 ANATOMY_HELP = 'heart, liver, or a guidewire-anatomy/1 JSON file'
+#: ``--policy`` value of the fixed baseline on omega (:class:`~nav_policy.core.evaluation.OmegaRule`)
+RULE_PREFIX = 'rule'
+POLICY_HELP = ('policy .zip (default: the shipped one), or rule[:THRESHOLD] for the fixed baseline that turns at '
+               'full speed while omega > THRESHOLD (default -0.15)')
 
 
 def _nonneg_int(text: str) -> int:
@@ -21,7 +25,7 @@ def add_eval_commands(sub) -> None:
     e = sub.add_parser('eval', help='evaluate a policy on an anatomy under a condition',
                        description='Evaluate the policy: N episodes with random targets and initial rotations; '
                                    'success rate with 95%% CI, random baseline, time to target, per target.')
-    e.add_argument('--policy', default=str(DEFAULT_POLICY), help='policy .zip (default: the shipped one)')
+    e.add_argument('--policy', default=str(DEFAULT_POLICY), help=POLICY_HELP)
     e.add_argument('--anatomy', required=True, help=ANATOMY_HELP)
     e.add_argument('--condition', choices=CONDITIONS, default='static',
                    help='static, dynamic (preoperative centerlines) or dynamic-update (default: %(default)s)')
@@ -48,7 +52,7 @@ def add_eval_commands(sub) -> None:
     t = sub.add_parser('table', help="the paper's Table I: heart and liver x three conditions",
                        description="Run Table I (heart, liver x static, dynamic, dynamic-update) and write "
                                    "table1.md, table1.json and table1.png beside the paper's numbers.")
-    t.add_argument('--policy', default=str(DEFAULT_POLICY), help='policy .zip (default: the shipped one)')
+    t.add_argument('--policy', default=str(DEFAULT_POLICY), help=POLICY_HELP)
     t.add_argument('--episodes', type=_positive_int, default=100, help='episodes per cell (default: %(default)s)')
     t.add_argument('--seed', type=int, default=0, help='seed of every cell (default: %(default)s)')
     t.add_argument('--random-episodes', type=_nonneg_int, default=100,
@@ -65,6 +69,15 @@ def add_eval_commands(sub) -> None:
 
 
 def load_policy(path: str):
+    """An SB3 policy file, or ``rule[:THRESHOLD]`` for the fixed baseline on omega."""
+    if path == RULE_PREFIX or path.startswith(RULE_PREFIX + ':'):
+        from .core.evaluation import OmegaRule
+        text = path[len(RULE_PREFIX) + 1:]
+        try:
+            threshold = float(text) if text else -0.15
+        except ValueError:
+            raise ValueError(f'--policy rule:THRESHOLD needs a number, got {text!r}') from None
+        return OmegaRule(threshold)
     import torch
     from stable_baselines3 import SAC
     torch.set_num_threads(1)

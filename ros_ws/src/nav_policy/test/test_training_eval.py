@@ -6,7 +6,7 @@ import sys
 import numpy as np
 import pytest
 
-from nav_policy.core.evaluation import EvalSpec, RandomPolicy, evaluate, summarize, wilson_interval
+from nav_policy.core.evaluation import EvalSpec, OmegaRule, RandomPolicy, evaluate, summarize, wilson_interval
 from nav_policy.core.training import SacConfig, TrainConfig, train
 
 
@@ -62,6 +62,25 @@ def test_summary_breaks_down_targets():
 
 
 @pytest.mark.unit
+def test_omega_rule_turns_only_while_the_tip_bends_towards_the_wrong_branch():
+    from nav_policy.core.observation import ObservationConfig
+    names = ObservationConfig().names()
+    obs = np.zeros(len(names), np.float32)
+    rule = OmegaRule(-0.15)
+    for omega, expected in ((0.6, 1.0), (-0.1, 1.0), (-0.2, 0.0), (-0.9, 0.0)):
+        obs[names.index('omega')] = omega
+        a = rule(obs)
+        assert a.shape == (1,) and a.dtype == np.float32 and float(a[0]) == expected
+    with pytest.raises(ValueError, match='threshold'):
+        OmegaRule(1.5)
+    # in the static Y it reaches targets that holding still (a = 0 everywhere) misses
+    spec = EvalSpec('ybif', 'static', episodes=6, seed=0)
+    ours = evaluate(rule, spec)['outcomes'].get('success', 0)
+    still = evaluate(lambda o: np.zeros(1, np.float32), spec)['outcomes'].get('success', 0)
+    assert ours > still, (ours, still)
+
+
+@pytest.mark.unit
 def test_eval_spec_validation():
     with pytest.raises(ValueError, match='condition'):
         EvalSpec('heart', 'moving')
@@ -73,6 +92,8 @@ def test_eval_spec_validation():
 @pytest.mark.parametrize('argv', [['policy', 'eval', '--anatomy', 'ybif', '--condition', 'dynamic', '--motion', 'none'],
                                   ['policy', 'eval', '--anatomy', 'ybif', '--policy', '/nonexistent.zip'],
                                   ['policy', 'eval', '--anatomy', 'nowhere.json'],
+                                  ['policy', 'eval', '--anatomy', 'ybif', '--policy', 'rule:fast'],
+                                  ['policy', 'eval', '--anatomy', 'ybif', '--policy', 'rule:3'],
                                   ['policy', 'train', '--inlet-mm', '-5', '--steps', '10', '--out', '/tmp/gwnav-x'],
                                   ['policy', 'train', '--nu-max-deg', '95', '--steps', '10', '--out', '/tmp/gwnav-x']])
 def test_policy_cli_bad_input_is_one_line_exit_2(argv):

@@ -17,6 +17,7 @@ from guidewire_sim.core.scenes import SCENE_MOTION, build_tree, make_motion
 from guidewire_sim.core.wire import HEART_WIRE, LIVER_WIRE
 
 from .env import EnvConfig, GuidewireNavEnv
+from .observation import ObservationConfig
 from .scenarios import CONDITIONS, AnatomyScenarios
 from .training import run_policy_episode
 
@@ -115,6 +116,27 @@ class RandomPolicy:
 
     def __call__(self, obs) -> np.ndarray:
         return self.rng.uniform(-1.0, 1.0, size=1).astype(np.float32)
+
+
+class OmegaRule:
+    """A fixed baseline controller on the paper's Omega: turn at full speed (``rate`` of the action range) while
+    ``omega > threshold`` (the tip does not yet bend away from the wrong branch), hold still otherwise.
+
+    It uses only omega, so it shows what the rest of Omega (zeta, lambda, d_v) and learning add; on the CT
+    trees it is also a check that the observation carries what a controller needs."""
+
+    def __init__(self, threshold: float = -0.15, rate: float = 1.0,
+                 observation: ObservationConfig = ObservationConfig()) -> None:
+        if not (math.isfinite(threshold) and -1.0 <= threshold <= 1.0):
+            raise ValueError(f'rule threshold must be in [-1, 1], got {threshold}')
+        if not (math.isfinite(rate) and -1.0 <= rate <= 1.0 and rate != 0.0):
+            raise ValueError(f'rule rate must be in [-1, 1] and not 0, got {rate}')
+        self.threshold, self.rate = float(threshold), float(rate)
+        self._omega = observation.names().index('omega')
+
+    def __call__(self, obs) -> np.ndarray:
+        omega = float(np.asarray(obs, float).reshape(-1)[self._omega])
+        return np.array([self.rate if omega > self.threshold else 0.0], np.float32)
 
 
 def evaluate(policy, spec: EvalSpec, env_config: EnvConfig = EnvConfig(), progress=None,
