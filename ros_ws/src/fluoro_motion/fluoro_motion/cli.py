@@ -33,10 +33,16 @@ def cmd_dataset(args) -> int:
     from .core.dataset import FOCUS_BOX_MM, MOTION_VIEW, DatasetConfig, generate_dataset
     from .core.random_fields import RandomFieldConfig
     torch.set_num_threads(1)
+    field_overrides = {}
+    if args.sigma_mm is not None:
+        field_overrides['sigma_mm'] = tuple(args.sigma_mm)
+    if args.control_points is not None:
+        field_overrides['control_points'] = tuple(args.control_points)
     try:
         config = DatasetConfig(seed=args.seed, shard_size=args.shard_size, image_binning=256 // args.image_size,
                                carm=dataclasses.replace(MOTION_VIEW, lao_deg=args.lao, cranial_deg=args.cranial),
-                               field=dataclasses.replace(RandomFieldConfig(), max_amplitude_mm=args.max_amplitude),
+                               field=dataclasses.replace(RandomFieldConfig(), max_amplitude_mm=args.max_amplitude,
+                                                         **field_overrides),
                                wire_probability=args.wire_probability, noise_probability=args.noise_probability,
                                focus_box_mm=None if args.whole_roi else FOCUS_BOX_MM,
                                static_bones=not args.moving_bones)
@@ -178,6 +184,10 @@ def add_dataset_commands(sub) -> None:
     d.add_argument('--workers', type=int, default=2, help='worker processes (default 2; 0: in this process)')
     d.add_argument('--image-size', type=int, default=128, help='64, 128 (default) or 256 pixels')
     d.add_argument('--max-amplitude', type=float, default=25.0, help='max velocity amplitude, mm (default 25)')
+    d.add_argument('--sigma-mm', type=float, nargs=2, default=None, metavar=('LO', 'HI'),
+                   help='range of the kernels\' standard deviations, mm (default 25 80)')
+    d.add_argument('--control-points', type=int, nargs=2, default=None, metavar=('LO', 'HI'),
+                   help='range of the number of kernels (default 3 10)')
     d.add_argument('--wire-probability', type=float, default=0.5, help='share of samples with a guidewire')
     d.add_argument('--noise-probability', type=float, default=0.9, help='share of samples with quantum noise')
     d.add_argument('--whole-roi', action='store_true',

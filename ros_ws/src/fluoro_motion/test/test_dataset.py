@@ -132,12 +132,17 @@ def test_cli_dataset(tmp_path, capsys):
     from guidewire_bringup.cli import main
     out = tmp_path / 'cli'
     code = main(['motion', 'dataset', '--samples', '2', '--shard-size', '1', '--image-size', '64', '--workers', '0',
-                 '--wire-probability', '0', '--quiet', '--json', '--out', str(out)])
+                 '--wire-probability', '0', '--sigma-mm', '30', '90', '--control-points', '2', '6', '--quiet', '--json',
+                 '--out', str(out)])
     assert code == 0
     res = json.loads(capsys.readouterr().out)
     assert res['samples'] == 2 and res['shards'] == 2 and res['samples_per_s'] > 0
-    assert main(['motion', 'dataset', '--samples', '0', '--out', str(out)]) == 2
-    assert 'gwnav: error:' in capsys.readouterr().err
+    field = read_manifest(out)['config']['field']
+    assert field['sigma_mm'] == [30.0, 90.0] and field['control_points'] == [2, 6]
+    for bad in (['--samples', '0'], ['--sigma-mm', '50', '20'], ['--control-points', '0', '4']):
+        assert main(['motion', 'dataset', *bad, '--out', str(tmp_path / 'bad')]) == 2
+        err = capsys.readouterr().err
+        assert 'gwnav: error:' in err and len(err.strip().splitlines()) == 1, err
 
 
 @pytest.mark.slow

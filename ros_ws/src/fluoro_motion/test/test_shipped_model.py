@@ -14,9 +14,10 @@ from fluoro_motion.cli import DEFAULT_MODEL
 from fluoro_motion.core.model_io import load_model
 from fluoro_motion.core.network import weights_bytes
 
-#: measured on the 10 evenly spaced frames below: 3.82 mm at 10.87 mm displacement (models/README.md); + margin
-MAX_TRE_CENTERLINE_MM = 4.4
-MIN_CORRECTION_FRACTION = 0.42     # TRE must stay below this fraction of the uncorrected displacement (0.36)
+#: measured on the 10 evenly spaced frames below: 2.02 mm at 10.87 mm displacement (models/README.md); + margin
+#: (the previous weights measured 3.82 mm there and would fail both checks)
+MAX_TRE_CENTERLINE_MM = 2.5
+MIN_CORRECTION_FRACTION = 0.24     # TRE must stay below this fraction of the uncorrected displacement (0.19)
 
 
 @pytest.mark.unit

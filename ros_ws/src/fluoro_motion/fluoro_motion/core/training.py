@@ -221,9 +221,15 @@ def train(dataset_dir: str | Path, out_dir: str | Path, config: TrainConfig = Tr
         if init_model.config != net_config:
             raise ValueError(f'{init_from}: its architecture differs from the configured network')
         model.load_state_dict(init_model.state_dict())
+        init_data = init_prov.get('dataset', {})
+        # the whole chain of provenance: what made the starting weights, and on which data
         config_record['init_from'] = {'path': str(init_from), 'step': init_prov.get('step'),
-                                      'dataset': init_prov.get('dataset', {}).get('folder'),
-                                      'command': init_prov.get('command')}
+                                      'dataset': init_data.get('folder'), 'command': init_prov.get('command'),
+                                      'dataset_seed': init_data.get('seed'),
+                                      'dataset_samples': init_data.get('samples'),
+                                      'dataset_config': init_data.get('config'),
+                                      'validation': init_prov.get('validation'),
+                                      'init_from': init_prov.get('init_from')}
     ckpt_path = out / 'checkpoint.pt'
     step, best, train_seconds = 0, math.inf, 0.0
     if ckpt_path.exists():
