@@ -9,6 +9,9 @@ from ros_helpers import spin_until, wait_for_publisher_count, wait_for_subscript
 
 NODE_CMD = ['guidewire_sim_node', '--ros-args', '-p', 'anatomy:=ybif', '-p', 'rate_factor:=4.0']
 SPEED_M_S = 0.02
+#: the node's start on a fresh clone includes numba's first compilation of the simulator (no cache yet); on a
+#: loaded 2-core machine that took over 30 s once (CI, 2026-12-14), so its first publisher gets this long
+NODE_START_TIMEOUT_S = 120.0
 
 
 def _rot(axis, angle):
@@ -176,7 +179,7 @@ def test_node_runs_publishes_si_and_survives_bad_commands(start_process, ros_nod
     ]
     cmd_pub = ros_node.create_publisher(Float64MultiArray, 'guidewire_controller/commands', qos.COMMANDS)
     for sub in subs:
-        wait_for_publisher_count(sub, 1, timeout_s=30)
+        wait_for_publisher_count(sub, 1, timeout_s=NODE_START_TIMEOUT_S)
     wait_for_subscription_count(cmd_pub, 1, timeout_s=10)
 
     last_sent = [0.0]
