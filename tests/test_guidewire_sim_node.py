@@ -9,8 +9,8 @@ from ros_helpers import spin_until, wait_for_publisher_count, wait_for_subscript
 
 NODE_CMD = ['guidewire_sim_node', '--ros-args', '-p', 'anatomy:=ybif', '-p', 'rate_factor:=4.0']
 SPEED_M_S = 0.02
-#: the node's start on a fresh clone includes numba's first compilation of the simulator (no cache yet); on a
-#: loaded 2-core machine that took over 30 s once (CI, 2026-12-14), so its first publisher gets this long
+#: the node's first publisher once took over 30 s to appear in a fresh clone on a loaded 2-core machine (CI,
+#: 2026-12-14; probably numba's first compilation of the simulator, with no cache yet): allow this long
 NODE_START_TIMEOUT_S = 120.0
 
 

@@ -71,10 +71,10 @@ def add_eval_commands(sub) -> None:
 def load_policy(path: str):
     """An SB3 policy file, or ``rule[:THRESHOLD]`` for the fixed baseline on omega."""
     if path == RULE_PREFIX or path.startswith(RULE_PREFIX + ':'):
-        from .core.evaluation import OmegaRule
+        from .core.evaluation import OMEGA_RULE_THRESHOLD, OmegaRule
         text = path[len(RULE_PREFIX) + 1:]
         try:
-            threshold = float(text) if text else -0.15
+            threshold = float(text) if text else OMEGA_RULE_THRESHOLD
         except ValueError:
             raise ValueError(f'--policy rule:THRESHOLD needs a number, got {text!r}') from None
         return OmegaRule(threshold)

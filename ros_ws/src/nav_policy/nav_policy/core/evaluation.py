@@ -118,6 +118,10 @@ class RandomPolicy:
         return self.rng.uniform(-1.0, 1.0, size=1).astype(np.float32)
 
 
+#: default omega threshold of :class:`OmegaRule` (below it the tip already bends away from the wrong branch)
+OMEGA_RULE_THRESHOLD = -0.15
+
+
 class OmegaRule:
     """A fixed baseline controller on the paper's Omega: turn at full speed (``rate`` of the action range) while
     ``omega > threshold`` (the tip does not yet bend away from the wrong branch), hold still otherwise.
@@ -125,7 +129,7 @@ class OmegaRule:
     It uses only omega, so it shows what the rest of Omega (zeta, lambda, d_v) and learning add; on the CT
     trees it is also a check that the observation carries what a controller needs."""
 
-    def __init__(self, threshold: float = -0.15, rate: float = 1.0,
+    def __init__(self, threshold: float = OMEGA_RULE_THRESHOLD, rate: float = 1.0,
                  observation: ObservationConfig = ObservationConfig()) -> None:
         if not (math.isfinite(threshold) and -1.0 <= threshold <= 1.0):
             raise ValueError(f'rule threshold must be in [-1, 1], got {threshold}')
