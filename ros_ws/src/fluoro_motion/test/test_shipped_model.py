@@ -14,10 +14,10 @@ from fluoro_motion.cli import DEFAULT_MODEL
 from fluoro_motion.core.model_io import load_model
 from fluoro_motion.core.network import weights_bytes
 
-#: measured on the 10 evenly spaced frames below: 2.02 mm at 10.87 mm displacement (models/README.md); + margin
-#: (the previous weights measured 3.82 mm there and would fail both checks)
-MAX_TRE_CENTERLINE_MM = 2.5
-MIN_CORRECTION_FRACTION = 0.24     # TRE must stay below this fraction of the uncorrected displacement (0.19)
+#: measured on the 10 evenly spaced frames below: 1.76 mm at 10.87 mm displacement (models/README.md); + margin
+#: (the previous weights measured 2.02 mm there, the ones before 3.82 mm: both would fail)
+MAX_TRE_CENTERLINE_MM = 2.0
+MIN_CORRECTION_FRACTION = 0.19     # TRE must stay below this fraction of the uncorrected displacement (0.16)
 
 
 @pytest.mark.unit
@@ -26,8 +26,16 @@ def test_shipped_model_loads_with_its_provenance():
     assert DEFAULT_MODEL.stat().st_size < 20e6 and weights_bytes(model) < 20e6
     for key in ('command', 'seed', 'train', 'network', 'dataset', 'validation', 'step'):
         assert key in prov, key
-    assert prov['dataset']['samples'] == 18000
     assert prov['dataset']['config']['carm']['lao_deg'] == 90.0
+    # fine-tuned weights carry every earlier stage's command, data and validation down to the first stage
+    stage, stages = prov, 1
+    while stage.get('init_from'):
+        stage = stage['init_from']
+        for key in ('command', 'dataset_seed', 'dataset_samples', 'dataset_config', 'validation', 'step'):
+            assert key in stage, key
+        stages += 1
+    assert stages == 3
+    assert prov['dataset']['samples'] == 8000 and stage['dataset_samples'] == 18000
 
 
 @pytest.mark.numerical
