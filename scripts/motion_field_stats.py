@@ -12,11 +12,8 @@ import sys
 import numpy as np
 import torch
 
-from fluoro_motion.core.dataset import FOCUS_BOX_MM, ROI_SPACING_MM, DatasetConfig, field_grid, roi_grid
-from fluoro_motion.core.random_fields import RandomFieldConfig, RandomFieldGenerator
-from guidewire_sim.core.ct import load_ct
+from fluoro_motion.core.dataset import DatasetConfig, field_generator, field_grid, roi_grid
 from guidewire_sim.core.drr import ct_attenuation
-from guidewire_sim.core.motion_models import sliding_weight_map
 from guidewire_sim.core.scenes import build_tree
 
 
@@ -28,17 +25,13 @@ def main(argv: list[str]) -> int:
     c = DatasetConfig()
     roi = roi_grid(c.carm.isocenter_mm)
     fg = field_grid(ct_attenuation(c.drr).corners_mm(), roi)
-    weight = np.clip(sliding_weight_map(load_ct())(fg.points_mm().reshape(-1, 3)), 0, 1).reshape(fg.shape_zyx)
-    lo = np.asarray(roi.origin_mm)
-    hi = lo + (np.array(roi.shape_xyz) - 1) * ROI_SPACING_MM
-    box = np.asarray(FOCUS_BOX_MM, float)
     pts = torch.tensor(build_tree('liver').all_points(), dtype=torch.float32)
     n = int(argv[0])
     for spec in argv[1:]:
         a, slo, shi, clo, chi = spec.split(',')
-        cfg = dataclasses.replace(RandomFieldConfig(), max_amplitude_mm=float(a), sigma_mm=(float(slo), float(shi)),
-                                  control_points=(int(clo), int(chi)))
-        gen = RandomFieldGenerator(fg, np.maximum(box[0], lo), np.minimum(box[1], hi), cfg, velocity_weight=weight)
+        field = dataclasses.replace(c.field, max_amplitude_mm=float(a), sigma_mm=(float(slo), float(shi)),
+                                    control_points=(int(clo), int(chi)))
+        gen = field_generator(dataclasses.replace(c, field=field), fg, roi)
         rng = np.random.default_rng(0)
         per_axis, mags, redraws, halvings = [], [], 0, 0
         for _ in range(n):

@@ -168,6 +168,25 @@ def truncate_polyline(points: np.ndarray, length_mm: float) -> np.ndarray:
 
 
 # ============================================================================================ sample generation
+def field_generator(config: DatasetConfig, fgrid: GridSpec, roi: GridSpec) -> RandomFieldGenerator:
+    """The random-field generator of the dataset: ``config.field`` on ``fgrid``, kernels placed and normalised in
+    the focus box clipped to the ROI (the whole ROI if ``focus_box_mm`` is None), with the CT's sliding weight map
+    ``w`` when ``static_bones``."""
+    lo = np.asarray(roi.origin_mm)
+    hi = lo + (np.array(roi.shape_xyz) - 1) * ROI_SPACING_MM
+    weight = None
+    if config.static_bones:
+        from guidewire_sim.core.ct import load_ct
+        from guidewire_sim.core.motion_models import sliding_weight_map
+        wmap = sliding_weight_map(load_ct())
+        weight = np.clip(wmap(fgrid.points_mm().reshape(-1, 3)), 0.0, 1.0).reshape(fgrid.shape_zyx)
+    region_lo, region_hi = lo, hi
+    if config.focus_box_mm is not None:
+        box = np.asarray(config.focus_box_mm, float)
+        region_lo, region_hi = np.maximum(box[0], lo), np.minimum(box[1], hi)
+    return RandomFieldGenerator(fgrid, region_lo, region_hi, config.field, velocity_weight=weight)
+
+
 class SampleMaker:
     """Everything a worker needs (renderer, field generator, wire paths), built once."""
 
@@ -178,20 +197,8 @@ class SampleMaker:
         self.projector = SlabProjector(self.carm, vol, c.drr)
         self.roi = roi_grid(c.carm.isocenter_mm)
         self.field_grid = field_grid(vol.corners_mm(), self.roi)
+        self.fields = field_generator(c, self.field_grid, self.roi)
         lo = np.asarray(self.roi.origin_mm)
-        hi = lo + (np.array(self.roi.shape_xyz) - 1) * ROI_SPACING_MM
-        weight = None
-        if c.static_bones:
-            from guidewire_sim.core.ct import load_ct
-            from guidewire_sim.core.motion_models import sliding_weight_map
-            wmap = sliding_weight_map(load_ct())
-            weight = np.clip(wmap(self.field_grid.points_mm().reshape(-1, 3)), 0.0, 1.0).reshape(
-                self.field_grid.shape_zyx)
-        region_lo, region_hi = lo, hi
-        if c.focus_box_mm is not None:
-            box = np.asarray(c.focus_box_mm, float)
-            region_lo, region_hi = np.maximum(box[0], lo), np.minimum(box[1], hi)
-        self.fields = RandomFieldGenerator(self.field_grid, region_lo, region_hi, c.field, velocity_weight=weight)
         off = np.rint((lo - np.asarray(self.field_grid.origin_mm)) / ROI_SPACING_MM).astype(int)
         nx, ny, nz = self.roi.shape_xyz
         self._crop = (slice(None), slice(off[2], off[2] + nz), slice(off[1], off[1] + ny), slice(off[0], off[0] + nx))
