@@ -136,7 +136,7 @@ def cmd_eval(args) -> int:
     out = Path(args.out)
     try:
         model, provenance = load_model(args.model)
-        predictor = MotionPredictor(model, along_ray=args.along_ray)
+        predictor = MotionPredictor(model, along_ray=args.along_ray, precision=args.precision)
         sequence = args.sequence
         if sequence is None:
             # the model's own C-arm pose and image size: the sequence is a deterministic function of them
@@ -167,7 +167,7 @@ def cmd_eval(args) -> int:
         ax = ', '.join(f'{k} {v:.2f}' for k, v in result['tre_axis_mm'].items())
         print(f'{result["frames"]} frames: centerline TRE {t["mean"]:.2f} +- {t["std"]:.2f} mm ({ax}), mesh TRE '
               f'{m["mean"]:.2f} +- {m["std"]:.2f} mm, displacement {d["mean"]:.2f} +- {d["std"]:.2f} mm; '
-              f'inference {result["inference_ms"]:.1f} ms/frame on 1 core; {png}')
+              f'inference {result["inference_ms"]:.1f} ms/frame on 1 core ({result["precision"]}); {png}')
     return 0
 
 
@@ -261,6 +261,9 @@ def add_eval_command(sub) -> None:
     p.add_argument('--seed', type=int, default=0, help='noise seed of a rendered sequence (default 0)')
     p.add_argument('--along-ray', choices=('zero', 'keep'), default='zero',
                    help='along-ray component of the prediction: zero (default; unobservable) or keep')
+    p.add_argument('--precision', choices=('auto', 'bf16', 'fp32'), default='auto',
+                   help='inference precision, timed and evaluated: auto (default: bf16 where the CPU has native '
+                        'bf16 convolutions, else fp32), bf16 or fp32')
     p.add_argument('--quiet', action='store_true', help='no progress bar')
     p.add_argument('--json', action='store_true', help='print one JSON object')
     p.set_defaults(func=cmd_eval)

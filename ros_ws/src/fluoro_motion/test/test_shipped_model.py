@@ -8,11 +8,14 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from fluoro_motion.cli import DEFAULT_MODEL
-from fluoro_motion.core.model_io import load_model
+from fluoro_motion.core.inference import native_bf16
+from fluoro_motion.core.model_io import MotionPredictor, load_model
 from fluoro_motion.core.network import weights_bytes
+from fluoro_motion.core.testseq import load_test_sequence
 
 #: measured on the 10 evenly spaced frames below: 1.76 mm at 10.87 mm displacement (models/README.md); + margin
 #: (the previous weights measured 2.02 mm there, the ones before 3.82 mm: both would fail)
@@ -38,12 +41,20 @@ def test_shipped_model_loads_with_its_provenance():
     assert prov['dataset']['samples'] == 8000 and stage['dataset_samples'] == 18000
 
 
-@pytest.mark.numerical
-def test_shipped_model_accuracy_on_the_test_sequence(tmp_path):
+@pytest.fixture(scope='module')
+def shipped_eval(tmp_path_factory):
+    """``gwnav motion eval --frames 10`` of the shipped weights (default precision): (output folder, JSON)."""
+    tmp_path = tmp_path_factory.mktemp('motion_eval')
     out = subprocess.run([sys.executable, '-m', 'guidewire_bringup.cli', 'motion', 'eval', '--frames', '10',
                           '--out', str(tmp_path), '--quiet', '--json'], capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr
-    res = json.loads(out.stdout)
+    return tmp_path, json.loads(out.stdout)
+
+
+@pytest.mark.numerical
+def test_shipped_model_accuracy_on_the_test_sequence(shipped_eval):
+    tmp_path, res = shipped_eval
+    assert res['precision'] == ('bf16' if native_bf16() else 'fp32')
     for key in ('tre_centerline_mm', 'tre_mesh_mm', 'tre_axis_mm', 'mean_displacement_mm', 'inference_ms'):
         assert key in res, key
     assert res['frames'] == 10
@@ -53,3 +64,20 @@ def test_shipped_model_accuracy_on_the_test_sequence(tmp_path):
     assert tre <= MIN_CORRECTION_FRACTION * disp
     assert res['tre_mesh_mm']['mean'] <= MAX_TRE_CENTERLINE_MM + 0.3
     assert (tmp_path / 'motion_eval.png').stat().st_size > 20_000
+
+
+@pytest.mark.numerical
+@pytest.mark.skipif(not native_bf16(), reason='this CPU has no native bf16 convolutions')
+def test_shipped_model_bf16_inference_moves_the_centerlines_like_float32(shipped_eval):
+    """The bf16 path (the default here) against float32 on test frames: measured 0.03-0.05 mm mean and at most
+    0.09 mm per point over 10 frames (models/README.md); rounding the input image to bf16 gave 0.08-0.30 mm."""
+    seq_dir = shipped_eval[0] / 'testseq'
+    _, arr = load_test_sequence(seq_dir)
+    model, _ = load_model(DEFAULT_MODEL)
+    fp32, bf16 = MotionPredictor(model, precision='fp32'), MotionPredictor(model, precision='bf16')
+    rest = arr['centerlines_rest_mm']
+    for i in (0, 27, 49):
+        a = fp32.displace(fp32.predict(arr['images'][i]), rest)
+        b = bf16.displace(bf16.predict(arr['images'][i]), rest)
+        d = np.linalg.norm(a - b, axis=1)
+        assert d.mean() < 0.1 and d.max() < 0.25, (i, d.mean(), d.max())

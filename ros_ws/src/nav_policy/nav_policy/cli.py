@@ -63,6 +63,15 @@ def register_policy(subparsers) -> None:
     t.add_argument('--nu-max-deg', type=float, default=None,
                    help='largest endpoint-tangent deviation nu of the shape set, i.e. how curved the branches get '
                         '(default: ShapeSetConfig, 40 deg)')
+    t.add_argument('--warm-start', action='store_true',
+                   help='start SAC from the fixed omega rule: rule demonstrations in the replay buffer, behaviour '
+                        'cloning of the actor, critic-only first steps (core/warm_start.py; not the paper\'s method)')
+    t.add_argument('--demo-steps', type=_positive_int, default=10_000,
+                   help='with --warm-start: rule steps in the replay buffer, counted in --steps (default %(default)s)')
+    t.add_argument('--critic-only-steps', type=int, default=10_000,
+                   help='with --warm-start: first SAC steps with the actor held still (default %(default)s)')
+    t.add_argument('--bc-weight', type=float, default=2.0,
+                   help='with --warm-start: weight of the pull of the actor towards the rule (default %(default)s)')
     t.add_argument('--json', action='store_true', help='print the summary as JSON')
     t.set_defaults(func=cli_errors(_train))
 
@@ -90,7 +99,14 @@ def _train(args) -> int:
     if args.nu_max_deg is not None:
         shapes = dataclasses.replace(shapes, nu_max_deg=args.nu_max_deg)
     procedural = dataclasses.replace(procedural, geometry=geometry, shapes=shapes)
-    cfg = TrainConfig(sac=sac, procedural=procedural)
+    warm = None
+    if args.warm_start:
+        from .core.warm_start import WarmStartConfig
+        if args.critic_only_steps < 0:
+            raise ValueError('--critic-only-steps must be >= 0')
+        warm = WarmStartConfig(demo_steps=args.demo_steps, critic_only_steps=args.critic_only_steps,
+                               bc_weight=args.bc_weight)
+    cfg = TrainConfig(sac=sac, procedural=procedural, warm_start=warm)
     command = 'gwnav ' + ' '.join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv else ''
     summary = train(cfg, args.out, progress=True, command=command)
     brief = {k: v for k, v in summary.items() if k != 'config'}

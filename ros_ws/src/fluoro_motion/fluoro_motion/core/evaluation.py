@@ -7,7 +7,8 @@ vertices are moved by it (trilinear, ``p -> p + u(p)``) and compared with their 
 * **TRE** (target registration error) per point, mean +- std over all points of all frames, and the mean absolute
   error per patient axis (LR = x, AP = y, IS = z);
 * the same with no correction (the preoperative points): the **displacement** the network has to recover;
-* inference time of one frame on one core (:func:`fluoro_motion.core.network.measure_inference_ms`).
+* inference time of one frame on one core (:func:`fluoro_motion.core.network.measure_inference_ms`) of the
+  network :meth:`MotionPredictor.predict` runs, at the precision whose TRE is reported (``precision``).
 
 Keys (ARCHITECTURE.md): ``tre_centerline_mm``, ``tre_mesh_mm``, ``tre_axis_mm``, ``mean_displacement_mm``,
 ``inference_ms``.
@@ -62,7 +63,7 @@ def evaluate_sequence(predictor: MotionPredictor, sequence_dir: str | Path, fram
     mesh_err = point_errors(mesh_pred.reshape(-1, 3), mesh_true.reshape(-1, 3))
     cl_none = point_errors(np.broadcast_to(cl_rest, cl_true.shape).reshape(-1, 3), cl_true.reshape(-1, 3))
     mesh_none = point_errors(np.broadcast_to(mesh_rest, mesh_true.shape).reshape(-1, 3), mesh_true.reshape(-1, 3))
-    timing = (measure_inference_ms(predictor.model, repeats=timing_repeats, threads=1) if timing_repeats > 0
+    timing = (measure_inference_ms(predictor.net, repeats=timing_repeats, threads=1) if timing_repeats > 0
               else {'median_ms': float('nan'), 'cpu_median_ms': float('nan')})
     per_frame_tre = np.linalg.norm(cl_pred - cl_true, axis=-1).mean(axis=1)
     per_frame_disp = np.linalg.norm(cl_true - cl_rest[None], axis=-1).mean(axis=1)
@@ -72,7 +73,7 @@ def evaluate_sequence(predictor: MotionPredictor, sequence_dir: str | Path, fram
         'tre_axis_mm': cl_err.axis_mean_mm,
         'mean_displacement_mm': {'centerline': _summary(cl_none), 'mesh': _summary(mesh_none)},
         'inference_ms': timing['median_ms'], 'inference_cpu_ms': timing['cpu_median_ms'],
-        'inference_threads': 1, 'along_ray': predictor.along_ray,
+        'inference_threads': 1, 'precision': predictor.precision, 'along_ray': predictor.along_ray,
         'per_frame': {'tre_centerline_mm': per_frame_tre.tolist(), 'displacement_mm': per_frame_disp.tolist()},
     }
     result['_arrays'] = {'frames': np.asarray(idx), 'images': arr['images'][idx], 'cl_rest': cl_rest,

@@ -5,10 +5,11 @@ network without the dataset: the architecture (:class:`MotionNetConfig`), the C-
 the DVF grid the network was trained for, the weights (float32 ``state_dict``) and a provenance record (command,
 seed, configs, validation metrics). It is loaded with ``weights_only=True`` (plain tensors and containers only).
 
-:class:`MotionPredictor` turns a frame into a displacement field. The loss constrains only the components
-perpendicular to each voxel's projection ray (paper II-B), so the along-ray output is unconstrained: the
-predictor drops it (``along_ray='zero'``, the default), which estimates the unobservable component by zero, the
-mean of the training fields; ``'keep'`` returns the raw output.
+:class:`MotionPredictor` turns a frame into a displacement field, with the network's inference form
+(:mod:`fluoro_motion.core.inference`: batch norm folded, bfloat16 convolutions where the CPU has them). The
+loss constrains only the components perpendicular to each voxel's projection ray (paper II-B), so the along-ray
+output is unconstrained: the predictor drops it (``along_ray='zero'``, the default), which estimates the
+unobservable component by zero, the mean of the training fields; ``'keep'`` returns the raw output.
 """
 from __future__ import annotations
 
@@ -24,6 +25,7 @@ import torch
 from .backproject import normalize_projection
 from .dataset import DatasetConfig, config_from_dict
 from .field_sampling import VoxelGrid, sample_field
+from .inference import InferenceMotionNet, Precision
 from .loss import InPlaneMSELoss
 from .network import MotionNet, MotionNetConfig
 
@@ -79,20 +81,26 @@ def same_projection(P_a: np.ndarray, P_b: np.ndarray, atol: float = 1e-6) -> boo
 
 
 class MotionPredictor:
-    """Frame (H, W) line integrals -> displacement field (3, nz, ny, nx) mm on ``grid`` (eval mode, no grad)."""
+    """Frame (H, W) line integrals -> displacement field (3, nz, ny, nx) mm on ``grid`` (eval mode, no grad).
 
-    def __init__(self, model: MotionNet, along_ray: Literal['zero', 'keep'] = 'zero'):
+    ``model`` is the trained network (left unchanged); ``net`` its :class:`InferenceMotionNet` at ``precision``
+    ('auto': bf16 where the CPU has native bf16 convolutions, else fp32), which is what :meth:`predict` runs."""
+
+    def __init__(self, model: MotionNet, along_ray: Literal['zero', 'keep'] = 'zero', precision: Precision = 'auto'):
         if along_ray not in ('zero', 'keep'):
             raise ValueError(f"along_ray must be 'zero' or 'keep', got {along_ray!r}")
         self.model = model.eval()
+        self.net = InferenceMotionNet(self.model, precision)
+        self.precision = self.net.precision
         self.grid: VoxelGrid = model.grid
         self.P = model.backproject.P
         self.along_ray = along_ray
         self._in_plane = InPlaneMSELoss(self.P, self.grid)
 
     @classmethod
-    def load(cls, path: str | Path, along_ray: Literal['zero', 'keep'] = 'zero') -> MotionPredictor:
-        return cls(load_model(path)[0], along_ray)
+    def load(cls, path: str | Path, along_ray: Literal['zero', 'keep'] = 'zero',
+             precision: Precision = 'auto') -> MotionPredictor:
+        return cls(load_model(path)[0], along_ray, precision)
 
     @property
     def image_hw(self) -> tuple[int, int]:
@@ -110,7 +118,7 @@ class MotionPredictor:
     @torch.inference_mode()
     def predict(self, image) -> torch.Tensor:
         """(H, W) -> (3, nz, ny, nx) float32 mm."""
-        field = self.model(self.check_image(image)[None, None])
+        field = self.net(self.check_image(image)[None, None])
         if self.along_ray == 'zero':
             field = self._in_plane.in_plane(field)
         return field[0]

@@ -20,6 +20,13 @@ import numpy as np
 
 from .env import EnvConfig, GuidewireNavEnv
 from .scenarios import ProceduralConfig, ProceduralScenarios
+from .warm_start import (
+    WarmStartConfig,
+    add_rule_regularisation,
+    behaviour_clone,
+    collect_demonstrations,
+    make_warm_sac_class,
+)
 
 log = logging.getLogger(__name__)
 
@@ -55,6 +62,12 @@ class TrainConfig:
     sac: SacConfig = field(default_factory=SacConfig)
     env: EnvConfig = field(default_factory=EnvConfig)
     procedural: ProceduralConfig = field(default_factory=ProceduralConfig)
+    #: None: SAC from scratch (the paper); else the warm start from the Omega rule of :mod:`.warm_start`
+    warm_start: WarmStartConfig | None = None
+
+    def __post_init__(self) -> None:
+        if self.warm_start is not None and self.warm_start.demo_steps >= self.sac.total_steps:
+            raise ValueError('the warm start\'s demo_steps must be fewer than the run\'s total steps')
 
 
 def config_to_dict(cfg) -> dict:
@@ -97,7 +110,7 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, command:
     from stable_baselines3.common.logger import configure
 
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    (out / 'checkpoints').mkdir(parents=True, exist_ok=True)    # the policy at every held-out evaluation
     sac = cfg.sac
     torch.set_num_threads(sac.torch_threads)
     env = GuidewireNavEnv(ProceduralScenarios(cfg.procedural), cfg.env)
@@ -105,10 +118,34 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, command:
     env.action_space.seed(sac.seed)
     heldout = GuidewireNavEnv(ProceduralScenarios(dataclasses.replace(
         cfg.procedural, shapes=dataclasses.replace(cfg.procedural.shapes, seed=sac.heldout_shape_seed))), cfg.env)
-    model = SAC('MlpPolicy', env, learning_rate=sac.learning_rate, buffer_size=sac.buffer_size,
-                batch_size=sac.batch_size, gamma=sac.gamma, ent_coef='auto', train_freq=sac.train_freq,
-                gradient_steps=sac.gradient_steps, learning_starts=sac.learning_starts,
-                policy_kwargs={'net_arch': list(sac.net_arch)}, seed=sac.seed, verbose=0, device='cpu')
+    ws = cfg.warm_start
+    sac_class, ent_coef, learning_starts, learn_steps = SAC, 'auto', sac.learning_starts, sac.total_steps
+    if ws is not None:
+        # the demonstrations fill the buffer and count in the run's environment steps
+        sac_class, ent_coef, learning_starts = make_warm_sac_class(), f'auto_{ws.init_ent_coef}', 0
+        learn_steps = sac.total_steps - ws.demo_steps
+    model = sac_class('MlpPolicy', env, learning_rate=sac.learning_rate, buffer_size=sac.buffer_size,
+                      batch_size=sac.batch_size, gamma=sac.gamma, ent_coef=ent_coef, train_freq=sac.train_freq,
+                      gradient_steps=sac.gradient_steps, learning_starts=learning_starts,
+                      policy_kwargs={'net_arch': list(sac.net_arch)}, seed=sac.seed, verbose=0, device='cpu')
+    warm_summary = None
+    if ws is not None:
+        from .evaluation import OmegaRule  # (evaluation imports this module)
+        t_ws = time.perf_counter()
+        model.critic_only_steps = ws.critic_only_steps
+        demo_env = GuidewireNavEnv(ProceduralScenarios(cfg.procedural), cfg.env)
+        demos = collect_demonstrations(demo_env, OmegaRule(), ws.demo_steps, ws.explore_probability,
+                                       seed=sac.seed + ws.demo_seed_offset, replay_buffer=model.replay_buffer)
+        t_bc = time.perf_counter()
+        bc = behaviour_clone(model.actor, demos['obs'], demos['rule_actions'], ws, seed=sac.seed)
+        add_rule_regularisation(model, OmegaRule(), ws.bc_weight, sac.batch_size)
+        oc = list(demos['outcomes'])
+        warm_summary = {'config': config_to_dict(ws), 'demo_episodes': len(oc),
+                        'demo_success_rate': oc.count('success') / len(oc) if oc else float('nan'),
+                        'demo_time_s': t_bc - t_ws, 'bc_time_s': time.perf_counter() - t_bc, **bc}
+        model.save(out / 'policy_warm_start.zip')     # the cloned policy, before any SAC update
+        log.info('warm start: %d demonstration episodes (%.0f %% success), behaviour cloning %s', len(oc),
+                 100 * warm_summary['demo_success_rate'], bc)
     model.set_logger(configure(str(out / 'sb3'), ['csv']))
     timing = {'env_s': 0.0, 'eval_s': 0.0}
 
@@ -128,7 +165,7 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, command:
             self.bar = None
             if progress:
                 from tqdm import tqdm
-                self.bar = tqdm(total=sac.total_steps, desc='SAC', unit='step', smoothing=0.05)
+                self.bar = tqdm(total=learn_steps, desc='SAC', unit='step', smoothing=0.05)
 
         def _on_step(self) -> bool:
             info = self.locals['infos'][0]
@@ -150,6 +187,7 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, command:
                 self.ev.writerow([self.num_timesteps, oc.count('success') / len(oc), oc.count('failure') / len(oc),
                                   oc.count('timeout') / len(oc), f"{np.mean([r['return'] for r in res]):.3f}"])
                 self.ev_file.flush()
+                self.model.save(out / 'checkpoints' / f'policy_{self.num_timesteps}.zip')
             if self.bar is not None:
                 self.bar.update(1)
                 if self.num_timesteps % 500 == 0 and self.outcomes:
@@ -175,14 +213,17 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, command:
 
     env.step = timed_step
     t0 = time.perf_counter()
-    model.learn(total_timesteps=sac.total_steps, callback=Monitor(), progress_bar=False)
+    model.learn(total_timesteps=learn_steps, callback=Monitor(), progress_bar=False)
     wall = time.perf_counter() - t0
+    warm_s = 0.0 if warm_summary is None else warm_summary['demo_time_s'] + warm_summary['bc_time_s']
+    wall += warm_s                                # the warm start is part of the run's wall time
     model.save(out / 'policy.zip')
     summary = {
         'command': command, 'seed': sac.seed, 'config': config_to_dict(cfg),
         'wall_time_s': wall, 'env_time_s': timing['env_s'], 'eval_time_s': timing['eval_s'],
-        'learner_time_s': wall - timing['env_s'] - timing['eval_s'], 'steps': sac.total_steps,
-        'torch_threads': sac.torch_threads,
+        'warm_start_time_s': warm_s, 'learner_time_s': wall - timing['env_s'] - timing['eval_s'] - warm_s,
+        'steps': sac.total_steps,
+        'torch_threads': sac.torch_threads, 'sac_steps': learn_steps, 'warm_start': warm_summary,
     }
     summary.update(training_curves(out))
     (out / 'training.json').write_text(json.dumps(summary, indent=2))

@@ -1,0 +1,158 @@
+"""Warm start of SAC from the fixed Omega rule (an option of ``gwnav policy train``, not the paper's method).
+
+The paper trains SAC from scratch. On the CT trees the policy trained that way reaches far fewer targets than the
+fixed rule on the same observation (:class:`~nav_policy.core.evaluation.OmegaRule`, README "Measured"): it learns
+to rotate slowly, which the long training Ys allow and the heart's short, curved branches do not. The warm start
+gives SAC the rule's behaviour as its starting point and lets it improve on it with the paper's reward and
+settings:
+
+1. **Demonstrations**: ``demo_steps`` environment steps of the rule on the training distribution, each action
+   replaced with probability ``explore_probability`` by a uniform random one (so the data also shows what other
+   actions do), go into SAC's replay buffer (these steps count in the run's total environment steps).
+2. **Behaviour cloning**: the actor's deterministic action ``tanh(mu(s))`` is fitted to the rule's actions on the
+   demonstration states (MSE, Adam, ``bc_updates`` batches), and its log-std to ``log(init_std)``.
+3. **Critic first**: for the first ``critic_only_steps`` SAC steps the actor's and the entropy coefficient's
+   learning rates are held at 0, so the critics learn the value of the cloned policy before its gradient moves
+   the actor.
+4. **Rule regularisation** (``bc_weight`` > 0): every actor update adds ``bc_weight * mean (tanh(mu(s)) -
+   rule(s))^2`` over a replay batch to SAC's actor loss (as TD3+BC does offline), so the actor leaves the rule
+   only where the critic's gain outweighs it. Without it (measured: ``--bc-weight 0``, the run of steps 1-3 only)
+   the held-out success fell from 16/20 episodes (the cloned policy) to 8/20 within 2,500 actor updates.
+
+The entropy coefficient starts at ``init_ent_coef`` (SB3's ``'auto_<value>'``, still learned): SB3's default start
+of 1.0 weighs entropy as much as a whole step's reward and would spread the cloned policy before the critic
+knows it.
+"""
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class WarmStartConfig:
+    demo_steps: int = 10_000
+    explore_probability: float = 0.2
+    bc_updates: int = 3_000
+    bc_batch: int = 256
+    bc_learning_rate: float = 1e-3
+    init_std: float = 0.3
+    critic_only_steps: int = 10_000
+    init_ent_coef: float = 0.05
+    bc_weight: float = 2.0
+    demo_seed_offset: int = 7_777
+
+    def __post_init__(self) -> None:
+        if self.demo_steps < self.bc_batch or self.bc_batch < 1 or self.bc_updates < 0 or self.critic_only_steps < 0:
+            raise ValueError('need demo_steps >= bc_batch >= 1, bc_updates >= 0 and critic_only_steps >= 0')
+        if not (0.0 <= self.explore_probability <= 1.0):
+            raise ValueError(f'explore_probability must be in [0, 1], got {self.explore_probability}')
+        if not (0 < self.init_std and 0 < self.bc_learning_rate < 1 and 0 < self.init_ent_coef):
+            raise ValueError('need init_std > 0, 0 < bc_learning_rate < 1 and init_ent_coef > 0')
+        if not (math.isfinite(self.bc_weight) and self.bc_weight >= 0):
+            raise ValueError(f'bc_weight must be >= 0, got {self.bc_weight}')
+
+
+def collect_demonstrations(env, policy, steps: int, explore_probability: float, seed: int,
+                           replay_buffer=None) -> dict[str, np.ndarray]:
+    """``steps`` transitions of ``policy(obs) -> action`` on ``env`` (a ``GuidewireNavEnv``), each action replaced
+    by a uniform random one with ``explore_probability``; added to ``replay_buffer`` (an SB3 buffer of one env)
+    if given. Returns ``obs`` (steps, n), ``actions`` (steps, 1), ``rule_actions`` (steps, 1) and ``outcomes``."""
+    rng = np.random.default_rng(seed)
+    obs, _ = env.reset(seed=seed)
+    out_obs, out_act, out_rule, outcomes = [], [], [], []
+    for _ in range(steps):
+        rule = np.asarray(policy(obs), np.float32).reshape(1)
+        action = (rng.uniform(-1.0, 1.0, 1).astype(np.float32) if rng.random() < explore_probability else rule)
+        next_obs, reward, terminated, truncated, info = env.step(action)
+        if replay_buffer is not None:
+            # SB3 convention: the stored next_obs is the terminal one; a timeout is not a terminal state
+            replay_buffer.add(obs[None], next_obs[None], action[None], np.array([reward], np.float32),
+                              np.array([terminated or truncated]),
+                              [{'TimeLimit.truncated': bool(truncated and not terminated)}])
+        out_obs.append(obs)
+        out_act.append(action)
+        out_rule.append(rule)
+        obs = next_obs
+        if terminated or truncated:
+            outcomes.append(info['outcome'])
+            obs, _ = env.reset(seed=int(rng.integers(0, 2 ** 31)))
+    return {'obs': np.asarray(out_obs, np.float32), 'actions': np.asarray(out_act, np.float32),
+            'rule_actions': np.asarray(out_rule, np.float32), 'outcomes': np.asarray(outcomes)}
+
+
+def behaviour_clone(actor, obs: np.ndarray, target_actions: np.ndarray, cfg: WarmStartConfig, seed: int) -> dict:
+    """Fit the SB3 SAC ``actor``'s deterministic action to ``target_actions`` (N, 1) on ``obs`` (N, n) and its
+    log-std to ``log(cfg.init_std)``. Returns the first and last losses and the fitted actions' error."""
+    import torch
+    gen = torch.Generator().manual_seed(seed)
+    x = torch.as_tensor(obs, dtype=torch.float32)
+    y = torch.as_tensor(np.clip(target_actions, -0.98, 0.98), dtype=torch.float32)   # tanh reaches them
+    log_std_target = math.log(cfg.init_std)
+    opt = torch.optim.Adam(actor.parameters(), lr=cfg.bc_learning_rate)
+    losses = []
+    actor.train()
+    for _ in range(cfg.bc_updates):
+        idx = torch.randint(0, len(x), (cfg.bc_batch,), generator=gen)
+        mean, log_std, _ = actor.get_action_dist_params(x[idx])
+        loss = torch.mean((torch.tanh(mean) - y[idx]) ** 2) + torch.mean((log_std - log_std_target) ** 2)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    with torch.no_grad():
+        mean, log_std, _ = actor.get_action_dist_params(x)
+        err = (torch.tanh(mean) - y).abs()
+    return {'bc_loss_first': losses[0] if losses else float('nan'), 'bc_loss_last': losses[-1] if losses else
+            float('nan'), 'bc_mean_abs_error': float(err.mean()), 'bc_agreement': float((err < 0.5).float().mean()),
+            'bc_mean_log_std': float(log_std.mean())}
+
+
+def rule_actions_torch(rule, obs):
+    """The :class:`~nav_policy.core.evaluation.OmegaRule`'s actions (B, 1) for a batch of observations (B, n)."""
+    import torch
+    omega = obs[:, rule._omega]
+    return torch.where(omega > rule.threshold, rule.rate, 0.0).to(obs.dtype)[:, None]
+
+
+def add_rule_regularisation(model, rule, weight: float, batch_size: int) -> None:
+    """Make every step of ``model``'s actor optimizer first add the gradient of ``weight * mean (tanh(mu(s)) -
+    rule(s))^2`` over ``batch_size`` replay states (SB3's SAC zeroes the actor's gradients, backpropagates its
+    actor loss, then steps: the extra gradient joins that loss's)."""
+    import torch
+    optimizer = model.actor.optimizer
+    plain_step = optimizer.step
+
+    def step(closure=None):
+        if weight > 0 and model.replay_buffer.size() > 0:
+            obs = model.replay_buffer.sample(batch_size).observations
+            mean, _, _ = model.actor.get_action_dist_params(obs)
+            (weight * torch.mean((torch.tanh(mean) - rule_actions_torch(rule, obs)) ** 2)).backward()
+        return plain_step(closure)
+
+    optimizer.step = step
+
+
+def make_warm_sac_class():
+    """SB3 ``SAC`` whose actor and entropy-coefficient learning rates are 0 for the first ``critic_only_steps``."""
+    from stable_baselines3 import SAC
+
+    class WarmStartSAC(SAC):
+        critic_only_steps: int = 0
+
+        def _update_learning_rate(self, optimizers) -> None:
+            super()._update_learning_rate(optimizers)
+            if self.num_timesteps < self.critic_only_steps:
+                frozen = [self.actor.optimizer]
+                if self.ent_coef_optimizer is not None:
+                    frozen.append(self.ent_coef_optimizer)
+                for opt in frozen:
+                    for group in opt.param_groups:
+                        group['lr'] = 0.0
+
+    return WarmStartSAC
