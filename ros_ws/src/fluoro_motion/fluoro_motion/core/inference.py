@@ -28,7 +28,7 @@ import torch
 from torch import nn
 from torch.nn.utils.fusion import fuse_conv_bn_eval
 
-from .network import MotionNet
+from .network import MotionNet, prepare_image
 
 log = logging.getLogger(__name__)
 
@@ -105,15 +105,7 @@ class InferenceMotionNet(nn.Module):
         return super().train(False)
 
     def forward(self, image: torch.Tensor) -> torch.Tensor:
-        if image.dim() == 3:
-            image = image.unsqueeze(1)
-        if image.dim() != 4 or image.shape[1] != 1 or tuple(image.shape[2:]) != self.config.image_hw:
-            raise ValueError(f'image must be (B, 1, {self.config.image_hw[0]}, {self.config.image_hw[1]}), '
-                             f'got {tuple(image.shape)}')
-        x = image.float()
-        if self.config.normalize_input:                # as MotionNet.forward, in float32
-            x = (x - x.mean(dim=(2, 3), keepdim=True)) / (x.std(dim=(2, 3), keepdim=True) + 1e-6)
-        x = self.stem(x)
+        x = self.stem(prepare_image(self.config, image.float()))     # as MotionNet.forward, float32
         feats = self.head(self.encoder(x.to(self.dtype).contiguous(memory_format=self._memory)))
         vol = self.backproject(feats.float().contiguous())
         out = self.decoder(vol.to(self.dtype))

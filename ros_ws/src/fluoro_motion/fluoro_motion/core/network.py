@@ -133,6 +133,21 @@ class Conv3d(nn.Conv3d):
         return super().forward(x)
 
 
+def prepare_image(config: MotionNetConfig, image: torch.Tensor) -> torch.Tensor:
+    """(B, 1, H, W) or (B, H, W) -> (B, 1, H, W), standardised per image if ``config.normalize_input``; a
+    ``ValueError`` for any other shape."""
+    if image.dim() == 3:
+        image = image.unsqueeze(1)
+    if image.dim() != 4 or image.shape[1] != 1 or tuple(image.shape[2:]) != config.image_hw:
+        raise ValueError(f'image must be (B, 1, {config.image_hw[0]}, {config.image_hw[1]}), '
+                         f'got {tuple(image.shape)}')
+    if not config.normalize_input:
+        return image
+    mean = image.mean(dim=(2, 3), keepdim=True)
+    std = image.std(dim=(2, 3), keepdim=True)
+    return (image - mean) / (std + 1e-6)
+
+
 def _conv2d_block(c_in: int, c_out: int, stride: int) -> list[nn.Module]:
     return [nn.Conv2d(c_in, c_out, 3, stride=stride, padding=1, bias=False), nn.BatchNorm2d(c_out),
             nn.ReLU(inplace=True)]
@@ -174,16 +189,7 @@ class MotionNet(nn.Module):
         self.output = Conv3d(dec[-1], 3, config.output_kernel, padding=config.output_kernel // 2)
 
     def forward(self, image: torch.Tensor) -> torch.Tensor:
-        if image.dim() == 3:
-            image = image.unsqueeze(1)
-        if image.dim() != 4 or image.shape[1] != 1 or tuple(image.shape[2:]) != self.config.image_hw:
-            raise ValueError(f'image must be (B, 1, {self.config.image_hw[0]}, {self.config.image_hw[1]}), '
-                             f'got {tuple(image.shape)}')
-        x = image
-        if self.config.normalize_input:
-            mean = x.mean(dim=(2, 3), keepdim=True)
-            std = x.std(dim=(2, 3), keepdim=True)
-            x = (x - mean) / (std + 1e-6)
+        x = prepare_image(self.config, image)
         feats = self.head(self.encoder(x))
         vol = self.backproject(feats)
         return self.output(self.decoder(vol)) * self.config.output_scale_mm
