@@ -1,0 +1,46 @@
+"""Success of policies on the training run's held-out bifurcations (prints one JSON line per policy).
+
+    .venv/bin/python scripts/heldout_eval.py --episodes 20 rule out/policy_train/checkpoints/policy_25000.zip
+
+The held-out set is the one ``gwnav policy train`` evaluates every 12,500 steps (``evaluations.csv``): the
+procedural Ys of shape seed ``SacConfig.heldout_shape_seed`` (1), episode seeds 10,000 + i, deterministic
+actions; more episodes than the training's 10 give a less noisy figure. ``rule`` is the fixed Omega rule.
+"""
+import argparse
+import dataclasses
+import json
+import sys
+
+import numpy as np
+import torch
+
+from nav_policy.core.env import EnvConfig, GuidewireNavEnv
+from nav_policy.core.evaluation import OmegaRule
+from nav_policy.core.scenarios import ProceduralConfig, ProceduralScenarios
+from nav_policy.core.training import SacConfig, run_policy_episode
+
+
+def main(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    parser.add_argument('policies', nargs='+', help="SB3 policy .zip files, or 'rule'")
+    parser.add_argument('--episodes', type=int, default=20, help='episodes per policy (default %(default)s)')
+    args = parser.parse_args(argv)
+    if args.episodes < 1:
+        parser.error('--episodes must be >= 1')
+    torch.set_num_threads(1)
+    from stable_baselines3 import SAC
+    pc = ProceduralConfig()
+    shapes = dataclasses.replace(pc.shapes, seed=SacConfig().heldout_shape_seed)
+    env = GuidewireNavEnv(ProceduralScenarios(dataclasses.replace(pc, shapes=shapes)), EnvConfig())
+    for name in args.policies:
+        policy = OmegaRule() if name == 'rule' else SAC.load(name, device='cpu')
+        res = [run_policy_episode(env, policy, seed=10_000 + i) for i in range(args.episodes)]
+        outcomes = [r['outcome'] for r in res]
+        print(json.dumps({'policy': name, 'episodes': args.episodes, 'successes': outcomes.count('success'),
+                          'timeouts': outcomes.count('timeout'),
+                          'mean_return': float(np.mean([r['return'] for r in res]))}), flush=True)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main(sys.argv[1:]))
