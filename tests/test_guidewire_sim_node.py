@@ -192,6 +192,10 @@ def test_node_runs_publishes_si_and_survives_bad_commands(start_process, ros_nod
 
     def advanced():
         command([SPEED_M_S, 0.0])
+        # /clock is its own stream: wait for it to span 0.5 s too (it may lag the joint states by a step)
+        clocks = [_t(c.clock) for c in got['clock']]
+        if not clocks or clocks[-1] - clocks[0] < 0.5:
+            return None
         return _moving_window(got['joints'], 0.5)
 
     first, last = spin_until(advanced, timeout_s=20, node=ros_node, what='0.5 s of sim time with the wire advancing')
