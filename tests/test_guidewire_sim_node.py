@@ -165,7 +165,6 @@ def test_node_runs_publishes_si_and_survives_bad_commands(start_process, ros_nod
     from guidewire_sim.ros import qos
 
     tree = _ybif()
-    t_start = time.monotonic()
     proc = start_process(NODE_CMD, name='guidewire_sim_node')
     got = {k: [] for k in ('clock', 'joints', 'shape', 'centerlines', 'target', 'episode')}
     subs = [
@@ -181,6 +180,8 @@ def test_node_runs_publishes_si_and_survives_bad_commands(start_process, ros_nod
     for sub in subs:
         wait_for_publisher_count(sub, 1, timeout_s=NODE_START_TIMEOUT_S)
     wait_for_subscription_count(cmd_pub, 1, timeout_s=10)
+    # the rest of the test, once the node is up (its start has its own allowance above), must not drag
+    t_start = time.monotonic()
 
     last_sent = [0.0]
 
