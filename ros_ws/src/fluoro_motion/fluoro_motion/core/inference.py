@@ -12,7 +12,7 @@ Two changes, neither of which touches the weights on disk or training:
   for 1.5 ms. The back-projection (``grid_sample``: its bf16 kernel is slower than float32 on CPU) and the last
   layer (which gives the millimetres) stay float32 as well. bf16 keeps 8 significant bits, a relative
   rounding of 2^-9 per value; what it costs in accuracy is measured on the test sequence by ``gwnav motion eval
-  --precision bf16`` (it reports the TRE of the precision it times), and ``test_inference.py`` bounds the
+  --precision bf16`` (it reports the TRE of the precision it times), and ``test_shipped_model.py`` bounds the
   difference to the float32 network on test frames.
 
 ``precision='auto'`` (the default everywhere) picks bf16 when :func:`native_bf16` and float32 otherwise: on a CPU
