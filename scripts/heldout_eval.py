@@ -7,17 +7,14 @@ procedural Ys of shape seed ``SacConfig.heldout_shape_seed`` (1), episode seeds 
 actions; more episodes than the training's 10 give a less noisy figure. ``rule`` is the fixed Omega rule.
 """
 import argparse
-import dataclasses
 import json
 import sys
 
 import numpy as np
 import torch
 
-from nav_policy.core.env import EnvConfig, GuidewireNavEnv
 from nav_policy.core.evaluation import OmegaRule
-from nav_policy.core.scenarios import ProceduralConfig, ProceduralScenarios
-from nav_policy.core.training import SacConfig, run_policy_episode
+from nav_policy.core.training import HELDOUT_SEED_OFFSET, TrainConfig, heldout_env, run_policy_episode
 
 
 def main(argv: list[str]) -> int:
@@ -29,12 +26,10 @@ def main(argv: list[str]) -> int:
         parser.error('--episodes must be >= 1')
     torch.set_num_threads(1)
     from stable_baselines3 import SAC
-    pc = ProceduralConfig()
-    shapes = dataclasses.replace(pc.shapes, seed=SacConfig().heldout_shape_seed)
-    env = GuidewireNavEnv(ProceduralScenarios(dataclasses.replace(pc, shapes=shapes)), EnvConfig())
+    env = heldout_env(TrainConfig())
     for name in args.policies:
         policy = OmegaRule() if name == 'rule' else SAC.load(name, device='cpu')
-        res = [run_policy_episode(env, policy, seed=10_000 + i) for i in range(args.episodes)]
+        res = [run_policy_episode(env, policy, seed=HELDOUT_SEED_OFFSET + i) for i in range(args.episodes)]
         outcomes = [r['outcome'] for r in res]
         print(json.dumps({'policy': name, 'episodes': args.episodes, 'successes': outcomes.count('success'),
                           'timeouts': outcomes.count('timeout'),

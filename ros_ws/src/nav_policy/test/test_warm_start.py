@@ -15,7 +15,6 @@ from nav_policy.core.warm_start import (
     behaviour_clone,
     collect_demonstrations,
     make_warm_sac_class,
-    rule_actions_torch,
 )
 
 
@@ -55,8 +54,10 @@ def test_demonstrations_fill_the_buffer_and_cloning_fits_the_rule():
     np.testing.assert_array_equal(model.replay_buffer.actions[:400, 0], demos['actions'])
     # the rule's actions are a function of the stored observation, in numpy and in torch
     np.testing.assert_array_equal(demos['rule_actions'][:, 0], [rule(o)[0] for o in demos['obs']])
-    torch_rule = rule_actions_torch(rule, torch.as_tensor(demos['obs'])).numpy()
-    np.testing.assert_array_equal(torch_rule, demos['rule_actions'])
+    torch_rule = rule.batch_actions(torch.as_tensor(demos['obs']))
+    assert torch_rule.dtype == torch.float32
+    np.testing.assert_array_equal(torch_rule.numpy(), demos['rule_actions'])
+    np.testing.assert_array_equal(rule.batch_actions(demos['obs']), demos['rule_actions'])
     assert 0 < demos['rule_actions'].mean() < 1            # both of the rule's actions occur
     cfg = WarmStartConfig(demo_steps=400, bc_updates=600, bc_batch=64, init_std=0.3)
     stats = behaviour_clone(model.actor, demos['obs'], demos['rule_actions'], cfg, seed=0)
@@ -111,7 +112,7 @@ def test_rule_regularisation_pulls_the_actor_towards_the_rule():
     demos = collect_demonstrations(env, rule, 300, 0.5, seed=2, replay_buffer=model.replay_buffer)
     add_rule_regularisation(model, rule, weight=1.0, batch_size=64)
     obs = torch.as_tensor(demos['obs'])
-    target = rule_actions_torch(rule, obs)
+    target = rule.batch_actions(obs)
 
     def error() -> float:
         with torch.no_grad():

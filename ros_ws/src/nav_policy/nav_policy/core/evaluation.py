@@ -136,11 +136,19 @@ class OmegaRule:
         if not (math.isfinite(rate) and -1.0 <= rate <= 1.0 and rate != 0.0):
             raise ValueError(f'rule rate must be in [-1, 1] and not 0, got {rate}')
         self.threshold, self.rate = float(threshold), float(rate)
-        self._omega = observation.names().index('omega')
+        self.omega_index = observation.names().index('omega')
 
     def __call__(self, obs) -> np.ndarray:
-        omega = float(np.asarray(obs, float).reshape(-1)[self._omega])
+        omega = float(np.asarray(obs, float).reshape(-1)[self.omega_index])
         return np.array([self.rate if omega > self.threshold else 0.0], np.float32)
+
+    def batch_actions(self, obs):
+        """The rule's actions (B, 1) for observations (B, n): a numpy array or a torch tensor, same kind and
+        dtype out (the warm start's regularisation evaluates it on replay batches)."""
+        turning = (obs[:, self.omega_index] > self.threshold)[:, None]
+        if isinstance(obs, np.ndarray):
+            return (turning * self.rate).astype(obs.dtype)
+        return (turning * self.rate).to(obs.dtype)    # a torch tensor
 
 
 def evaluate(policy, spec: EvalSpec, env_config: EnvConfig = EnvConfig(), progress=None,

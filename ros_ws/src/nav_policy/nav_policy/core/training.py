@@ -102,6 +102,16 @@ def run_policy_episode(env: GuidewireNavEnv, policy, seed: int | None = None, de
     return out
 
 
+def heldout_env(cfg: TrainConfig) -> GuidewireNavEnv:
+    """The environment of the run's held-out evaluations: the procedural Ys of another shape seed
+    (``SacConfig.heldout_shape_seed``), episodes seeded 10,000 + i."""
+    shapes = dataclasses.replace(cfg.procedural.shapes, seed=cfg.sac.heldout_shape_seed)
+    return GuidewireNavEnv(ProceduralScenarios(dataclasses.replace(cfg.procedural, shapes=shapes)), cfg.env)
+
+
+HELDOUT_SEED_OFFSET = 10_000
+
+
 def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, command: str = '') -> dict:
     """Train SAC; write the policy, logs and plot under ``out_dir``; return the summary dict."""
     import torch
@@ -116,8 +126,7 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, command:
     env = GuidewireNavEnv(ProceduralScenarios(cfg.procedural), cfg.env)
     env.reset(seed=sac.seed)
     env.action_space.seed(sac.seed)
-    heldout = GuidewireNavEnv(ProceduralScenarios(dataclasses.replace(
-        cfg.procedural, shapes=dataclasses.replace(cfg.procedural.shapes, seed=sac.heldout_shape_seed))), cfg.env)
+    heldout = heldout_env(cfg)
     ws = cfg.warm_start
     sac_class, ent_coef, learning_starts, learn_steps = SAC, 'auto', sac.learning_starts, sac.total_steps
     if ws is not None:
@@ -181,7 +190,8 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, command:
                 self.terms[:] = 0
             if self.num_timesteps % sac.eval_every_steps == 0 and sac.eval_episodes:
                 t0 = time.perf_counter()
-                res = [run_policy_episode(heldout, self.model, seed=10_000 + i) for i in range(sac.eval_episodes)]
+                res = [run_policy_episode(heldout, self.model, seed=HELDOUT_SEED_OFFSET + i)
+                       for i in range(sac.eval_episodes)]
                 timing['eval_s'] += time.perf_counter() - t0
                 oc = [r['outcome'] for r in res]
                 self.ev.writerow([self.num_timesteps, oc.count('success') / len(oc), oc.count('failure') / len(oc),

@@ -113,13 +113,6 @@ def behaviour_clone(actor, obs: np.ndarray, target_actions: np.ndarray, cfg: War
             'bc_mean_log_std': float(log_std.mean())}
 
 
-def rule_actions_torch(rule, obs):
-    """The :class:`~nav_policy.core.evaluation.OmegaRule`'s actions (B, 1) for a batch of observations (B, n)."""
-    import torch
-    omega = obs[:, rule._omega]
-    return torch.where(omega > rule.threshold, rule.rate, 0.0).to(obs.dtype)[:, None]
-
-
 def add_rule_regularisation(model, rule, weight: float, batch_size: int) -> None:
     """Make every step of ``model``'s actor optimizer first add the gradient of ``weight * mean (tanh(mu(s)) -
     rule(s))^2`` over ``batch_size`` replay states (SB3's SAC zeroes the actor's gradients, backpropagates its
@@ -132,7 +125,7 @@ def add_rule_regularisation(model, rule, weight: float, batch_size: int) -> None
         if weight > 0 and model.replay_buffer.size() > 0:
             obs = model.replay_buffer.sample(batch_size).observations
             mean, _, _ = model.actor.get_action_dist_params(obs)
-            (weight * torch.mean((torch.tanh(mean) - rule_actions_torch(rule, obs)) ** 2)).backward()
+            (weight * torch.mean((torch.tanh(mean) - rule.batch_actions(obs)) ** 2)).backward()
         return plain_step(closure)
 
     optimizer.step = step
