@@ -9,6 +9,8 @@ import shlex
 import sys
 from pathlib import Path
 
+from .core.bench import MATMUL_PRECISIONS
+
 PACKAGE_DIR = Path(__file__).resolve().parent
 #: the shipped policy (trained by the command in its training.json)
 DEFAULT_POLICY = PACKAGE_DIR / 'models' / 'sac_policy.zip'
@@ -38,7 +40,7 @@ def _positive_int(text: str) -> int:
 def register_policy(subparsers) -> None:
     p = subparsers.add_parser('policy', help='navigation policy: SAC training, evaluation, Table I',
                               description='SAC navigation controller of the paper (section II-A).')
-    sub = p.add_subparsers(dest='policy_command', metavar='{train,eval,table}', required=True)
+    sub = p.add_subparsers(dest='policy_command', metavar='{train,eval,table,bench}', required=True)
 
     t = sub.add_parser('train', help='train SAC on the procedural bifurcations (paper settings)',
                        description='Train the SAC policy on procedural Y bifurcations with continuous shape '
@@ -72,8 +74,24 @@ def register_policy(subparsers) -> None:
                    help='with --warm-start: first SAC steps with the actor held still (default %(default)s)')
     t.add_argument('--bc-weight', type=float, default=2.0,
                    help='with --warm-start: weight of the pull of the actor towards the rule (default %(default)s)')
+    t.add_argument('--matmul-precision', choices=MATMUL_PRECISIONS, default='ieee',
+                   help="fp32 matmuls of the learner: ieee (float32, default) or bf16 (bfloat16 products, float32 "
+                        "accumulation; CPUs with AVX512-BF16/AMX; see gwnav policy bench)")
     t.add_argument('--json', action='store_true', help='print the summary as JSON')
     t.set_defaults(func=cli_errors(_train))
+
+    b = sub.add_parser('bench', help='time the environment step and the SAC update; project the 175k-step run',
+                       description='Time the training environment step (simulator + observation) and one SAC '
+                                   'update with the paper\'s settings, and project the wall time of the '
+                                   '175,000-step run against the 60 min bar. Prints JSON with --json.')
+    b.add_argument('--threads', type=_positive_int, default=1, help='torch threads (default: %(default)s)')
+    b.add_argument('--matmul-precision', choices=MATMUL_PRECISIONS, default='ieee',
+                   help='fp32 matmul mode (default: %(default)s)')
+    b.add_argument('--env-steps', type=int, default=2_000, help='environment steps timed (default: %(default)s)')
+    b.add_argument('--updates', type=_positive_int, default=300, help='SAC updates timed (default: %(default)s)')
+    b.add_argument('--seed', type=int, default=0, help='seed (default: %(default)s)')
+    b.add_argument('--json', action='store_true', help='print the result as JSON')
+    b.set_defaults(func=cli_errors(_bench))
 
     from .evaluation_cli import add_eval_commands
     add_eval_commands(sub)
@@ -86,7 +104,8 @@ def _train(args) -> int:
         raise ValueError('--eval-episodes and --learning-starts must be >= 0')
     sac = SacConfig(total_steps=args.steps, seed=args.seed, torch_threads=args.threads,
                     eval_every_steps=args.eval_every, eval_episodes=args.eval_episodes,
-                    learning_starts=args.learning_starts, learning_rate=args.learning_rate)
+                    learning_starts=args.learning_starts, learning_rate=args.learning_rate,
+                    matmul_precision=args.matmul_precision)
     procedural = ProceduralConfig()
     if args.chain_probability is not None:
         procedural = dataclasses.replace(procedural, chain_probability=args.chain_probability)
@@ -119,3 +138,15 @@ def _train(args) -> int:
               f"policy in {Path(args.out) / 'policy.zip'}")
     return 0
 
+
+
+def _bench(args) -> int:
+    from tqdm import tqdm
+
+    from .core.bench import PolicyBenchConfig, bench_training_step, format_bench
+    cfg = PolicyBenchConfig(env_steps=args.env_steps, updates=args.updates, torch_threads=args.threads,
+                            matmul_precision=args.matmul_precision, seed=args.seed)
+    with tqdm(total=1 + cfg.blocks, desc='policy bench', unit='part', file=sys.stderr) as bar:
+        res = bench_training_step(cfg, progress=bar)
+    print(json.dumps(res) if args.json else format_bench(res))
+    return 0

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .bench import MATMUL_PRECISIONS, matmul_precision
 from .env import EnvConfig, GuidewireNavEnv
 from .scenarios import ProceduralConfig, ProceduralScenarios
 from .warm_start import (
@@ -47,6 +48,9 @@ class SacConfig:
     eval_episodes: int = 10
     heldout_shape_seed: int = 1
     seed: int = 0
+    #: torch's fp32 matmul mode on the CPU: 'ieee' (float32, the shipped policy's) or 'bf16' (bfloat16 products
+    #: with float32 accumulation; core/bench.py measures what it saves)
+    matmul_precision: str = 'ieee'
 
     def __post_init__(self) -> None:
         if self.total_steps < 1 or self.buffer_size < self.batch_size or self.batch_size < 1:
@@ -55,6 +59,8 @@ class SacConfig:
             raise ValueError('need 0 < learning_rate < 1 and 0 < gamma < 1')
         if self.eval_every_steps < 1 or self.eval_episodes < 0 or self.torch_threads < 1:
             raise ValueError('need eval_every_steps >= 1, eval_episodes >= 0, torch_threads >= 1')
+        if self.matmul_precision not in MATMUL_PRECISIONS:
+            raise ValueError(f'matmul_precision must be one of {MATMUL_PRECISIONS}, got {self.matmul_precision!r}')
 
 
 @dataclass(frozen=True)
@@ -102,6 +108,17 @@ def run_policy_episode(env: GuidewireNavEnv, policy, seed: int | None = None, de
     return out
 
 
+def make_sac(sac: SacConfig, env, sac_class=None, ent_coef: str = 'auto', learning_starts: int | None = None):
+    """SB3 SAC (or ``sac_class``) with the paper's settings of ``sac`` on ``env``, on the CPU."""
+    if sac_class is None:
+        from stable_baselines3 import SAC as sac_class
+    return sac_class('MlpPolicy', env, learning_rate=sac.learning_rate, buffer_size=sac.buffer_size,
+                     batch_size=sac.batch_size, gamma=sac.gamma, ent_coef=ent_coef, train_freq=sac.train_freq,
+                     gradient_steps=sac.gradient_steps,
+                     learning_starts=sac.learning_starts if learning_starts is None else learning_starts,
+                     policy_kwargs={'net_arch': list(sac.net_arch)}, seed=sac.seed, verbose=0, device='cpu')
+
+
 def heldout_env(cfg: TrainConfig) -> GuidewireNavEnv:
     """The environment of the run's held-out evaluations: the procedural Ys of another shape seed
     (``SacConfig.heldout_shape_seed``), episodes seeded 10,000 + i."""
@@ -133,10 +150,7 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, command:
         # the demonstrations fill the buffer and count in the run's environment steps
         sac_class, ent_coef, learning_starts = make_warm_sac_class(), f'auto_{ws.init_ent_coef}', 0
         learn_steps = sac.total_steps - ws.demo_steps
-    model = sac_class('MlpPolicy', env, learning_rate=sac.learning_rate, buffer_size=sac.buffer_size,
-                      batch_size=sac.batch_size, gamma=sac.gamma, ent_coef=ent_coef, train_freq=sac.train_freq,
-                      gradient_steps=sac.gradient_steps, learning_starts=learning_starts,
-                      policy_kwargs={'net_arch': list(sac.net_arch)}, seed=sac.seed, verbose=0, device='cpu')
+    model = make_sac(sac, env, sac_class, ent_coef, learning_starts)
     warm_summary = None
     if ws is not None:
         from .evaluation import OmegaRule  # (evaluation imports this module)
@@ -223,7 +237,8 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, command:
 
     env.step = timed_step
     t0 = time.perf_counter()
-    model.learn(total_timesteps=learn_steps, callback=Monitor(), progress_bar=False)
+    with matmul_precision(sac.matmul_precision):
+        model.learn(total_timesteps=learn_steps, callback=Monitor(), progress_bar=False)
     wall = time.perf_counter() - t0
     warm_s = 0.0 if warm_summary is None else warm_summary['demo_time_s'] + warm_summary['bc_time_s']
     wall += warm_s                                # the warm start is part of the run's wall time
