@@ -136,9 +136,11 @@ def test_every_seed_builds(which):
     build, validate = (build_heart, validate_heart) if which == 'heart' else (build_liver, validate_liver)
     build(0)                                              # fields cached, not timed
     for seed in range(10):
-        t0 = time.perf_counter()
+        # CPU time, not wall time: a second job on the machine must not fail the bound (a build under four
+        # processes on two cores took 40 s of wall time); it still catches a growth search that runs away
+        t0 = time.process_time()
         tree = build(seed)
-        assert time.perf_counter() - t0 < 30.0, seed
+        assert time.process_time() - t0 < 30.0, seed
         assert validate(tree) == [], seed
         assert all(2 <= tree.bifurcations_to(t.name) <= 4 for t in tree.targets)
 
