@@ -49,12 +49,9 @@ def matmul_precision(mode: str):
 
 
 def native_bf16() -> bool:
-    """Whether oneDNN runs bfloat16 natively on this CPU."""
-    import torch
-    try:
-        return bool(torch.backends.mkldnn.is_available() and torch.ops.mkldnn._is_mkldnn_bf16_supported())
-    except (AttributeError, RuntimeError):        # another torch build: no such query, no bf16 path
-        return False
+    """Whether oneDNN runs bfloat16 natively on this CPU (the motion network's inference asks the same)."""
+    from fluoro_motion.core.inference import native_bf16 as motion_native_bf16
+    return motion_native_bf16()
 
 
 @dataclass(frozen=True)
