@@ -8,11 +8,12 @@ from nav_policy.core.evaluation import EvalSpec, RandomPolicy, evaluate
 from nav_policy.evaluation_cli import load_policy
 
 MODELS = DEFAULT_POLICY.parent
-#: successes out of EPISODES (static, seed 0) measured when the policy was shipped: Y 8, heart 2, liver 1;
-#: uniformly random actions on the same episodes: 5, 1, 0. The thresholds leave a margin for numerics on
-#: other CPUs; the Y (and the comparison with random actions below) is what catches a regression.
+#: successes out of EPISODES (static, seed 0) measured when the policy was shipped (the warm-started SAC
+#: run): Y 7, heart 6, liver 4; uniformly random actions on the same episodes: 5, 1, 0; the policy shipped
+#: before it (SAC from scratch): 8, 2, 1. The thresholds leave a margin for numerics on other CPUs and still
+#: fail for the earlier policy's heart and liver or for random actions.
 EPISODES = 8
-MIN_SUCCESSES = {'ybif': 6, 'heart': 1, 'liver': 1}
+MIN_SUCCESSES = {'ybif': 6, 'heart': 4, 'liver': 2}
 
 
 @pytest.fixture(scope='module')
@@ -25,6 +26,7 @@ def test_policy_ships_with_its_command_seed_config_and_curve():
     assert DEFAULT_POLICY.is_file() and DEFAULT_POLICY.stat().st_size < 20e6
     info = json.loads((MODELS / 'training.json').read_text())
     assert info['command'].startswith('gwnav policy train') and info['seed'] == 0 and info['steps'] == 175_000
+    assert '--warm-start' in info['command'] and info['config']['warm_start']['bc_weight'] == 2.0
     sac = info['config']['sac']
     assert (sac['learning_rate'], sac['buffer_size'], sac['batch_size'], sac['gamma']) == (1e-4, 10_000, 256, 0.98)
     assert sac['net_arch'] == [256, 256, 256]
