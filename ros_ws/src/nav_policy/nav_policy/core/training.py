@@ -119,14 +119,15 @@ def make_sac(sac: SacConfig, env, sac_class=None, ent_coef: str = 'auto', learni
                      policy_kwargs={'net_arch': list(sac.net_arch)}, seed=sac.seed, verbose=0, device='cpu')
 
 
+#: held-out evaluation episode i is seeded HELDOUT_SEED_OFFSET + i
+HELDOUT_SEED_OFFSET = 10_000
+
+
 def heldout_env(cfg: TrainConfig) -> GuidewireNavEnv:
     """The environment of the run's held-out evaluations: the procedural Ys of another shape seed
-    (``SacConfig.heldout_shape_seed``), episodes seeded 10,000 + i."""
+    (``SacConfig.heldout_shape_seed``), episodes seeded ``HELDOUT_SEED_OFFSET + i``."""
     shapes = dataclasses.replace(cfg.procedural.shapes, seed=cfg.sac.heldout_shape_seed)
     return GuidewireNavEnv(ProceduralScenarios(dataclasses.replace(cfg.procedural, shapes=shapes)), cfg.env)
-
-
-HELDOUT_SEED_OFFSET = 10_000
 
 
 def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, command: str = '') -> dict:
