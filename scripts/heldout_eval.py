@@ -4,31 +4,32 @@
 
 The held-out set is the one ``gwnav policy train`` evaluates every 12,500 steps (``evaluations.csv``): the
 procedural Ys of shape seed ``SacConfig.heldout_shape_seed`` (1), episode seeds 10,000 + i, deterministic
-actions; more episodes than the training's 10 give a less noisy figure. ``rule`` is the fixed Omega rule.
+actions; more episodes than the training's 10 give a less noisy figure. ``rule`` is the fixed Omega rule
+(as ``gwnav policy eval --policy``).
 """
 import argparse
 import json
 import sys
 
 import numpy as np
-import torch
 
-from nav_policy.core.evaluation import OmegaRule
 from nav_policy.core.training import HELDOUT_SEED_OFFSET, TrainConfig, heldout_env, run_policy_episode
+from nav_policy.evaluation_cli import load_policy
 
 
 def main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
-    parser.add_argument('policies', nargs='+', help="SB3 policy .zip files, or 'rule'")
+    parser.add_argument('policies', nargs='+', help="SB3 policy .zip files, or 'rule[:THRESHOLD]'")
     parser.add_argument('--episodes', type=int, default=20, help='episodes per policy (default %(default)s)')
     args = parser.parse_args(argv)
     if args.episodes < 1:
         parser.error('--episodes must be >= 1')
-    torch.set_num_threads(1)
-    from stable_baselines3 import SAC
     env = heldout_env(TrainConfig())
     for name in args.policies:
-        policy = OmegaRule() if name == 'rule' else SAC.load(name, device='cpu')
+        try:
+            policy = load_policy(name)      # one torch thread, as in the training's evaluations
+        except (ValueError, FileNotFoundError) as exc:
+            parser.error(str(exc))
         res = [run_policy_episode(env, policy, seed=HELDOUT_SEED_OFFSET + i) for i in range(args.episodes)]
         outcomes = [r['outcome'] for r in res]
         print(json.dumps({'policy': name, 'episodes': args.episodes, 'successes': outcomes.count('success'),

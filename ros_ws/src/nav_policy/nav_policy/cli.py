@@ -139,7 +139,6 @@ def _train(args) -> int:
     return 0
 
 
-
 def _bench(args) -> int:
     from tqdm import tqdm
 

@@ -11,9 +11,8 @@ the simulator, the observation and one SAC update together. This measures the tw
   and fp32 matmuls at ``matmul_precision`` (:func:`matmul_precision`).
 
 The projection is steps x (env + update); it leaves out the held-out evaluations (about 2 % of a run) and
-SB3's per-step bookkeeping, so a real run is somewhat slower. Best-of-blocks timing: the figures are the
-median over ``blocks`` blocks, and the fastest block is reported too (a second job on the machine shows
-as a gap between the two).
+SB3's per-step bookkeeping, so a real run is somewhat slower. The update time is the median over ``blocks``
+blocks; the fastest block is reported too (a second job on the machine shows as a gap between the two).
 """
 from __future__ import annotations
 
@@ -30,12 +29,17 @@ PAPER_STEPS = 175_000
 BAR_MINUTES = 60.0
 
 
+def check_matmul_precision(mode: str, what: str = 'matmul precision') -> None:
+    """A ``ValueError`` naming ``what`` unless ``mode`` is one of :data:`MATMUL_PRECISIONS`."""
+    if mode not in MATMUL_PRECISIONS:
+        raise ValueError(f'{what} must be one of {MATMUL_PRECISIONS}, got {mode!r}')
+
+
 @contextlib.contextmanager
 def matmul_precision(mode: str):
     """Run the block with torch's CPU fp32 matmuls (``Linear`` layers) at ``mode``; restores the previous mode."""
     import torch
-    if mode not in MATMUL_PRECISIONS:
-        raise ValueError(f'matmul precision must be one of {MATMUL_PRECISIONS}, got {mode!r}')
+    check_matmul_precision(mode)
     if mode == 'bf16' and not native_bf16():
         raise ValueError("matmul precision 'bf16' needs a CPU with native bfloat16 (AVX512-BF16 or AMX); "
                          "this one has none: use 'ieee'")
@@ -69,8 +73,7 @@ class PolicyBenchConfig:
             raise ValueError('need env_steps >= 300 (the SAC batch is 256), updates >= blocks >= 1, warmup >= 0')
         if self.torch_threads < 1:
             raise ValueError('torch_threads must be >= 1')
-        if self.matmul_precision not in MATMUL_PRECISIONS:
-            raise ValueError(f'matmul precision must be one of {MATMUL_PRECISIONS}, got {self.matmul_precision!r}')
+        check_matmul_precision(self.matmul_precision)
 
 
 def bench_training_step(cfg: PolicyBenchConfig = PolicyBenchConfig(), progress=None) -> dict:

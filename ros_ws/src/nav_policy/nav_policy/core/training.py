@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .bench import MATMUL_PRECISIONS, matmul_precision
+from .bench import check_matmul_precision, matmul_precision
 from .env import EnvConfig, GuidewireNavEnv
 from .scenarios import ProceduralConfig, ProceduralScenarios
 from .warm_start import (
@@ -59,8 +59,7 @@ class SacConfig:
             raise ValueError('need 0 < learning_rate < 1 and 0 < gamma < 1')
         if self.eval_every_steps < 1 or self.eval_episodes < 0 or self.torch_threads < 1:
             raise ValueError('need eval_every_steps >= 1, eval_episodes >= 0, torch_threads >= 1')
-        if self.matmul_precision not in MATMUL_PRECISIONS:
-            raise ValueError(f'matmul_precision must be one of {MATMUL_PRECISIONS}, got {self.matmul_precision!r}')
+        check_matmul_precision(self.matmul_precision, 'SacConfig.matmul_precision')
 
 
 @dataclass(frozen=True)
