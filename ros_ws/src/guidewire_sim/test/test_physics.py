@@ -265,15 +265,16 @@ def test_a_failed_plain_step_is_retried_over_damped_before_the_driver_stalls():
     from guidewire_sim.core import simulator as simmod
     sim = Simulator(ybif_tree(), HEART_WIRE)
     sim.reset(0.0)
-    calls, fail_first = [], {'n': 2}
+    calls, budgets, fail_first = [], [], {'n': 2}
     real = sim._advance
 
-    def spy(start, ins, rot, t, restore_first=True, substeps=None, drag_scale=1.0):
+    def spy(start, ins, rot, t, restore_first=True, substeps=None, drag_scale=1.0, max_iterations=None):
         calls.append((ins == sim.insertion_mm, substeps, drag_scale))
+        budgets.append(max_iterations)
         if fail_first['n'] > 0:
             fail_first['n'] -= 1
             return False, 80, 1
-        return real(start, ins, rot, t, restore_first, substeps, drag_scale)
+        return real(start, ins, rot, t, restore_first, substeps, drag_scale, max_iterations)
 
     sim._advance = spy
     r = sim.step(10.0, 1.0)
@@ -282,11 +283,41 @@ def test_a_failed_plain_step_is_retried_over_damped_before_the_driver_stalls():
     assert calls[1] == (False, None, simmod.SNAP_DRAG_SCALE)
     assert calls[2] == (True, None, simmod.SNAP_DRAG_SCALE)
     assert r.converged and r.info['stalled'] == 'insertion' and r.info['damped']
+    # the plain solve has the solver's iteration budget, every over-damped retry the larger one
+    assert budgets == [None, sim.config.retry_max_iterations, sim.config.retry_max_iterations]
     calls.clear()
     fail_first['n'] = 1
     r = sim.step(10.0, 1.0)
     assert [c[2] for c in calls] == [1.0, simmod.SNAP_DRAG_SCALE] and r.info['stalled'] == ''
     assert r.info['damped'] and sim._drag_scale == 1.0
+
+
+@pytest.mark.unit
+def test_a_wire_caught_at_a_junction_snaps_free_instead_of_freezing():
+    """Regression: the state of a static heart episode (``gwnav policy eval --anatomy heart --condition static
+    --episodes 30 --seed 0``, episode 27, t = 10.62 s) where the tip is caught 2-4 points into branch 7 and the
+    driver pulls back. From it no step converged with 80 iterations, a hold included (each Newton iteration
+    stops at a new wall contact along a snap-through), and the wire froze until the timeout. The over-damped
+    retry's budget (SimConfig.retry_max_iterations) lets it snap free."""
+    from guidewire_sim.core.anatomy import VesselTree
+    data = Path(__file__).parent / 'data'
+    tree = VesselTree.load(data / 'heart_junction_tree.json')
+    saved = np.load(data / 'heart_junction_state.npz')
+    state = {k: (saved[k] if saved[k].ndim else saved[k].item()) for k in saved.files if k != 'command'}
+    v_mm_s, w_rad_s = saved['command']
+    assert np.allclose(state['points'], tree.all_points(), rtol=0, atol=1e-6)   # the file keeps 6 decimals
+    state['points'] = tree.all_points()
+    results = {}
+    for budget in (80, SimConfig().retry_max_iterations):
+        sim = Simulator(tree, HEART_WIRE, config=SimConfig(retry_max_iterations=budget))
+        sim._restore(state)
+        first = sim.step(v_mm_s, w_rad_s)
+        hold = sim.step(0.0, 0.0)
+        results[budget] = (first.converged, hold.converged, sim.state)
+    assert results[80][:2] == (False, False)          # the deadlock as it was: the step and a hold both fail
+    ok_step, ok_hold, st = results[SimConfig().retry_max_iterations]
+    assert ok_step and ok_hold
+    assert not st.out_of_vessel and st.penetration_mm < 0.05 and np.isfinite(st.positions_mm).all()
 
 
 @pytest.mark.numerical

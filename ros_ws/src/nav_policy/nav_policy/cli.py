@@ -77,6 +77,9 @@ def register_policy(subparsers) -> None:
     t.add_argument('--matmul-precision', choices=MATMUL_PRECISIONS, default='ieee',
                    help="fp32 matmuls of the learner: ieee (float32, default) or bf16 (bfloat16 products, float32 "
                         "accumulation; CPUs with AVX512-BF16/AMX; see gwnav policy bench)")
+    t.add_argument('--fused-adam', action='store_true',
+                   help="torch's fused CPU Adam for the actor and critics (same update rule, faster; "
+                        "see gwnav policy bench)")
     t.add_argument('--json', action='store_true', help='print the summary as JSON')
     t.set_defaults(func=cli_errors(_train))
 
@@ -87,6 +90,7 @@ def register_policy(subparsers) -> None:
     b.add_argument('--threads', type=_positive_int, default=1, help='torch threads (default: %(default)s)')
     b.add_argument('--matmul-precision', choices=MATMUL_PRECISIONS, default='ieee',
                    help='fp32 matmul mode (default: %(default)s)')
+    b.add_argument('--fused-adam', action='store_true', help="torch's fused CPU Adam (SacConfig.fused_adam)")
     b.add_argument('--env-steps', type=int, default=2_000, help='environment steps timed (default: %(default)s)')
     b.add_argument('--updates', type=_positive_int, default=300, help='SAC updates timed (default: %(default)s)')
     b.add_argument('--seed', type=int, default=0, help='seed (default: %(default)s)')
@@ -105,7 +109,7 @@ def _train(args) -> int:
     sac = SacConfig(total_steps=args.steps, seed=args.seed, torch_threads=args.threads,
                     eval_every_steps=args.eval_every, eval_episodes=args.eval_episodes,
                     learning_starts=args.learning_starts, learning_rate=args.learning_rate,
-                    matmul_precision=args.matmul_precision)
+                    matmul_precision=args.matmul_precision, fused_adam=args.fused_adam)
     procedural = ProceduralConfig()
     if args.chain_probability is not None:
         procedural = dataclasses.replace(procedural, chain_probability=args.chain_probability)
@@ -144,7 +148,7 @@ def _bench(args) -> int:
 
     from .core.bench import PolicyBenchConfig, bench_training_step, format_bench
     cfg = PolicyBenchConfig(env_steps=args.env_steps, updates=args.updates, torch_threads=args.threads,
-                            matmul_precision=args.matmul_precision, seed=args.seed)
+                            matmul_precision=args.matmul_precision, fused_adam=args.fused_adam, seed=args.seed)
     with tqdm(total=1 + cfg.blocks, desc='policy bench', unit='part', file=sys.stderr) as bar:
         res = bench_training_step(cfg, progress=bar)
     print(json.dumps(res) if args.json else format_bench(res))

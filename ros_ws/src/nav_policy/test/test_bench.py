@@ -3,6 +3,7 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 import torch
 
@@ -70,3 +71,42 @@ def test_bench_cli_prints_json():
     assert proc.returncode == 0, proc.stderr
     res = json.loads(proc.stdout)
     assert res['matmul_precision'] == 'ieee' and res['sac_updates'] == 12
+
+
+@pytest.mark.unit
+def test_fused_adam_is_wired_to_both_optimizers_and_keeps_the_update_rule():
+    """SacConfig.fused_adam swaps torch's per-tensor Adam for the fused one: same SAC update to float32 rounding."""
+    import gymnasium as gym
+    from stable_baselines3.common.logger import Logger
+
+    from nav_policy.core.training import make_sac
+
+    models = []
+    for fused in (False, True):
+        env = gym.make('Pendulum-v1')
+        model = make_sac(SacConfig(seed=3, fused_adam=fused, net_arch=(64, 64)), env, learning_starts=0)
+        model.set_logger(Logger(folder=None, output_formats=[]))
+        for opt in (model.actor.optimizer, model.critic.optimizer):
+            assert bool(opt.defaults.get('fused')) is fused
+        models.append(model)
+    plain, fused = models
+    fused.policy.load_state_dict(plain.policy.state_dict())
+    rng = np.random.default_rng(0)
+    for _ in range(300):                        # one shared buffer of random transitions
+        obs = rng.normal(size=(1, 3)).astype(np.float32)
+        act = rng.uniform(-1, 1, size=(1, 1)).astype(np.float32)
+        args = (obs, obs + 0.1, act, rng.normal(size=1).astype(np.float32), np.array([False]), [{}])
+        plain.replay_buffer.add(*args)
+        fused.replay_buffer.add(*args)
+    start = {k: v.clone() for k, v in plain.policy.state_dict().items()}
+    for model in models:
+        torch.manual_seed(0)                    # the same batches and reparameterisation noise
+        np.random.seed(0)
+        model.train(gradient_steps=5, batch_size=64)
+    moved = 0.0
+    for k, v in plain.policy.state_dict().items():
+        w = fused.policy.state_dict()[k]
+        step = (v - start[k]).abs().max()
+        moved = max(moved, float(step))
+        assert torch.allclose(v, w, rtol=0, atol=1e-5 + 1e-3 * float(step)), k
+    assert moved > 1e-5                         # the update did move the networks

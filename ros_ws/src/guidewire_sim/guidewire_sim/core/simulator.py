@@ -57,6 +57,11 @@ class SimConfig:
     min_free_length_mm: float = 0.5       # at least this much wire beyond the introducer
     predictor: str = 'velocity'           # Newton warm start: 'velocity' (last step's motion) or 'follow'
     max_push_force_n: float = 2.0         # the driver stalls instead of pushing (pulling) the wire harder
+    #: Newton iterations of an over-damped retry in one substep (the plain solve has SolverConfig.max_iterations):
+    #: a snap-through past many wall contacts needs hundreds of short iterations (each stops at a new contact),
+    #: and more substeps do not shorten that path; without this budget a wire caught at a junction could fail
+    #: every step from its own last state (a hold included) and freeze until the episode's timeout
+    retry_max_iterations: int = 400
 
     def __post_init__(self) -> None:
         if not (self.dt_s > 0 and self.max_insertion_mm_s > 0 and self.max_rotation_rad_s > 0
@@ -66,6 +71,8 @@ class SimConfig:
             raise ValueError("SimConfig.predictor must be 'velocity' or 'follow'")
         if any(k < 2 for k in self.substeps_on_failure):
             raise ValueError('SimConfig.substeps_on_failure entries must be >= 2')
+        if self.retry_max_iterations < 1:
+            raise ValueError('SimConfig.retry_max_iterations must be >= 1')
 
 
 @dataclass(frozen=True)
@@ -266,7 +273,8 @@ class Simulator:
         damped = False
         if not converged:
             converged, it2, substeps = self._advance(start, target_ins, target_rot, target_t,
-                                                     drag_scale=SNAP_DRAG_SCALE)
+                                                     drag_scale=SNAP_DRAG_SCALE,
+                                                     max_iterations=cfg.retry_max_iterations)
             iters += it2
             damped = converged
         drag = SNAP_DRAG_SCALE if damped else 1.0
@@ -289,7 +297,8 @@ class Simulator:
                                        ('insertion+rotation', (start['ins'], start['rot']))):
             if converged or (ins_k, rot_k) == (target_ins, target_rot):
                 continue
-            converged, it2, substeps = self._advance(start, ins_k, rot_k, target_t, drag_scale=SNAP_DRAG_SCALE)
+            converged, it2, substeps = self._advance(start, ins_k, rot_k, target_t, drag_scale=SNAP_DRAG_SCALE,
+                                                     max_iterations=cfg.retry_max_iterations)
             iters += it2
             stalled = stall if converged else ''
             damped = converged
@@ -313,19 +322,22 @@ class Simulator:
 
     def _advance(self, start: dict, target_ins: float, target_rot: float, target_t: float,
                  restore_first: bool = True, substeps: tuple[int, ...] | None = None,
-                 drag_scale: float = 1.0) -> tuple[bool, int, int]:
+                 drag_scale: float = 1.0, max_iterations: int | None = None) -> tuple[bool, int, int]:
         """Solve the step from ``start`` to the targets, in 1 substep or, failing that, more (``substeps``,
         default ``substeps_on_failure``), with the drag times ``drag_scale`` (``restore_first=False``: the
-        simulator is still exactly at ``start``)."""
+        simulator is still exactly at ``start``); the 1-substep solve may run ``max_iterations`` Newton
+        iterations (default: the solver's), the substeps the solver's."""
         self._drag_scale = drag_scale
         try:
             return self._advance_substeps(start, target_ins, target_rot, target_t, restore_first,
-                                          self.config.substeps_on_failure if substeps is None else substeps)
+                                          self.config.substeps_on_failure if substeps is None else substeps,
+                                          max_iterations)
         finally:
             self._drag_scale = 1.0
 
     def _advance_substeps(self, start: dict, target_ins: float, target_rot: float, target_t: float,
-                          restore_first: bool, substeps: tuple[int, ...]) -> tuple[bool, int, int]:
+                          restore_first: bool, substeps: tuple[int, ...],
+                          max_iterations: int | None = None) -> tuple[bool, int, int]:
         iters, n_sub = 0, 1
         for attempt, n_sub in enumerate((1,) + tuple(substeps)):
             if attempt or restore_first:
@@ -340,7 +352,7 @@ class Simulator:
                 pts_old = self._points
                 pts_new = self.motion.points_at(tk).copy() if self.motion.max_displacement_mm else pts_old
                 ok, it = self._solve_to(ins0 + f * (target_ins - ins0), rot0 + f * (target_rot - rot0), tk,
-                                        pts_old, pts_new)
+                                        pts_old, pts_new, max_iterations if n_sub == 1 else None)
                 iters += it
                 if not ok:
                     break
@@ -380,7 +392,7 @@ class Simulator:
         r.refresh_frames()
 
     def _solve_to(self, insertion_mm: float, rotation_rad: float, time_s: float, pts_old: np.ndarray,
-                  pts_new: np.ndarray) -> tuple[bool, int]:
+                  pts_new: np.ndarray, max_iterations: int | None = None) -> tuple[bool, int]:
         """One quasi-static solve from the current state to the given insertion, rotation and time."""
         rod, g = self.rod, self.grid
         x0, th0, wall = self._x0, self._th0, self._wall
@@ -398,7 +410,8 @@ class Simulator:
             self._follow_the_leader(c_old, c, insertion_mm - self.insertion_mm, d)
             rod.theta[c_old:] += rotation_rad - self.rotation_rad
         rod.c = c
-        ok = rod.solve(x0, th0, g, wall, friction=self.config.friction, drag_scale=self._drag_scale)
+        ok = rod.solve(x0, th0, g, wall, friction=self.config.friction, drag_scale=self._drag_scale,
+                       max_iterations=max_iterations)
         if ok:
             finish_step(rod.x, rod.theta, x0, th0, c, rod.sd, rod.nrm, rod.solver.contact_stiffness_n_per_mm,
                         rod.a1, rod.tang, rod.a1_ref, rod.t_ref, rod.normal_force, rod.friction_normal,

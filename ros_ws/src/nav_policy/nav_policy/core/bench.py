@@ -8,7 +8,8 @@ the simulator, the observation and one SAC update together. This measures the tw
   episodes end and reset as in training); the transitions fill SAC's replay buffer;
 * **SAC update**: ``SAC.train`` with the paper's settings (3 x 256 networks, batch 256, learned entropy
   coefficient), one gradient step per call as in training, on that buffer, with ``torch_threads`` threads
-  and fp32 matmuls at ``matmul_precision`` (:func:`matmul_precision`).
+  and fp32 matmuls at ``matmul_precision`` (:func:`matmul_precision`), with torch's per-tensor or (``fused_adam``)
+  fused Adam.
 
 The projection is steps x (env + update); it leaves out the held-out evaluations (about 2 % of a run) and
 SB3's per-step bookkeeping, so a real run is somewhat slower. The update time is the median over ``blocks``
@@ -66,6 +67,7 @@ class PolicyBenchConfig:
     warmup_updates: int = 20
     torch_threads: int = 1
     matmul_precision: str = 'ieee'
+    fused_adam: bool = False        # SacConfig.fused_adam
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -91,7 +93,7 @@ def bench_training_step(cfg: PolicyBenchConfig = PolicyBenchConfig(), progress=N
     torch.set_num_threads(cfg.torch_threads)
     try:
         env = GuidewireNavEnv(ProceduralScenarios(ProceduralConfig()), EnvConfig())
-        model = make_sac(SacConfig(seed=cfg.seed, torch_threads=cfg.torch_threads), env)
+        model = make_sac(SacConfig(seed=cfg.seed, torch_threads=cfg.torch_threads, fused_adam=cfg.fused_adam), env)
         model.set_logger(Logger(folder=None, output_formats=[]))
         t0 = time.perf_counter()
         demos = collect_demonstrations(env, OmegaRule(), cfg.env_steps, 0.2, seed=cfg.seed,
@@ -117,7 +119,7 @@ def bench_training_step(cfg: PolicyBenchConfig = PolicyBenchConfig(), progress=N
     step_ms = env_ms + update_ms
     projected_min = PAPER_STEPS * step_ms / 60e3
     return {
-        'torch_threads': cfg.torch_threads, 'matmul_precision': cfg.matmul_precision,
+        'torch_threads': cfg.torch_threads, 'matmul_precision': cfg.matmul_precision, 'fused_adam': cfg.fused_adam,
         'native_bf16': native_bf16(),
         'env_steps': cfg.env_steps, 'env_episodes': int(len(demos['outcomes'])),
         'env_step_ms': env_ms,
@@ -143,6 +145,7 @@ def format_bench(res: dict) -> str:
     """One human-readable line of :func:`bench_training_step`'s result."""
     verdict = 'within' if res['projected_within_bar'] else 'over'
     return (f"env {res['env_step_ms']:.2f} ms/step + SAC update {res['sac_update_ms']:.2f} ms "
-            f"({res['torch_threads']} thread(s), matmul {res['matmul_precision']}) = {res['step_ms']:.2f} ms/step "
+            f"({res['torch_threads']} thread(s), matmul {res['matmul_precision']}"
+            f"{', fused Adam' if res.get('fused_adam') else ''}) = {res['step_ms']:.2f} ms/step "
             f"-> {PAPER_STEPS:,} steps in ~{res['projected_175k_steps_min']:.0f} min ({verdict} the "
             f"{BAR_MINUTES:.0f} min bar; {res['bar_step_ms']:.1f} ms/step)")

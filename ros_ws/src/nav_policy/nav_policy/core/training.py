@@ -51,6 +51,9 @@ class SacConfig:
     #: torch's fp32 matmul mode on the CPU: 'ieee' (float32, the shipped policy's) or 'bf16' (bfloat16 products
     #: with float32 accumulation; core/bench.py measures what it saves)
     matmul_precision: str = 'ieee'
+    #: torch's fused (one-kernel) CPU Adam for the actor and critics instead of its per-tensor loop: the same
+    #: update rule, about 1 ms less per SAC update (core/bench.py); off for the policies trained before it
+    fused_adam: bool = False
 
     def __post_init__(self) -> None:
         if self.total_steps < 1 or self.buffer_size < self.batch_size or self.batch_size < 1:
@@ -115,7 +118,9 @@ def make_sac(sac: SacConfig, env, sac_class=None, ent_coef: str = 'auto', learni
                      batch_size=sac.batch_size, gamma=sac.gamma, ent_coef=ent_coef, train_freq=sac.train_freq,
                      gradient_steps=sac.gradient_steps,
                      learning_starts=sac.learning_starts if learning_starts is None else learning_starts,
-                     policy_kwargs={'net_arch': list(sac.net_arch)}, seed=sac.seed, verbose=0, device='cpu')
+                     policy_kwargs={'net_arch': list(sac.net_arch),
+                                    'optimizer_kwargs': {'fused': True} if sac.fused_adam else {}},
+                     seed=sac.seed, verbose=0, device='cpu')
 
 
 #: held-out evaluation episode i is seeded HELDOUT_SEED_OFFSET + i
