@@ -8,10 +8,11 @@ from nav_policy.core.evaluation import EvalSpec, RandomPolicy, evaluate
 from nav_policy.evaluation_cli import load_policy
 
 MODELS = DEFAULT_POLICY.parent
-#: successes out of EPISODES (static, seed 0) measured when the policy was shipped (the warm-started SAC
-#: run): Y 7, heart 6, liver 4; uniformly random actions on the same episodes: 5, 1, 0; the policy shipped
-#: before it (SAC from scratch): 8, 2, 1. The thresholds leave a margin for numerics on other CPUs and still
-#: fail for the earlier policy's heart and liver or for random actions.
+#: successes out of EPISODES (static, seed 0), measured again after the simulator's retry budget
+#: (SimConfig.retry_max_iterations) changed: the shipped policy (the warm-started SAC run) Y 7, heart 6, liver 4
+#: (as before the change); uniformly random actions on the same episodes 5, 1, 0; the policy shipped before it
+#: (SAC from scratch) 8, 3, 3 (8, 2, 1 before the change). The thresholds leave a margin for numerics on other
+#: CPUs; they fail for random actions in the heart and the liver and for the earlier policy in the heart.
 EPISODES = 8
 MIN_SUCCESSES = {'ybif': 6, 'heart': 4, 'liver': 2}
 
