@@ -85,3 +85,26 @@ def test_carm_of_model_needs_the_training_geometry():
         carm_of_model({})
     cfg = {'dataset': {'config': {'carm': {'lao_deg': 90.0}, 'image_binning': 4}}}
     np.testing.assert_allclose(carm_of_model(cfg).P, CARM.P)
+
+
+@pytest.mark.unit
+def test_provider_reset_restarts_the_frame_noise_and_forgets_the_last_prediction(field):
+    tree = build_tree('liver')
+    renderer = FrameRenderer(CARM, field, DRRConfig(oversample=1))
+    predictor = _predictor(_ConstantShift)
+    provider = PredictedCenterlines(predictor, tree, renderer, update_hz=10.0)
+    sim = _Sim(tree.branch(0).points[:10])
+    sim.time_s = 0.30
+    provider(sim)
+    sim.time_s = 0.35                        # within the frame period: the last prediction is reused ...
+    provider(sim)
+    assert provider.frames == 1
+    provider.reset(7)                        # ... but not across an episode boundary
+    provider(sim)
+    assert provider.frames == 2
+    frames = []
+    for seed in (7, 7, 8):
+        renderer.reseed(seed)
+        frames.append(renderer.render(0.2))
+    np.testing.assert_array_equal(frames[0], frames[1])
+    assert np.abs(frames[0] - frames[2]).max() > 0

@@ -44,3 +44,30 @@ def test_liver_episode_with_predicted_centerlines(tmp_path):
     assert provider.frames == 3                      # t = 0, 0.05, 0.10 s at 20 Hz (a reset frame included)
     moved = provider(env.episode.sim)
     assert moved.shape == rest.shape and not np.allclose(moved, rest)
+
+
+@pytest.mark.unit
+def test_an_episode_with_predicted_centerlines_depends_on_its_own_seed_only(tmp_path):
+    """The frame noise restarts with every episode: episode 5 sees the same centerlines whether it runs first or
+    after another episode (Table I's cells are then reproducible episode by episode)."""
+    torch.manual_seed(0)
+    net = MotionNet(MotionNetConfig(image_hw=(64, 64), encoder_width=0.125, decoder_width=0.5),
+                    CArm(MOTION_VIEW.binned(4)).P, VoxelGrid.from_dict(roi_grid().to_dict()))
+    path = save_model(tmp_path / 'tiny.pt', net, {'dataset': {'config': DatasetConfig(image_binning=4).to_dict()}})
+    spec = EvalSpec('liver', 'dynamic-update', episodes=1, centerlines='predicted', motion_model=str(path),
+                    update_hz=20.0)
+    scen = build_scenarios(spec)
+    env = GuidewireNavEnv(scen)
+
+    def centerlines_seen(seed, steps):
+        env.reset(seed=seed)
+        out = []
+        for _ in range(steps):
+            env.step(np.zeros(1, np.float32))
+            out.append(scen._provider(env.episode.sim).copy())
+        return np.stack(out)
+
+    alone = centerlines_seen(5, 8)
+    centerlines_seen(3, 13)                 # another episode first, of another length
+    again = centerlines_seen(5, 8)
+    np.testing.assert_array_equal(alone, again)

@@ -54,7 +54,12 @@ class FrameRenderer:
         self.grid = field_grid(vol.corners_mm(), roi_grid(carm.config.isocenter_mm))
         self._modes = field.modes(self.grid.points_mm().reshape(-1, 3))            # (K, N, 3)
         self._photons = photons_per_pixel(carm, dose_per_mm2)
-        self._gen = torch.Generator().manual_seed(int(seed))
+        self._gen = torch.Generator()
+        self.reseed(seed)
+
+    def reseed(self, seed: int) -> None:
+        """Restart the quantum-noise stream from ``seed``."""
+        self._gen.manual_seed(int(seed))
 
     def render(self, t_s: float, wire_points_mm: np.ndarray | None = None, noise: bool = True) -> np.ndarray:
         """(H, W) float32 line integrals of the frame at ``t_s`` (mm polyline of the wire drawn in if given)."""
@@ -83,6 +88,14 @@ class PredictedCenterlines:
         self._t: float | None = None
         self._points = self.rest
         self.frames = 0
+
+    def reset(self, seed: int) -> None:
+        """A new episode: forget the last prediction (the first call renders a frame) and restart the noise from
+        ``seed``, so an episode's frames depend on its own seed only, not on how many frames earlier episodes
+        took (the navigation environment calls this from ``reset``)."""
+        self.renderer.reseed(seed)
+        self._t = None
+        self._points = self.rest
 
     def __call__(self, sim) -> np.ndarray:
         t = float(sim.time_s)

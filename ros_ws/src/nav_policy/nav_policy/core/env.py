@@ -119,6 +119,9 @@ class GuidewireNavEnv(gym.Env):
         self._driver = InsertionDriver(self.config.driver, dt)
         self._driver.reset(rng)
         self.shape_source.reset(int(rng.integers(2 ** 31)))
+        provider_reset = getattr(ep.centerlines, 'reset', None)
+        if callable(provider_reset):    # a centerline provider with randomness of its own (predicted: frame noise)
+            provider_reset(int(rng.integers(2 ** 31)))
         self._judge = EpisodeJudge(ep.tree, ep.target)
         wire = sim.wire
         self._obs = ObservationBuilder(ep.tree, ep.target, wire.tip_length_mm, dt, self.config.observation)
