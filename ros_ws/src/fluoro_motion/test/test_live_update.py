@@ -54,13 +54,18 @@ def test_renderer_reproduces_the_test_sequence_frames(field, tmp_path):
                   - renderer.render(float(arr['times_s'][0]), noise=False)).max() > 0.05
 
 
-@pytest.mark.unit
-def test_provider_updates_at_its_frame_rate(field):
+def _liver_provider(field):
+    """A 10 Hz provider on the liver tree with a constant-shift predictor, and a fake simulator."""
     tree = build_tree('liver')
     renderer = FrameRenderer(CARM, field, DRRConfig(oversample=1))
     predictor = _predictor(_ConstantShift)
     provider = PredictedCenterlines(predictor, tree, renderer, update_hz=10.0)
-    sim = _Sim(tree.branch(0).points[:10])
+    return tree, renderer, predictor, provider, _Sim(tree.branch(0).points[:10])
+
+
+@pytest.mark.unit
+def test_provider_updates_at_its_frame_rate(field):
+    tree, _, predictor, provider, sim = _liver_provider(field)
     for k in range(25):                      # 0.25 s of 10 ms steps -> frames at 0, 0.1, 0.2 s
         sim.time_s = 0.01 * k
         pts = provider(sim)
@@ -89,11 +94,7 @@ def test_carm_of_model_needs_the_training_geometry():
 
 @pytest.mark.unit
 def test_provider_reset_restarts_the_frame_noise_and_forgets_the_last_prediction(field):
-    tree = build_tree('liver')
-    renderer = FrameRenderer(CARM, field, DRRConfig(oversample=1))
-    predictor = _predictor(_ConstantShift)
-    provider = PredictedCenterlines(predictor, tree, renderer, update_hz=10.0)
-    sim = _Sim(tree.branch(0).points[:10])
+    _, renderer, _, provider, sim = _liver_provider(field)
     sim.time_s = 0.30
     provider(sim)
     sim.time_s = 0.35                        # within the frame period: the last prediction is reused ...
