@@ -24,8 +24,8 @@ def test_predicted_centerlines_need_dynamic_update():
         EvalSpec('liver', 'dynamic-update', centerlines='predicted', update_hz=0.0)
 
 
-@pytest.mark.unit
-def test_liver_episode_with_predicted_centerlines(tmp_path):
+def _liver_with_tiny_network(tmp_path):
+    """Liver dynamic-update scenarios whose predicted centerlines come from an untrained tiny network (20 Hz)."""
     torch.manual_seed(0)
     net = MotionNet(MotionNetConfig(image_hw=(64, 64), encoder_width=0.125, decoder_width=0.5),
                     CArm(MOTION_VIEW.binned(4)).P, VoxelGrid.from_dict(roi_grid().to_dict()))
@@ -33,7 +33,12 @@ def test_liver_episode_with_predicted_centerlines(tmp_path):
     path = save_model(tmp_path / 'tiny.pt', net, {'dataset': {'config': config}})
     spec = EvalSpec('liver', 'dynamic-update', episodes=1, centerlines='predicted', motion_model=str(path),
                     update_hz=20.0)
-    scen = build_scenarios(spec)
+    return build_scenarios(spec)
+
+
+@pytest.mark.unit
+def test_liver_episode_with_predicted_centerlines(tmp_path):
+    scen = _liver_with_tiny_network(tmp_path)
     env = GuidewireNavEnv(scen)
     obs, _ = env.reset(seed=0)
     provider = scen._provider
@@ -50,13 +55,7 @@ def test_liver_episode_with_predicted_centerlines(tmp_path):
 def test_an_episode_with_predicted_centerlines_depends_on_its_own_seed_only(tmp_path):
     """The frame noise restarts with every episode: episode 5 sees the same centerlines whether it runs first or
     after another episode (Table I's cells are then reproducible episode by episode)."""
-    torch.manual_seed(0)
-    net = MotionNet(MotionNetConfig(image_hw=(64, 64), encoder_width=0.125, decoder_width=0.5),
-                    CArm(MOTION_VIEW.binned(4)).P, VoxelGrid.from_dict(roi_grid().to_dict()))
-    path = save_model(tmp_path / 'tiny.pt', net, {'dataset': {'config': DatasetConfig(image_binning=4).to_dict()}})
-    spec = EvalSpec('liver', 'dynamic-update', episodes=1, centerlines='predicted', motion_model=str(path),
-                    update_hz=20.0)
-    scen = build_scenarios(spec)
+    scen = _liver_with_tiny_network(tmp_path)
     env = GuidewireNavEnv(scen)
 
     def centerlines_seen(seed, steps):

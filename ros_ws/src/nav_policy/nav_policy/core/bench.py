@@ -146,6 +146,6 @@ def format_bench(res: dict) -> str:
     verdict = 'within' if res['projected_within_bar'] else 'over'
     return (f"env {res['env_step_ms']:.2f} ms/step + SAC update {res['sac_update_ms']:.2f} ms "
             f"({res['torch_threads']} thread(s), matmul {res['matmul_precision']}"
-            f"{', fused Adam' if res.get('fused_adam') else ''}) = {res['step_ms']:.2f} ms/step "
+            f"{', fused Adam' if res['fused_adam'] else ''}) = {res['step_ms']:.2f} ms/step "
             f"-> {PAPER_STEPS:,} steps in ~{res['projected_175k_steps_min']:.0f} min ({verdict} the "
             f"{BAR_MINUTES:.0f} min bar; {res['bar_step_ms']:.1f} ms/step)")
