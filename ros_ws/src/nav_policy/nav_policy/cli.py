@@ -74,11 +74,12 @@ def register_policy(subparsers) -> None:
                    help='with --warm-start: first SAC steps with the actor held still (default %(default)s)')
     t.add_argument('--bc-weight', type=float, default=2.0,
                    help='with --warm-start: weight of the pull of the actor towards the rule (default %(default)s)')
-    t.add_argument('--matmul-precision', choices=MATMUL_PRECISIONS, default='ieee',
-                   help="fp32 matmuls of the learner: ieee (float32, default) or bf16 (bfloat16 products, float32 "
-                        "accumulation; CPUs with AVX512-BF16/AMX; see gwnav policy bench)")
-    t.add_argument('--fused-adam', action='store_true',
-                   help="torch's fused CPU Adam for the actor and critics (same update rule, faster; "
+    t.add_argument('--matmul-precision', choices=MATMUL_PRECISIONS, default='auto',
+                   help="fp32 matmuls of the learner: ieee (float32), bf16 (bfloat16 products, float32 "
+                        "accumulation; CPUs with AVX512-BF16/AMX) or auto (bf16 where native, else ieee; the "
+                        "default); see gwnav policy bench")
+    t.add_argument('--fused-adam', action=argparse.BooleanOptionalAction, default=True,
+                   help="torch's fused CPU Adam for the actor and critics (same update rule, faster; the default; "
                         "see gwnav policy bench)")
     t.add_argument('--json', action='store_true', help='print the summary as JSON')
     t.set_defaults(func=cli_errors(_train))
@@ -88,9 +89,10 @@ def register_policy(subparsers) -> None:
                                    'update with the paper\'s settings, and project the wall time of the '
                                    '175,000-step run against the 60 min bar. Prints JSON with --json.')
     b.add_argument('--threads', type=_positive_int, default=1, help='torch threads (default: %(default)s)')
-    b.add_argument('--matmul-precision', choices=MATMUL_PRECISIONS, default='ieee',
-                   help='fp32 matmul mode (default: %(default)s)')
-    b.add_argument('--fused-adam', action='store_true', help="torch's fused CPU Adam (SacConfig.fused_adam)")
+    b.add_argument('--matmul-precision', choices=MATMUL_PRECISIONS, default='auto',
+                   help='fp32 matmul mode (default: %(default)s, bf16 where native)')
+    b.add_argument('--fused-adam', action=argparse.BooleanOptionalAction, default=True,
+                   help="torch's fused CPU Adam (SacConfig.fused_adam; default on)")
     b.add_argument('--env-steps', type=int, default=2_000, help='environment steps timed (default: %(default)s)')
     b.add_argument('--updates', type=_positive_int, default=300, help='SAC updates timed (default: %(default)s)')
     b.add_argument('--seed', type=int, default=0, help='seed (default: %(default)s)')

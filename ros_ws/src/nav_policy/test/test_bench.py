@@ -13,6 +13,7 @@ from nav_policy.core.bench import (
     bench_training_step,
     matmul_precision,
     native_bf16,
+    resolve_matmul_precision,
 )
 from nav_policy.core.training import SacConfig
 
@@ -55,6 +56,18 @@ def test_matmul_precision_is_scoped_and_checked():
 
 
 @pytest.mark.unit
+def test_auto_precision_is_bf16_only_where_the_cpu_runs_it_natively():
+    assert resolve_matmul_precision('auto') == ('bf16' if native_bf16() else 'ieee')
+    assert resolve_matmul_precision('ieee') == 'ieee' and resolve_matmul_precision('bf16') == 'bf16'
+    before = torch.backends.mkldnn.matmul.fp32_precision
+    with matmul_precision('auto'):
+        assert torch.backends.mkldnn.matmul.fp32_precision == resolve_matmul_precision('auto')
+    assert torch.backends.mkldnn.matmul.fp32_precision == before
+    # the defaults are the fast learner: auto precision and fused Adam
+    assert (SacConfig().matmul_precision, SacConfig().fused_adam) == ('auto', True)
+
+
+@pytest.mark.unit
 @pytest.mark.parametrize('argv', [['--updates', '0'], ['--threads', '0'], ['--matmul-precision', 'fp8'],
                                   ['--env-steps', '10']])
 def test_bench_cli_rejects_bad_arguments_in_one_line(argv):
@@ -70,7 +83,8 @@ def test_bench_cli_prints_json():
                            '--updates', '12', '--json'], capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr
     res = json.loads(proc.stdout)
-    assert res['matmul_precision'] == 'ieee' and res['sac_updates'] == 12
+    assert res['matmul_precision'] == resolve_matmul_precision('auto') and res['sac_updates'] == 12
+    assert res['matmul_precision_requested'] == 'auto' and res['fused_adam'] is True
 
 
 @pytest.mark.unit

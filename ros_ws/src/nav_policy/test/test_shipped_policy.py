@@ -8,11 +8,11 @@ from nav_policy.core.evaluation import EvalSpec, RandomPolicy, evaluate
 from nav_policy.evaluation_cli import load_policy
 
 MODELS = DEFAULT_POLICY.parent
-#: successes out of EPISODES (static, seed 0), measured again after the simulator's retry budget
-#: (SimConfig.retry_max_iterations) changed: the shipped policy (the warm-started SAC run) Y 7, heart 6, liver 4
-#: (as before the change); uniformly random actions on the same episodes 5, 1, 0; the policy shipped before it
-#: (SAC from scratch) 8, 3, 3 (8, 2, 1 before the change). The thresholds leave a margin for numerics on other
-#: CPUs; they fail for random actions in the heart and the liver and for the earlier policy in the heart.
+#: successes out of EPISODES (static, seed 0): the shipped policy (warm start, --bc-weight 6) Y 7, heart 7,
+#: liver 3; uniformly random actions on the same episodes 5, 1, 0; the warm-started policy shipped before it
+#: (--bc-weight 2) 7, 6, 4; the one before that (SAC from scratch) 8, 3, 3 (all with the simulator's retry budget,
+#: SimConfig.retry_max_iterations). The thresholds leave a margin for numerics on other CPUs; they fail for
+#: random actions in the heart and the liver and for the from-scratch policy in the heart.
 EPISODES = 8
 MIN_SUCCESSES = {'ybif': 6, 'heart': 4, 'liver': 2}
 
@@ -27,7 +27,7 @@ def test_policy_ships_with_its_command_seed_config_and_curve():
     assert DEFAULT_POLICY.is_file() and DEFAULT_POLICY.stat().st_size < 20e6
     info = json.loads((MODELS / 'training.json').read_text())
     assert info['command'].startswith('gwnav policy train') and info['seed'] == 0 and info['steps'] == 175_000
-    assert '--warm-start' in info['command'] and info['config']['warm_start']['bc_weight'] == 2.0
+    assert '--warm-start' in info['command'] and info['config']['warm_start']['bc_weight'] == 6.0
     sac = info['config']['sac']
     assert (sac['learning_rate'], sac['buffer_size'], sac['batch_size'], sac['gamma']) == (1e-4, 10_000, 256, 0.98)
     assert sac['net_arch'] == [256, 256, 256]

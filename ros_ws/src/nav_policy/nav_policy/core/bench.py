@@ -24,8 +24,8 @@ from dataclasses import dataclass
 import numpy as np
 
 #: fp32 matmul modes of torch's oneDNN CPU backend: 'ieee' (float32) or 'bf16' (bfloat16 products, float32
-#: accumulation; native on CPUs with AVX512-BF16 / AMX)
-MATMUL_PRECISIONS = ('ieee', 'bf16')
+#: accumulation; native on CPUs with AVX512-BF16 / AMX); 'auto' is 'bf16' where it is native, 'ieee' elsewhere
+MATMUL_PRECISIONS = ('auto', 'ieee', 'bf16')
 PAPER_STEPS = 175_000
 BAR_MINUTES = 60.0
 
@@ -36,11 +36,20 @@ def check_matmul_precision(mode: str, what: str = 'matmul precision') -> None:
         raise ValueError(f'{what} must be one of {MATMUL_PRECISIONS}, got {mode!r}')
 
 
+def resolve_matmul_precision(mode: str) -> str:
+    """The matmul mode ``mode`` runs at: 'auto' becomes 'bf16' on a CPU with native bfloat16, 'ieee' elsewhere."""
+    check_matmul_precision(mode)
+    if mode == 'auto':
+        return 'bf16' if native_bf16() else 'ieee'
+    return mode
+
+
 @contextlib.contextmanager
 def matmul_precision(mode: str):
-    """Run the block with torch's CPU fp32 matmuls (``Linear`` layers) at ``mode``; restores the previous mode."""
+    """Run the block with torch's CPU fp32 matmuls (``Linear`` layers) at ``mode`` (resolved by
+    :func:`resolve_matmul_precision`); restores the previous mode."""
     import torch
-    check_matmul_precision(mode)
+    mode = resolve_matmul_precision(mode)
     if mode == 'bf16' and not native_bf16():
         raise ValueError("matmul precision 'bf16' needs a CPU with native bfloat16 (AVX512-BF16 or AMX); "
                          "this one has none: use 'ieee'")
@@ -66,8 +75,8 @@ class PolicyBenchConfig:
     blocks: int = 6
     warmup_updates: int = 20
     torch_threads: int = 1
-    matmul_precision: str = 'ieee'
-    fused_adam: bool = False        # SacConfig.fused_adam
+    matmul_precision: str = 'auto'
+    fused_adam: bool = True         # SacConfig.fused_adam
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -119,7 +128,8 @@ def bench_training_step(cfg: PolicyBenchConfig = PolicyBenchConfig(), progress=N
     step_ms = env_ms + update_ms
     projected_min = PAPER_STEPS * step_ms / 60e3
     return {
-        'torch_threads': cfg.torch_threads, 'matmul_precision': cfg.matmul_precision, 'fused_adam': cfg.fused_adam,
+        'torch_threads': cfg.torch_threads, 'matmul_precision': resolve_matmul_precision(cfg.matmul_precision),
+        'matmul_precision_requested': cfg.matmul_precision, 'fused_adam': cfg.fused_adam,
         'native_bf16': native_bf16(),
         'env_steps': cfg.env_steps, 'env_episodes': int(len(demos['outcomes'])),
         'env_step_ms': env_ms,

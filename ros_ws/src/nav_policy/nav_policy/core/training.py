@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .bench import check_matmul_precision, matmul_precision
+from .bench import check_matmul_precision, matmul_precision, resolve_matmul_precision
 from .env import EnvConfig, GuidewireNavEnv
 from .scenarios import ProceduralConfig, ProceduralScenarios
 from .warm_start import (
@@ -48,12 +48,13 @@ class SacConfig:
     eval_episodes: int = 10
     heldout_shape_seed: int = 1
     seed: int = 0
-    #: torch's fp32 matmul mode on the CPU: 'ieee' (float32, the shipped policy's) or 'bf16' (bfloat16 products
-    #: with float32 accumulation; core/bench.py measures what it saves)
-    matmul_precision: str = 'ieee'
+    #: torch's fp32 matmul mode on the CPU: 'ieee' (float32), 'bf16' (bfloat16 products with float32
+    #: accumulation) or 'auto' (bf16 where the CPU runs it natively, ieee elsewhere); core/bench.py measures what
+    #: bf16 saves: on this 2-core machine the 175,000-step run needs it to stay within 60 min on slow days
+    matmul_precision: str = 'auto'
     #: torch's fused (one-kernel) CPU Adam for the actor and critics instead of its per-tensor loop: the same
-    #: update rule, about 1 ms less per SAC update (core/bench.py); off for the policies trained before it
-    fused_adam: bool = False
+    #: update rule, about 1 ms less per SAC update (core/bench.py)
+    fused_adam: bool = True
 
     def __post_init__(self) -> None:
         if self.total_steps < 1 or self.buffer_size < self.batch_size or self.batch_size < 1:
@@ -253,7 +254,8 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, command:
         'wall_time_s': wall, 'env_time_s': timing['env_s'], 'eval_time_s': timing['eval_s'],
         'warm_start_time_s': warm_s, 'learner_time_s': wall - timing['env_s'] - timing['eval_s'] - warm_s,
         'steps': sac.total_steps,
-        'torch_threads': sac.torch_threads, 'sac_steps': learn_steps, 'warm_start': warm_summary,
+        'torch_threads': sac.torch_threads, 'matmul_precision_used': resolve_matmul_precision(sac.matmul_precision),
+        'sac_steps': learn_steps, 'warm_start': warm_summary,
     }
     summary.update(training_curves(out))
     (out / 'training.json').write_text(json.dumps(summary, indent=2))
