@@ -72,7 +72,7 @@ def register_policy(subparsers) -> None:
                    help='with --warm-start: rule steps in the replay buffer, counted in --steps (default %(default)s)')
     t.add_argument('--critic-only-steps', type=int, default=10_000,
                    help='with --warm-start: first SAC steps with the actor held still (default %(default)s)')
-    t.add_argument('--bc-weight', type=float, default=2.0,
+    t.add_argument('--bc-weight', type=float, default=6.0,
                    help='with --warm-start: weight of the pull of the actor towards the rule (default %(default)s)')
     t.add_argument('--matmul-precision', choices=MATMUL_PRECISIONS, default='auto',
                    help="fp32 matmuls of the learner: ieee (float32), bf16 (bfloat16 products, float32 "

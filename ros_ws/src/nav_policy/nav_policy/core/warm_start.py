@@ -44,7 +44,7 @@ class WarmStartConfig:
     init_std: float = 0.3
     critic_only_steps: int = 10_000
     init_ent_coef: float = 0.05
-    bc_weight: float = 2.0
+    bc_weight: float = 6.0       # the shipped policy's; 2.0 for the one shipped before it (nav_policy README)
     demo_seed_offset: int = 7_777
 
     def __post_init__(self) -> None:
