@@ -22,7 +22,7 @@ import numpy as np
 
 from guidewire_sim.core.oracle import OracleConfig, oracle_command
 from nav_policy.core.env import EnvConfig, GuidewireNavEnv
-from nav_policy.core.evaluation import EvalSpec, RandomPolicy, build_scenarios
+from nav_policy.core.evaluation import EvalSpec, RandomPolicy, build_scenarios, episode_seeds
 from nav_policy.core.training import run_policy_episode
 from nav_policy.evaluation_cli import load_policy
 
@@ -72,7 +72,7 @@ def main(argv: list[str]) -> int:
         parser.error('--episodes must be >= 1')
     spec = EvalSpec(args.anatomy, 'static', args.episodes, seed=0)
     env = GuidewireNavEnv(build_scenarios(spec), EnvConfig())
-    seeds = np.random.default_rng(spec.seed).integers(0, 2 ** 31, size=spec.episodes)   # as evaluate() draws them
+    seeds = episode_seeds(spec)                  # the episodes of gwnav policy eval
     wins, targets = {}, []
     for name in args.controllers:
         try:

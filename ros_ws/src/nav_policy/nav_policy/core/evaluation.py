@@ -151,6 +151,11 @@ class OmegaRule:
         return (turning * self.rate).to(obs.dtype)    # a torch tensor
 
 
+def episode_seeds(spec: EvalSpec) -> np.ndarray:
+    """The ``reset`` seeds of ``spec``'s episodes (``spec.episodes`` of them, drawn from ``spec.seed``)."""
+    return np.random.default_rng(spec.seed).integers(0, 2 ** 31, size=spec.episodes)
+
+
 def evaluate(policy, spec: EvalSpec, env_config: EnvConfig = EnvConfig(), progress=None,
              scenarios: AnatomyScenarios | None = None) -> dict:
     """Run ``spec.episodes`` episodes with ``policy`` (an SB3 model or ``obs -> action``)."""
@@ -160,10 +165,8 @@ def evaluate(policy, spec: EvalSpec, env_config: EnvConfig = EnvConfig(), progre
         from .shape_sources import FbgShapeSource
         source = FbgShapeSource(scen.wire, noise_pm=spec.fbg_noise_pm, sensed_length_mm=env_config.sensed_length_mm)
     env = GuidewireNavEnv(scen, env_config, shape_source=source)
-    rng = np.random.default_rng(spec.seed)
-    seeds = rng.integers(0, 2 ** 31, size=spec.episodes)
     results = []
-    for s in seeds:
+    for s in episode_seeds(spec):
         results.append(run_policy_episode(env, policy, seed=int(s)))
         if progress is not None:
             progress.update(1)
