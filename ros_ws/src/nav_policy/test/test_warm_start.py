@@ -123,3 +123,39 @@ def test_rule_regularisation_pulls_the_actor_towards_the_rule():
         model.actor.optimizer.zero_grad()
         model.actor.optimizer.step()
     assert error() < 0.3 * before
+
+
+@pytest.mark.unit
+def test_hold_weight_scales_the_pull_only_where_the_rule_holds_still():
+    """States where the rule holds still (omega below its threshold) feel ``hold_weight``, the others ``weight``:
+    with hold_weight 0 an actor step on holding states alone leaves the actor as it is, with turning states it
+    moves it; with hold_weight > 0 the holding states move it too."""
+    env = _env()
+    rule = OmegaRule()
+    names = env.config.observation.names()
+    rng = np.random.default_rng(0)
+
+    def model_with(omega: float, hold_weight: float):
+        model = make_warm_sac_class()('MlpPolicy', env, buffer_size=200, batch_size=32, learning_starts=0,
+                                      learning_rate=1e-3, policy_kwargs={'net_arch': [16]}, seed=0, device='cpu')
+        for _ in range(64):
+            obs = env.observation_space.sample().astype(np.float32)
+            obs[names.index('omega')] = omega + 0.05 * rng.standard_normal()
+            model.replay_buffer.add(obs[None], obs[None], np.zeros((1, 1), np.float32), np.zeros(1, np.float32),
+                                    np.array([False]), [{}])
+        add_rule_regularisation(model, rule, weight=6.0, batch_size=32, hold_weight=hold_weight)
+        return model
+
+    def moved(model) -> float:
+        before = _flat(model.actor.parameters())
+        model.actor.optimizer.zero_grad()
+        model.actor.optimizer.step()
+        return float((_flat(model.actor.parameters()) - before).abs().max())
+
+    assert moved(model_with(-0.9, hold_weight=0.0)) == 0.0          # holding states, no pull
+    assert moved(model_with(-0.9, hold_weight=1.0)) > 1e-5          # holding states, pulled towards 0
+    assert moved(model_with(0.8, hold_weight=0.0)) > 1e-5           # turning states keep the full pull
+    assert WarmStartConfig().hold_weight == WarmStartConfig().bc_weight
+    assert WarmStartConfig(bc_hold_weight=1.0).hold_weight == 1.0
+    with pytest.raises(ValueError, match='bc_hold_weight'):
+        WarmStartConfig(bc_hold_weight=-1.0)

@@ -167,7 +167,7 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, command:
                                        seed=sac.seed + ws.demo_seed_offset, replay_buffer=model.replay_buffer)
         t_bc = time.perf_counter()
         bc = behaviour_clone(model.actor, demos['obs'], demos['rule_actions'], ws, seed=sac.seed)
-        add_rule_regularisation(model, OmegaRule(), ws.bc_weight, sac.batch_size)
+        add_rule_regularisation(model, OmegaRule(), ws.bc_weight, sac.batch_size, ws.hold_weight)
         oc = list(demos['outcomes'])
         warm_summary = {'config': config_to_dict(ws), 'demo_episodes': len(oc),
                         'demo_success_rate': oc.count('success') / len(oc) if oc else float('nan'),

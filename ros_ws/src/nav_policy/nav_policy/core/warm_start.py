@@ -18,6 +18,10 @@ settings:
    rule(s))^2`` over a replay batch to SAC's actor loss (as TD3+BC does offline), so the actor leaves the rule
    only where the critic's gain outweighs it. Without it (measured: ``--bc-weight 0``, the run of steps 1-3 only)
    the held-out success fell from 16/20 episodes (the cloned policy) to 8/20 within 2,500 actor updates.
+   ``bc_hold_weight`` (default: ``bc_weight``) is the weight on the states where the rule holds still
+   (omega below its threshold): a smaller one keeps the pull to turn while the tip bends towards the wrong
+   branch, and leaves the critic freer to turn further, to a more negative omega, where the rule would stop
+   (in the CT trees the wire can take the wrong branch with the tip bent away from it by omega ~ -0.2 to -0.5).
 
 The entropy coefficient starts at ``init_ent_coef`` (SB3's ``'auto_<value>'``, still learned): SB3's default start
 of 1.0 weighs entropy as much as a whole step's reward and would spread the cloned policy before the critic
@@ -45,6 +49,7 @@ class WarmStartConfig:
     critic_only_steps: int = 10_000
     init_ent_coef: float = 0.05
     bc_weight: float = 6.0       # the shipped policy's; 2.0 for the one shipped before it (nav_policy README)
+    bc_hold_weight: float | None = None   # weight where the rule holds still (None: bc_weight)
     demo_seed_offset: int = 7_777
 
     def __post_init__(self) -> None:
@@ -56,6 +61,13 @@ class WarmStartConfig:
             raise ValueError('need init_std > 0, 0 < bc_learning_rate < 1 and init_ent_coef > 0')
         if not (math.isfinite(self.bc_weight) and self.bc_weight >= 0):
             raise ValueError(f'bc_weight must be >= 0, got {self.bc_weight}')
+        if self.bc_hold_weight is not None and not (math.isfinite(self.bc_hold_weight) and self.bc_hold_weight >= 0):
+            raise ValueError(f'bc_hold_weight must be >= 0, got {self.bc_hold_weight}')
+
+    @property
+    def hold_weight(self) -> float:
+        """The regularisation's weight on states where the rule holds still."""
+        return self.bc_weight if self.bc_hold_weight is None else self.bc_hold_weight
 
 
 def collect_demonstrations(env, policy, steps: int, explore_probability: float, seed: int,
@@ -113,19 +125,23 @@ def behaviour_clone(actor, obs: np.ndarray, target_actions: np.ndarray, cfg: War
             'bc_mean_log_std': float(log_std.mean())}
 
 
-def add_rule_regularisation(model, rule, weight: float, batch_size: int) -> None:
-    """Make every step of ``model``'s actor optimizer first add the gradient of ``weight * mean (tanh(mu(s)) -
+def add_rule_regularisation(model, rule, weight: float, batch_size: int, hold_weight: float | None = None) -> None:
+    """Make every step of ``model``'s actor optimizer first add the gradient of ``mean w(s) (tanh(mu(s)) -
     rule(s))^2`` over ``batch_size`` replay states (SB3's SAC zeroes the actor's gradients, backpropagates its
-    actor loss, then steps: the extra gradient joins that loss's)."""
+    actor loss, then steps: the extra gradient joins that loss's); ``w(s) = weight`` where the rule turns and
+    ``hold_weight`` (default ``weight``) where it holds still (rule action 0)."""
     import torch
     optimizer = model.actor.optimizer
     plain_step = optimizer.step
+    hold = weight if hold_weight is None else float(hold_weight)
 
     def step(closure=None):
-        if weight > 0 and model.replay_buffer.size() > 0:
+        if (weight > 0 or hold > 0) and model.replay_buffer.size() > 0:
             obs = model.replay_buffer.sample(batch_size).observations
             mean, _, _ = model.actor.get_action_dist_params(obs)
-            (weight * torch.mean((torch.tanh(mean) - rule.batch_actions(obs)) ** 2)).backward()
+            target = rule.batch_actions(obs)
+            w = torch.where(target != 0, weight, hold)
+            torch.mean(w * (torch.tanh(mean) - target) ** 2).backward()
         return plain_step(closure)
 
     optimizer.step = step
