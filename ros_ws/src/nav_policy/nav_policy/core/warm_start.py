@@ -23,7 +23,8 @@ settings:
    branch, and leaves the critic freer to turn further, to a more negative omega, where the rule would stop
    (in the CT trees the wire can take the wrong branch with the tip bent away from it by omega ~ -0.2 to -0.5).
    Measured with ``bc_hold_weight = 1``: 39/50 held-out Y episodes against 41 for the default, and fewer
-   successes in the heart and the liver (nav_policy README, "A freer hold"), so the default stays symmetric.
+   successes in the heart and the liver; with 0: 34/50 (nav_policy README, "A freer hold"). So the default
+   stays symmetric.
 
 The entropy coefficient starts at ``init_ent_coef`` (SB3's ``'auto_<value>'``, still learned): SB3's default start
 of 1.0 weighs entropy as much as a whole step's reward and would spread the cloned policy before the critic
