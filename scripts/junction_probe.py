@@ -71,6 +71,18 @@ def daughter_angles(tree: VesselTree, parent: int, good: int, bad: int) -> dict:
     return out
 
 
+class FixedRoll:
+    """Scenarios whose episodes all start at the initial rotation ``roll_rad`` (else as ``scenarios``)."""
+
+    def __init__(self, scenarios) -> None:
+        self.scenarios, self.roll_rad = scenarios, 0.0
+
+    def sample(self, rng: np.random.Generator):
+        episode = self.scenarios.sample(rng)
+        episode.initial_rotation_rad = self.roll_rad
+        return episode
+
+
 def sweep(args) -> None:
     base = build_scenarios(EvalSpec(args.anatomy, 'static', 1))
     tree = base.tree
@@ -80,25 +92,16 @@ def sweep(args) -> None:
         raise ValueError(f'branches {args.good} and {args.bad} must both be daughters of {args.parent}')
     goal = Target('good', args.good, tree.branch(args.good).points[-3])
     sub, _ = subtree(tree, args.parent, {args.parent, args.good, args.bad}, (goal,))
-    scen = AnatomyScenarios(sub, base.wire, 'static')
+    scen = FixedRoll(AnatomyScenarios(sub, base.wire, 'static'))
     driver = DriverConfig(insertion_mm_s_range=(args.speed, args.speed), speed_change_rate_hz=0.0)
     env = GuidewireNavEnv(scen, EnvConfig(driver=driver))
     print(json.dumps({'anatomy': args.anatomy, 'parent': args.parent, 'good': args.good, 'bad': args.bad,
                       **daughter_angles(tree, args.parent, args.good, args.bad)}), flush=True)
-    sample = scen.sample
     hits = 0
     for i in range(args.rolls):
         roll = -math.pi + 2.0 * math.pi * i / args.rolls
-
-        def fixed_roll(rng, roll=roll):
-            ep = sample(rng)
-            ep.initial_rotation_rad = roll
-            return ep
-        scen.sample = fixed_roll
-        try:
-            obs, info = env.reset(seed=i)
-        finally:
-            scen.sample = sample
+        scen.roll_rad = roll
+        obs, info = env.reset(seed=i)
         omegas, done = [], False
         while not done:
             obs, _, term, trunc, info = env.step(np.zeros(1, np.float32))
@@ -118,12 +121,18 @@ def run_subtree(args) -> None:
     for root in args.roots:
         if root not in path:
             raise ValueError(f'root {root} is not on the path to {args.target} ({path})')
+    loaded = {}
     for root in args.roots:
         sub, new = subtree(tree, root, targets=(target,))
         old = {v: k for k, v in new.items()}
         env = GuidewireNavEnv(AnatomyScenarios(sub, base.wire, 'static'), EnvConfig())
         for name in args.controllers:
-            policy = make_controller(name, env)
+            if name.startswith('oracle:'):     # reads this root's environment
+                policy = make_controller(name, env)
+            else:                              # a policy file is loaded once for all roots
+                if name not in loaded:
+                    loaded[name] = make_controller(name, env)
+                policy = loaded[name]
             results = [run_policy_episode(env, policy, seed=args.seed + i) for i in range(args.episodes)]
             entered = []
             for r in results:
