@@ -77,6 +77,9 @@ def register_policy(subparsers) -> None:
     t.add_argument('--bc-hold-weight', type=float, default=None,
                    help='with --warm-start: that weight on the states where the rule holds still (omega below its '
                         'threshold; default: --bc-weight)')
+    t.add_argument('--warm-start-rule', default='rule:-0.15', metavar='rule[:THRESHOLD[,ZETA]]',
+                   help='with --warm-start: the teacher, the Omega rule turning while omega > THRESHOLD, and with ZETA '
+                        'also while zeta_t[0] < ZETA (default %(default)s)')
     t.add_argument('--matmul-precision', choices=MATMUL_PRECISIONS, default='auto',
                    help="fp32 matmuls of the learner: ieee (float32), bf16 (bfloat16 products, float32 "
                         "accumulation; CPUs with AVX512-BF16/AMX) or auto (bf16 where native, else ieee; the "
@@ -133,7 +136,8 @@ def _train(args) -> int:
         if args.critic_only_steps < 0:
             raise ValueError('--critic-only-steps must be >= 0')
         warm = WarmStartConfig(demo_steps=args.demo_steps, critic_only_steps=args.critic_only_steps,
-                               bc_weight=args.bc_weight, bc_hold_weight=args.bc_hold_weight)
+                               bc_weight=args.bc_weight, bc_hold_weight=args.bc_hold_weight,
+                               rule=args.warm_start_rule)
     cfg = TrainConfig(sac=sac, procedural=procedural, warm_start=warm)
     command = 'gwnav ' + ' '.join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv else ''
     summary = train(cfg, args.out, progress=True, command=command)

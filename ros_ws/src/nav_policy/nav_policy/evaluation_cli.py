@@ -7,8 +7,8 @@ from pathlib import Path
 ANATOMY_HELP = 'heart, liver, or a guidewire-anatomy/1 JSON file'
 #: ``--policy`` value of the fixed baseline on omega (:class:`~nav_policy.core.evaluation.OmegaRule`)
 RULE_PREFIX = 'rule'
-POLICY_HELP = ('policy .zip (default: the shipped one), or rule[:THRESHOLD] for the fixed baseline that turns at '
-               'full speed while omega > THRESHOLD (default -0.15)')
+POLICY_HELP = ('policy .zip (default: the shipped one), or rule[:THRESHOLD[,ZETA]] for the fixed baseline that '
+               'turns at full speed while omega > THRESHOLD (default -0.15) or, with ZETA, zeta_t[0] < ZETA')
 
 
 def _nonneg_int(text: str) -> int:
@@ -69,15 +69,10 @@ def add_eval_commands(sub) -> None:
 
 
 def load_policy(path: str):
-    """An SB3 policy file, or ``rule[:THRESHOLD]`` for the fixed baseline on omega."""
+    """An SB3 policy file, or ``rule[:THRESHOLD[,ZETA]]`` for the fixed baseline on omega (``OmegaRule``)."""
     if path == RULE_PREFIX or path.startswith(RULE_PREFIX + ':'):
-        from .core.evaluation import OMEGA_RULE_THRESHOLD, OmegaRule
-        text = path[len(RULE_PREFIX) + 1:]
-        try:
-            threshold = float(text) if text else OMEGA_RULE_THRESHOLD
-        except ValueError:
-            raise ValueError(f'--policy rule:THRESHOLD needs a number, got {text!r}') from None
-        return OmegaRule(threshold)
+        from .core.evaluation import parse_rule
+        return parse_rule(path[len(RULE_PREFIX) + 1:])
     import torch
     from stable_baselines3 import SAC
     torch.set_num_threads(1)

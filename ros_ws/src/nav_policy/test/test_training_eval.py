@@ -81,6 +81,36 @@ def test_omega_rule_turns_only_while_the_tip_bends_towards_the_wrong_branch():
 
 
 @pytest.mark.unit
+def test_zeta_gated_rule_also_turns_while_the_distal_tip_is_off_the_path_ahead():
+    from nav_policy.core.evaluation import parse_rule
+    from nav_policy.core.observation import ObservationConfig
+    names = ObservationConfig().names()
+    rule = parse_rule('-0.15,0.2')
+    assert (rule.threshold, rule.zeta_threshold, rule.spec()) == (-0.15, 0.2, 'rule:-0.15,0.2')
+    obs = np.zeros((5, len(names)), np.float32)
+    #            omega  zeta_t[0]  -> plain rule, gated rule
+    cases = [(0.6, 0.9, 1.0, 1.0),      # towards the wrong branch: both turn
+             (-0.5, 0.9, 0.0, 0.0),     # away from it and along the path ahead: both hold
+             (-0.5, 0.1, 0.0, 1.0),     # away from it but off the path ahead: only the gated rule turns
+             (-0.5, 0.2, 0.0, 0.0),     # at the gate (strict <)
+             (-0.9, -0.7, 0.0, 1.0)]
+    for i, (omega, zeta, _, _) in enumerate(cases):
+        obs[i, names.index('omega')], obs[i, names.index('zeta_t[0]')] = omega, zeta
+    plain = parse_rule('')
+    assert plain.zeta_threshold is None and plain.spec() == 'rule:-0.15'
+    for i, (_, _, want_plain, want_gated) in enumerate(cases):
+        assert float(plain(obs[i])[0]) == want_plain and float(rule(obs[i])[0]) == want_gated, cases[i]
+    np.testing.assert_array_equal(rule.batch_actions(obs)[:, 0], [c[3] for c in cases])
+    assert rule.batch_actions(obs).dtype == np.float32
+    import torch
+    t = rule.batch_actions(torch.as_tensor(obs))
+    assert t.dtype == torch.float32 and t[:, 0].tolist() == [c[3] for c in cases]
+    for bad, match in (('x', 'numbers'), ('1,2,3', '3 numbers'), ('-0.1,5', 'zeta threshold'), ('2', 'threshold')):
+        with pytest.raises(ValueError, match=match):
+            parse_rule(bad)
+
+
+@pytest.mark.unit
 def test_eval_spec_validation():
     with pytest.raises(ValueError, match='condition'):
         EvalSpec('heart', 'moving')
@@ -94,6 +124,9 @@ def test_eval_spec_validation():
                                   ['policy', 'eval', '--anatomy', 'nowhere.json'],
                                   ['policy', 'eval', '--anatomy', 'ybif', '--policy', 'rule:fast'],
                                   ['policy', 'eval', '--anatomy', 'ybif', '--policy', 'rule:3'],
+                                  ['policy', 'eval', '--anatomy', 'ybif', '--policy', 'rule:-0.1,0.2,3'],
+                                  ['policy', 'train', '--warm-start', '--warm-start-rule', 'omega', '--steps', '10',
+                                   '--out', '/tmp/gwnav-x'],
                                   ['policy', 'train', '--inlet-mm', '-5', '--steps', '10', '--out', '/tmp/gwnav-x'],
                                   ['policy', 'train', '--nu-max-deg', '95', '--steps', '10', '--out', '/tmp/gwnav-x']])
 def test_policy_cli_bad_input_is_one_line_exit_2(argv):

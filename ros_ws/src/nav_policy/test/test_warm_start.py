@@ -99,6 +99,7 @@ def test_short_warm_started_run(tmp_path):
         assert (tmp_path / name).is_file(), name
     saved = json.loads((tmp_path / 'training.json').read_text())
     assert saved['config']['warm_start']['critic_only_steps'] == 200
+    assert saved['config']['warm_start']['rule'] == 'rule:-0.15'
 
 
 @pytest.mark.unit
@@ -159,3 +160,13 @@ def test_hold_weight_scales_the_pull_only_where_the_rule_holds_still():
     assert WarmStartConfig(bc_hold_weight=1.0).hold_weight == 1.0
     with pytest.raises(ValueError, match='bc_hold_weight'):
         WarmStartConfig(bc_hold_weight=-1.0)
+
+
+@pytest.mark.unit
+def test_warm_start_teacher_is_the_rule_it_names():
+    assert WarmStartConfig().teacher().spec() == 'rule:-0.15'        # the shipped policy's teacher
+    gated = WarmStartConfig(rule='rule:-0.2,0.3').teacher()
+    assert (gated.threshold, gated.zeta_threshold) == (-0.2, 0.3)
+    for bad in ('omega', 'rule:a', 'rule:0,0,0'):
+        with pytest.raises(ValueError, match='rule'):
+            WarmStartConfig(rule=bad)

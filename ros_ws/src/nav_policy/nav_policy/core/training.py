@@ -159,15 +159,15 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, command:
     model = make_sac(sac, env, sac_class, ent_coef, learning_starts)
     warm_summary = None
     if ws is not None:
-        from .evaluation import OmegaRule  # (evaluation imports this module)
+        teacher = ws.teacher()
         t_ws = time.perf_counter()
         model.critic_only_steps = ws.critic_only_steps
         demo_env = GuidewireNavEnv(ProceduralScenarios(cfg.procedural), cfg.env)
-        demos = collect_demonstrations(demo_env, OmegaRule(), ws.demo_steps, ws.explore_probability,
+        demos = collect_demonstrations(demo_env, teacher, ws.demo_steps, ws.explore_probability,
                                        seed=sac.seed + ws.demo_seed_offset, replay_buffer=model.replay_buffer)
         t_bc = time.perf_counter()
         bc = behaviour_clone(model.actor, demos['obs'], demos['rule_actions'], ws, seed=sac.seed)
-        add_rule_regularisation(model, OmegaRule(), ws.bc_weight, sac.batch_size, ws.hold_weight)
+        add_rule_regularisation(model, teacher, ws.bc_weight, sac.batch_size, ws.hold_weight)
         oc = list(demos['outcomes'])
         warm_summary = {'config': config_to_dict(ws), 'demo_episodes': len(oc),
                         'demo_success_rate': oc.count('success') / len(oc) if oc else float('nan'),

@@ -26,6 +26,10 @@ settings:
    successes in the heart and the liver; with 0: 34/50 (nav_policy README, "A freer hold"). So the default
    stays symmetric.
 
+The teacher (``rule``) is the plain Omega rule by default (the shipped policy's); ``rule:THRESHOLD,ZETA`` gates it
+on zeta as well (:class:`~nav_policy.core.evaluation.OmegaRule`: keep turning while the distal tip is not yet
+along the centerline one diameter ahead, which near a bifurcation lies in the branch towards the target).
+
 The entropy coefficient starts at ``init_ent_coef`` (SB3's ``'auto_<value>'``, still learned): SB3's default start
 of 1.0 weighs entropy as much as a whole step's reward and would spread the cloned policy before the critic
 knows it.
@@ -54,6 +58,9 @@ class WarmStartConfig:
     bc_weight: float = 6.0       # the shipped policy's; 2.0 for the one shipped before it (nav_policy README)
     bc_hold_weight: float | None = None   # weight where the rule holds still (None: bc_weight)
     demo_seed_offset: int = 7_777
+    #: the teacher: ``rule:THRESHOLD[,ZETA]`` (:func:`~nav_policy.core.evaluation.parse_rule`); the shipped
+    #: policy's is the plain Omega rule
+    rule: str = 'rule:-0.15'
 
     def __post_init__(self) -> None:
         if self.demo_steps < self.bc_batch or self.bc_batch < 1 or self.bc_updates < 0 or self.critic_only_steps < 0:
@@ -66,6 +73,14 @@ class WarmStartConfig:
             raise ValueError(f'bc_weight must be >= 0, got {self.bc_weight}')
         if self.bc_hold_weight is not None and not (math.isfinite(self.bc_hold_weight) and self.bc_hold_weight >= 0):
             raise ValueError(f'bc_hold_weight must be >= 0, got {self.bc_hold_weight}')
+        self.teacher()      # a malformed rule fails here, before any training
+
+    def teacher(self):
+        """The :class:`~nav_policy.core.evaluation.OmegaRule` that ``rule`` names."""
+        from .evaluation import parse_rule  # (evaluation imports this module)
+        if not (self.rule == 'rule' or self.rule.startswith('rule:')):
+            raise ValueError(f"warm-start rule must be rule[:THRESHOLD[,ZETA]], got {self.rule!r}")
+        return parse_rule(self.rule[len('rule:'):])
 
     @property
     def hold_weight(self) -> float:
