@@ -77,9 +77,9 @@ def register_policy(subparsers) -> None:
     t.add_argument('--bc-hold-weight', type=float, default=None,
                    help='with --warm-start: that weight on the states where the rule holds still (omega below its '
                         'threshold; default: --bc-weight)')
-    t.add_argument('--warm-start-rule', default='rule:-0.15', metavar='rule[:THRESHOLD[,ZETA]]',
+    t.add_argument('--warm-start-rule', default='rule:-0.15', metavar='rule[:THRESHOLD[,ZETA[,ZETA_RATE]]]',
                    help='with --warm-start: the teacher, the Omega rule turning while omega > THRESHOLD, and with ZETA '
-                        'also while zeta_t[0] < ZETA (default %(default)s)')
+                        'also while zeta_t[0] < ZETA, at ZETA_RATE (default full speed) (default %(default)s)')
     t.add_argument('--matmul-precision', choices=MATMUL_PRECISIONS, default='auto',
                    help="fp32 matmuls of the learner: ieee (float32), bf16 (bfloat16 products, float32 "
                         "accumulation; CPUs with AVX512-BF16/AMX) or auto (bf16 where native, else ieee; the "

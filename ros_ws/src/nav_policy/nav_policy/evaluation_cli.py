@@ -7,8 +7,9 @@ from pathlib import Path
 ANATOMY_HELP = 'heart, liver, or a guidewire-anatomy/1 JSON file'
 #: ``--policy`` value of the fixed baseline on omega (:class:`~nav_policy.core.evaluation.OmegaRule`)
 RULE_PREFIX = 'rule'
-POLICY_HELP = ('policy .zip (default: the shipped one), or rule[:THRESHOLD[,ZETA]] for the fixed baseline that '
-               'turns at full speed while omega > THRESHOLD (default -0.15) or, with ZETA, zeta_t[0] < ZETA')
+POLICY_HELP = ('policy .zip (default: the shipped one), or rule[:THRESHOLD[,ZETA[,ZETA_RATE]]] for the fixed '
+               'baseline that turns at full speed while omega > THRESHOLD (default -0.15) and, with ZETA, at '
+               'ZETA_RATE (default full speed) while zeta_t[0] < ZETA')
 
 
 def _nonneg_int(text: str) -> int:
@@ -69,7 +70,7 @@ def add_eval_commands(sub) -> None:
 
 
 def load_policy(path: str):
-    """An SB3 policy file, or ``rule[:THRESHOLD[,ZETA]]`` for the fixed baseline on omega (``OmegaRule``)."""
+    """An SB3 policy file, or ``rule[:THRESHOLD[,ZETA[,ZETA_RATE]]]`` for the fixed baseline (``OmegaRule``)."""
     if path == RULE_PREFIX or path.startswith(RULE_PREFIX + ':'):
         from .core.evaluation import parse_rule
         return parse_rule(path[len(RULE_PREFIX) + 1:])

@@ -105,7 +105,11 @@ def test_zeta_gated_rule_also_turns_while_the_distal_tip_is_off_the_path_ahead()
     import torch
     t = rule.batch_actions(torch.as_tensor(obs))
     assert t.dtype == torch.float32 and t[:, 0].tolist() == [c[3] for c in cases]
-    for bad, match in (('x', 'numbers'), ('1,2,3', '3 numbers'), ('-0.1,5', 'zeta threshold'), ('2', 'threshold')):
+    slow = parse_rule('-0.15,0.2,0.25')       # the zeta gate alone turns at a quarter of full speed
+    assert slow.spec() == 'rule:-0.15,0.2,0.25'
+    np.testing.assert_array_equal(slow.batch_actions(obs)[:, 0], [1.0, 0.0, 0.25, 0.0, 0.25])
+    for bad, match in (('x', 'numbers'), ('1,2,3,4', '4 numbers'), ('-0.1,5', 'zeta threshold'), ('2', 'threshold'),
+                       ('-0.1,0.2,0', 'zeta rate')):
         with pytest.raises(ValueError, match=match):
             parse_rule(bad)
 
@@ -125,6 +129,7 @@ def test_eval_spec_validation():
                                   ['policy', 'eval', '--anatomy', 'ybif', '--policy', 'rule:fast'],
                                   ['policy', 'eval', '--anatomy', 'ybif', '--policy', 'rule:3'],
                                   ['policy', 'eval', '--anatomy', 'ybif', '--policy', 'rule:-0.1,0.2,3'],
+                                  ['policy', 'eval', '--anatomy', 'ybif', '--policy', 'rule:-0.1,0.2,0.3,1'],
                                   ['policy', 'train', '--warm-start', '--warm-start-rule', 'omega', '--steps', '10',
                                    '--out', '/tmp/gwnav-x'],
                                   ['policy', 'train', '--inlet-mm', '-5', '--steps', '10', '--out', '/tmp/gwnav-x'],

@@ -167,6 +167,6 @@ def test_warm_start_teacher_is_the_rule_it_names():
     assert WarmStartConfig().teacher().spec() == 'rule:-0.15'        # the shipped policy's teacher
     gated = WarmStartConfig(rule='rule:-0.2,0.3').teacher()
     assert (gated.threshold, gated.zeta_threshold) == (-0.2, 0.3)
-    for bad in ('omega', 'rule:a', 'rule:0,0,0'):
+    for bad in ('omega', 'rule:a', 'rule:0,0,0,0'):
         with pytest.raises(ValueError, match='rule'):
             WarmStartConfig(rule=bad)

@@ -129,22 +129,27 @@ class OmegaRule:
     It uses only omega, so it shows what the rest of Omega (zeta, lambda, d_v) and learning add; on the CT
     trees it is also a check that the observation carries what a controller needs.
 
-    ``zeta_threshold`` (None: off) adds a second reason to turn: ``zeta_t[0] < zeta_threshold``, the distal tip
-    tangent not yet along the path's centerline one diameter ahead. Within a diameter of a bifurcation that
-    centerline lies in the branch towards the target, so the gated rule keeps turning until the tip points into
-    that branch, not only away from the wrong one (omega says nothing about the right branch where the two
-    daughters are not opposite around the parent; nav_policy README, "Junction by junction")."""
+    ``zeta_threshold`` (None: off) adds a second reason to turn, at ``zeta_rate`` (default ``rate``):
+    ``zeta_t[0] < zeta_threshold``, the distal tip tangent not yet along the path's centerline one diameter
+    ahead. Within a diameter of a bifurcation that centerline lies in the branch towards the target, so the
+    gated rule keeps turning until the tip points into that branch, not only away from the wrong one (omega
+    says nothing about the right branch where the two daughters are not opposite around the parent; nav_policy
+    README, "Junction by junction")."""
 
     def __init__(self, threshold: float = OMEGA_RULE_THRESHOLD, rate: float = 1.0,
-                 observation: ObservationConfig = ObservationConfig(), zeta_threshold: float | None = None) -> None:
+                 observation: ObservationConfig = ObservationConfig(), zeta_threshold: float | None = None,
+                 zeta_rate: float | None = None) -> None:
         if not (math.isfinite(threshold) and -1.0 <= threshold <= 1.0):
             raise ValueError(f'rule threshold must be in [-1, 1], got {threshold}')
         if not (math.isfinite(rate) and -1.0 <= rate <= 1.0 and rate != 0.0):
             raise ValueError(f'rule rate must be in [-1, 1] and not 0, got {rate}')
         if zeta_threshold is not None and not (math.isfinite(zeta_threshold) and -1.0 <= zeta_threshold <= 1.0):
             raise ValueError(f'rule zeta threshold must be in [-1, 1], got {zeta_threshold}')
+        if zeta_rate is not None and not (math.isfinite(zeta_rate) and -1.0 <= zeta_rate <= 1.0 and zeta_rate != 0.0):
+            raise ValueError(f'rule zeta rate must be in [-1, 1] and not 0, got {zeta_rate}')
         self.threshold, self.rate = float(threshold), float(rate)
         self.zeta_threshold = None if zeta_threshold is None else float(zeta_threshold)
+        self.zeta_rate = self.rate if zeta_rate is None else float(zeta_rate)
         names = observation.names()
         self.omega_index, self.zeta_index = names.index('omega'), names.index('zeta_t[0]')
 
@@ -155,30 +160,36 @@ class OmegaRule:
     def batch_actions(self, obs):
         """The rule's actions (B, 1) for observations (B, n): a numpy array or a torch tensor, same kind and
         dtype out (the warm start's regularisation evaluates it on replay batches)."""
-        turning = obs[:, self.omega_index] > self.threshold
+        towards_wrong = (obs[:, self.omega_index] > self.threshold)[:, None]
+        action = towards_wrong * self.rate
         if self.zeta_threshold is not None:
-            turning = turning | (obs[:, self.zeta_index] < self.zeta_threshold)
-        turning = turning[:, None]
+            off_path = (obs[:, self.zeta_index] < self.zeta_threshold)[:, None]
+            action = action + (off_path & ~towards_wrong) * self.zeta_rate
         if isinstance(obs, np.ndarray):
-            return (turning * self.rate).astype(obs.dtype)
-        return (turning * self.rate).to(obs.dtype)    # a torch tensor
+            return action.astype(obs.dtype)
+        return action.to(obs.dtype)    # a torch tensor
 
     def spec(self) -> str:
         """The ``rule:THRESHOLD[,ZETA]`` text that builds this rule (``load_policy``, ``--warm-start-rule``)."""
-        return f'rule:{self.threshold:g}' + ('' if self.zeta_threshold is None else f',{self.zeta_threshold:g}')
+        text = f'rule:{self.threshold:g}'
+        if self.zeta_threshold is not None:
+            text += f',{self.zeta_threshold:g}' + ('' if self.zeta_rate == self.rate else f',{self.zeta_rate:g}')
+        return text
 
 
 def parse_rule(text: str) -> OmegaRule:
-    """``THRESHOLD`` or ``THRESHOLD,ZETA`` (or empty: the defaults) -> :class:`OmegaRule`; ValueError otherwise."""
+    """``THRESHOLD``, ``THRESHOLD,ZETA`` or ``THRESHOLD,ZETA,ZETA_RATE`` (or empty: the defaults) ->
+    :class:`OmegaRule`; ValueError otherwise."""
     parts = [p for p in text.split(',')] if text else []
     try:
         values = [float(p) for p in parts]
     except ValueError:
-        raise ValueError(f'a rule is rule[:THRESHOLD[,ZETA]] with numbers, got {text!r}') from None
-    if len(values) > 2:
-        raise ValueError(f'a rule is rule[:THRESHOLD[,ZETA]], got {len(values)} numbers in {text!r}')
+        raise ValueError(f'a rule is rule[:THRESHOLD[,ZETA[,ZETA_RATE]]] with numbers, got {text!r}') from None
+    if len(values) > 3:
+        raise ValueError(f'a rule is rule[:THRESHOLD[,ZETA[,ZETA_RATE]]], got {len(values)} numbers in {text!r}')
     threshold = values[0] if values else OMEGA_RULE_THRESHOLD
-    return OmegaRule(threshold, zeta_threshold=values[1] if len(values) == 2 else None)
+    return OmegaRule(threshold, zeta_threshold=values[1] if len(values) >= 2 else None,
+                     zeta_rate=values[2] if len(values) == 3 else None)
 
 
 def episode_seeds(spec: EvalSpec) -> np.ndarray:

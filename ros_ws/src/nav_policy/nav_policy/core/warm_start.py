@@ -79,7 +79,7 @@ class WarmStartConfig:
         """The :class:`~nav_policy.core.evaluation.OmegaRule` that ``rule`` names."""
         from .evaluation import parse_rule  # (evaluation imports this module)
         if not (self.rule == 'rule' or self.rule.startswith('rule:')):
-            raise ValueError(f"warm-start rule must be rule[:THRESHOLD[,ZETA]], got {self.rule!r}")
+            raise ValueError(f"warm-start rule must be rule[:THRESHOLD[,ZETA[,ZETA_RATE]]], got {self.rule!r}")
         return parse_rule(self.rule[len('rule:'):])
 
     @property
