@@ -11,7 +11,8 @@ its two daughters), and the wire, held at a fixed roll (no rotation, constant in
 the parent's start for each of ``--rolls`` initial rotations. It prints the daughters' angles off the parent and
 the azimuth between them, and per roll the outcome (``s``: into ``good``, ``f``: into ``bad``, ``t``: timeout)
 and the most negative omega seen: where the roll window that reaches ``good`` lies against omega's minimum
-(the paper's "tip away from the wrong branch").
+(the paper's "tip away from the wrong branch"); and the means of zeta_t[0] (the distal tip tangent against the
+path's centerline one diameter ahead) and of omega over the last diameter before the bifurcation.
 
 ``subtree``: each controller on the subtree rooted at each of ``--roots`` (the root branch and all its
 descendants, the insertion at the root's start) towards ``--target``, ``--episodes`` episodes with the
@@ -97,19 +98,23 @@ def sweep(args) -> None:
     env = GuidewireNavEnv(scen, EnvConfig(driver=driver))
     print(json.dumps({'anatomy': args.anatomy, 'parent': args.parent, 'good': args.good, 'bad': args.bad,
                       **daughter_angles(tree, args.parent, args.good, args.bad)}), flush=True)
-    hits = 0
+    hits, zeta0 = 0, env.config.observation.names().index('zeta_t[0]')
     for i in range(args.rolls):
         roll = -math.pi + 2.0 * math.pi * i / args.rolls
         scen.roll_rad = roll
         obs, info = env.reset(seed=i)
-        omegas, done = [], False
+        omegas, last_diameter, done = [], [], False
         while not done:
             obs, _, term, trunc, info = env.step(np.zeros(1, np.float32))
             omegas.append(info['omega'])
+            if -1.0 <= info['past_junction_diameters'] < 0.0:       # the last diameter before the bifurcation
+                last_diameter.append((obs[zeta0], info['omega']))
             done = term or trunc
         hits += info['outcome'] == 'success'
+        near = np.mean(last_diameter, axis=0).round(2).tolist() if last_diameter else [None, None]
         print(json.dumps({'roll_deg': round(math.degrees(roll)), 'outcome': info['outcome'],
-                          'min_omega': round(float(min(omegas)), 3)}), flush=True)
+                          'min_omega': round(float(min(omegas)), 3),
+                          'zeta0_last_diameter': near[0], 'omega_last_diameter': near[1]}), flush=True)
     print(json.dumps({'rolls': args.rolls, 'into_good': hits}), flush=True)
 
 

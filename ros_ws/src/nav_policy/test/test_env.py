@@ -179,3 +179,26 @@ def test_env_config_validation():
         EnvConfig(max_rotation_rad_s=0.0)
     with pytest.raises(ValueError):
         DriverConfig(insertion_mm_s_range=(10.0, 5.0))
+
+
+@pytest.mark.unit
+def test_info_says_how_far_past_the_next_bifurcation_the_tip_is():
+    """``past_junction_diameters`` (a diagnostic, not in Omega): the tip's arc position minus the next
+    bifurcation's, in its diameters; negative on the way in, at most 1 (one diameter past it the next one is
+    next), NaN once none is left."""
+    from nav_policy.core.evaluation import OmegaRule
+    env = GuidewireNavEnv()
+    rule = OmegaRule()
+    obs, info = env.reset(seed=3)
+    past = [info['past_junction_diameters']]
+    done = False
+    while not done:
+        obs, _, term, trunc, info = env.step(rule(obs))
+        past.append(info['past_junction_diameters'])
+        done = term or trunc
+    past = np.array(past)
+    finite = past[np.isfinite(past)]
+    assert past[0] < -3.0 and finite.max() <= 1.0 + 1e-9
+    assert finite[49] > finite[0] + 0.3                  # the tip advances towards it
+    if info['outcome'] == 'success':                     # a single Y: passed, none left
+        assert np.isnan(past[-1])

@@ -158,6 +158,12 @@ class GuidewireNavEnv(gym.Env):
 
     def _info(self, ob, outcome: str, reason: str) -> dict:
         ep = self.episode
+        path = self._obs.path
+        k = ob.next_junction
+        # where the tip is relative to the next bifurcation on the controller's centerlines, in its diameters
+        # (negative before it; NaN once none is left): for diagnostics, not part of Omega
+        past = (float((ob.s_tip_mm - path.junction_arc_mm[k]) / path.junctions[k].diameter_mm)
+                if k < len(path.junctions) else float('nan'))
         return {'outcome': outcome, 'reason': reason, 'target': ep.target, 'omega': ob.omega,
-                'lambda': ob.lambda_t, 'next_junction': ob.next_junction,
+                'lambda': ob.lambda_t, 'next_junction': ob.next_junction, 'past_junction_diameters': past,
                 'elapsed_s': ep.sim.time_s - self._t0, 'tip_mm': ep.sim.state.tip_mm.copy()}
