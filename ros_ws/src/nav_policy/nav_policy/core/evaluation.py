@@ -170,7 +170,8 @@ class OmegaRule:
         return action.to(obs.dtype)    # a torch tensor
 
     def spec(self) -> str:
-        """The ``rule:THRESHOLD[,ZETA]`` text that builds this rule (``load_policy``, ``--warm-start-rule``)."""
+        """The ``rule:THRESHOLD[,ZETA[,ZETA_RATE]]`` text that builds this rule (``load_policy``,
+        ``--warm-start-rule``); those build rules turning at full speed (``rate`` 1)."""
         text = f'rule:{self.threshold:g}'
         if self.zeta_threshold is not None:
             text += f',{self.zeta_threshold:g}' + ('' if self.zeta_rate == self.rate else f',{self.zeta_rate:g}')
@@ -180,7 +181,7 @@ class OmegaRule:
 def parse_rule(text: str) -> OmegaRule:
     """``THRESHOLD``, ``THRESHOLD,ZETA`` or ``THRESHOLD,ZETA,ZETA_RATE`` (or empty: the defaults) ->
     :class:`OmegaRule`; ValueError otherwise."""
-    parts = [p for p in text.split(',')] if text else []
+    parts = text.split(',') if text else []
     try:
         values = [float(p) for p in parts]
     except ValueError:

@@ -26,9 +26,10 @@ settings:
    successes in the heart and the liver; with 0: 34/50 (nav_policy README, "A freer hold"). So the default
    stays symmetric.
 
-The teacher (``rule``) is the plain Omega rule by default (the shipped policy's); ``rule:THRESHOLD,ZETA`` gates it
-on zeta as well (:class:`~nav_policy.core.evaluation.OmegaRule`: keep turning while the distal tip is not yet
-along the centerline one diameter ahead, which near a bifurcation lies in the branch towards the target).
+The teacher (``rule``) is the plain Omega rule by default (the shipped policy's);
+``rule:THRESHOLD,ZETA[,ZETA_RATE]`` gates it on zeta as well (:class:`~nav_policy.core.evaluation.OmegaRule`:
+keep turning while the distal tip is not yet along the centerline one diameter ahead, which near a bifurcation
+lies in the branch towards the target).
 
 The entropy coefficient starts at ``init_ent_coef`` (SB3's ``'auto_<value>'``, still learned): SB3's default start
 of 1.0 weighs entropy as much as a whole step's reward and would spread the cloned policy before the critic
@@ -58,7 +59,7 @@ class WarmStartConfig:
     bc_weight: float = 6.0       # the shipped policy's; 2.0 for the one shipped before it (nav_policy README)
     bc_hold_weight: float | None = None   # weight where the rule holds still (None: bc_weight)
     demo_seed_offset: int = 7_777
-    #: the teacher: ``rule:THRESHOLD[,ZETA]`` (:func:`~nav_policy.core.evaluation.parse_rule`); the shipped
+    #: the teacher: ``rule:THRESHOLD[,ZETA[,ZETA_RATE]]`` (:func:`~nav_policy.core.evaluation.parse_rule`); the shipped
     #: policy's is the plain Omega rule
     rule: str = 'rule:-0.15'
 
