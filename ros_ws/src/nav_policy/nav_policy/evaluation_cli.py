@@ -5,8 +5,6 @@ import json
 from pathlib import Path
 
 ANATOMY_HELP = 'heart, liver, or a guidewire-anatomy/1 JSON file'
-#: ``--policy`` value of the fixed baseline on omega (:class:`~nav_policy.core.evaluation.OmegaRule`)
-RULE_PREFIX = 'rule'
 POLICY_HELP = ('policy .zip (default: the shipped one), or rule[:THRESHOLD[,ZETA[,ZETA_RATE]]] for the fixed '
                'baseline that turns at full speed while omega > THRESHOLD (default -0.15) and, with ZETA, at '
                'ZETA_RATE (default full speed) while zeta_t[0] < ZETA')
@@ -71,9 +69,9 @@ def add_eval_commands(sub) -> None:
 
 def load_policy(path: str):
     """An SB3 policy file, or ``rule[:THRESHOLD[,ZETA[,ZETA_RATE]]]`` for the fixed baseline (``OmegaRule``)."""
-    if path == RULE_PREFIX or path.startswith(RULE_PREFIX + ':'):
-        from .core.evaluation import parse_rule
-        return parse_rule(path[len(RULE_PREFIX) + 1:])
+    from .core.evaluation import is_rule_spec, rule_from_spec
+    if is_rule_spec(path):
+        return rule_from_spec(path)
     import torch
     from stable_baselines3 import SAC
     torch.set_num_threads(1)

@@ -178,6 +178,22 @@ class OmegaRule:
         return text
 
 
+#: the text that names an :class:`OmegaRule` instead of a policy file: ``rule[:THRESHOLD[,ZETA[,ZETA_RATE]]]``
+RULE_PREFIX = 'rule'
+
+
+def is_rule_spec(text: str) -> bool:
+    return text == RULE_PREFIX or text.startswith(RULE_PREFIX + ':')
+
+
+def rule_from_spec(spec: str) -> OmegaRule:
+    """``rule[:THRESHOLD[,ZETA[,ZETA_RATE]]]`` -> :class:`OmegaRule` (``gwnav policy eval --policy``, the warm
+    start's teacher); ValueError otherwise."""
+    if not is_rule_spec(spec):
+        raise ValueError(f'a rule is rule[:THRESHOLD[,ZETA[,ZETA_RATE]]], got {spec!r}')
+    return parse_rule(spec[len(RULE_PREFIX) + 1:])
+
+
 def parse_rule(text: str) -> OmegaRule:
     """``THRESHOLD``, ``THRESHOLD,ZETA`` or ``THRESHOLD,ZETA,ZETA_RATE`` (or empty: the defaults) ->
     :class:`OmegaRule`; ValueError otherwise."""

@@ -59,8 +59,8 @@ class WarmStartConfig:
     bc_weight: float = 6.0       # the shipped policy's; 2.0 for the one shipped before it (nav_policy README)
     bc_hold_weight: float | None = None   # weight where the rule holds still (None: bc_weight)
     demo_seed_offset: int = 7_777
-    #: the teacher: ``rule:THRESHOLD[,ZETA[,ZETA_RATE]]`` (:func:`~nav_policy.core.evaluation.parse_rule`); the shipped
-    #: policy's is the plain Omega rule
+    #: the teacher: ``rule:THRESHOLD[,ZETA[,ZETA_RATE]]`` (:func:`~nav_policy.core.evaluation.rule_from_spec`);
+    #: the shipped policy's is the plain Omega rule
     rule: str = 'rule:-0.15'
 
     def __post_init__(self) -> None:
@@ -78,10 +78,8 @@ class WarmStartConfig:
 
     def teacher(self):
         """The :class:`~nav_policy.core.evaluation.OmegaRule` that ``rule`` names."""
-        from .evaluation import parse_rule  # (evaluation imports this module)
-        if not (self.rule == 'rule' or self.rule.startswith('rule:')):
-            raise ValueError(f"warm-start rule must be rule[:THRESHOLD[,ZETA[,ZETA_RATE]]], got {self.rule!r}")
-        return parse_rule(self.rule[len('rule:'):])
+        from .evaluation import rule_from_spec  # (evaluation imports this module)
+        return rule_from_spec(self.rule)
 
     @property
     def hold_weight(self) -> float:
