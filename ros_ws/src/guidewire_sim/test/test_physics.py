@@ -1,4 +1,5 @@
 """Verification and behaviour of the guidewire physics (tolerances from core.verify.TOLERANCES)."""
+import dataclasses
 import json
 import math
 import subprocess
@@ -14,9 +15,30 @@ from guidewire_sim.core.oracle import branch_entry_rate
 from guidewire_sim.core.procedural import ybif_tree
 from guidewire_sim.core.scenes import build_scene
 from guidewire_sim.core.simulator import SimConfig, Simulator
-from guidewire_sim.core.wire import HEART_WIRE, GuidewireConfig
+from guidewire_sim.core.wire import HEART_WIRE, LIVER_WIRE, GuidewireConfig
 
 TOL = verify.TOLERANCES
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize('wire', [HEART_WIRE, LIVER_WIRE], ids=['heart', 'liver'])
+def test_the_soft_segment_has_no_coarse_elements(wire):
+    """The soft distal segment buckles when the tip is caught: 3 mm elements there hinge (see
+    test_a_wire_prolapsing_at_a_liver_junction_keeps_converging in nav_policy). Fine elements over the distal
+    fine_length_mm, soft_element_mm ones over the rest of the soft segment, coarse ones only behind it."""
+    d = wire.discretize()
+    from_tip = wire.length_mm - d.s[:-1]                # each edge's proximal end, measured from the tip
+    fine = from_tip <= wire.fine_length_mm + 1e-9
+    soft = ~fine & (from_tip <= wire.soft_length_mm + 1e-9)
+    assert d.lbar[fine].max() <= wire.fine_element_mm + 1e-9
+    assert soft.sum() >= (wire.soft_length_mm - wire.fine_length_mm) / wire.soft_element_mm
+    assert d.lbar[soft].max() <= wire.soft_element_mm + 1e-9
+    assert d.lbar[~fine & ~soft].min() > wire.soft_element_mm
+    # soft_element_mm=None: the two-zone layout (coarse up to the fine part), as before 2026-12-17
+    old = dataclasses.replace(wire, soft_element_mm=None).discretize()
+    assert np.allclose(old.lbar[old.lbar > 1.0], (wire.length_mm - wire.fine_length_mm) / 95)
+    with pytest.raises(ValueError, match='soft_element_mm'):
+        dataclasses.replace(wire, soft_element_mm=0.0)
 
 
 @pytest.mark.numerical
@@ -194,7 +216,10 @@ def test_warm_start_does_not_change_the_solution():
             r = sim.step(20.0, 2.0 if k > 60 else 0.0)
             assert r.converged
         results.append(r.state.positions_mm)
-    assert np.abs(results[0] - results[1]).max() < 5e-3
+    # both converge to the solver's 0.2 mN residual, which leaves the soft J tip a few micrometres apart
+    # (7.2e-3 mm at the tip; 4.7e-3 mm with 3 mm elements in the soft segment); a predictor that changed the
+    # equilibrium would move it by tenths of a millimetre
+    assert np.abs(results[0] - results[1]).max() < 1e-2
 
 
 @pytest.mark.unit
@@ -307,9 +332,12 @@ def test_a_wire_caught_at_a_junction_snaps_free_instead_of_freezing():
     v_mm_s, w_rad_s = saved['command']
     assert np.allclose(state['points'], tree.all_points(), rtol=0, atol=1e-6)   # the file keeps 6 decimals
     state['points'] = tree.all_points()
+    # the state was saved with 3 mm elements right behind the fine distal 16 mm (the wire's default then)
+    wire = dataclasses.replace(HEART_WIRE, soft_element_mm=None)
+    assert len(state['x']) == len(wire.discretize().s)
     results = {}
     for budget in (80, SimConfig().retry_max_iterations):
-        sim = Simulator(tree, HEART_WIRE, config=SimConfig(retry_max_iterations=budget))
+        sim = Simulator(tree, wire, config=SimConfig(retry_max_iterations=budget))
         sim._restore(state)
         first = sim.step(v_mm_s, w_rad_s)
         hold = sim.step(0.0, 0.0)

@@ -179,6 +179,35 @@ def test_env_config_validation():
         EnvConfig(max_rotation_rad_s=0.0)
     with pytest.raises(ValueError):
         DriverConfig(insertion_mm_s_range=(10.0, 5.0))
+    with pytest.raises(ValueError, match='max_jammed_steps'):
+        EnvConfig(max_jammed_steps=0)
+
+
+@pytest.mark.unit
+def test_a_jammed_wire_ends_the_episode_early_as_a_timeout():
+    """A simulator that stops converging (no equilibrium from the wire's state) ends the episode after
+    EnvConfig.max_jammed_steps steps in a row, as a timeout that says why; a converged step resets the count."""
+    import dataclasses
+    env = GuidewireNavEnv(AnatomyScenarios(ybif_tree(), HEART_WIRE, 'static'), EnvConfig(max_jammed_steps=5))
+    env.reset(seed=0)
+    sim = env.episode.sim
+    real_step = sim.step
+    pattern = iter([False] * 4 + [True] + [False] * 10)   # 4 failures, one converged step, then failures
+
+    def step(v, w):
+        return dataclasses.replace(real_step(v, w), converged=next(pattern))
+
+    sim.step = step
+    outcomes = []
+    for _ in range(10):
+        _, _, term, trunc, info = env.step(np.array([0.0], np.float32))
+        outcomes.append((info['jammed_steps'], info['outcome'], term, trunc))
+        if term or trunc:
+            break
+    assert [o[0] for o in outcomes] == [1, 2, 3, 4, 0, 1, 2, 3, 4, 5]
+    assert all(o[1:] == ('running', False, False) for o in outcomes[:-1])
+    assert outcomes[-1][1:] == ('timeout', False, True)
+    assert info['reason'].startswith('wire jammed: no converged simulator step for 5 steps (0.05 s)')
 
 
 @pytest.mark.unit
@@ -202,3 +231,47 @@ def test_info_says_how_far_past_the_next_bifurcation_the_tip_is():
     assert finite[49] > finite[0] + 0.3                  # the tip advances towards it
     if info['outcome'] == 'success':                     # a single Y: passed, none left
         assert np.isnan(past[-1])
+
+
+class _TurnPastOmega:
+    """Turns at full speed while omega > -0.15, then on while omega still falls: a rule that keeps turning
+    while the tip is caught (observation index 9 is omega)."""
+
+    def __init__(self) -> None:
+        self.prev, self.turning = None, False
+
+    def __call__(self, obs):
+        w = float(obs[9])
+        if w > -0.15:
+            self.turning = True
+        elif self.turning and self.prev is not None and (w > self.prev - 0.002 or w < -0.6):
+            self.turning = False
+        self.prev = w
+        return np.array([1.0 if self.turning else 0.0], np.float32)
+
+
+@pytest.mark.slow
+def test_a_wire_prolapsing_at_a_liver_junction_keeps_converging():
+    """Regression: static liver, target T5, episode seed 1003, the rule above. The tip is caught at the
+    branch 6 junction from t = 5.6 s while the driver pushes on; with 3 mm elements in the soft segment behind
+    the fine distal 16 mm (GuidewireConfig.soft_element_mm=None), it folded at one of their nodes (28 mm from
+    the tip) to 180 degrees by t = 7.9 s, and from there no step converged (each cost ~1.5 s of Newton
+    iterations) until the timeout."""
+    from nav_policy.core.evaluation import EvalSpec, build_scenarios
+    scen = build_scenarios(EvalSpec('liver', 'static', 1, seed=0))
+    scen.targets = ['T5']
+    env = GuidewireNavEnv(scen)
+    rule = _TurnPastOmega()
+    obs, info = env.reset(seed=1003)
+    done, longest, bends = False, 0, []
+    while not done:
+        obs, _, term, trunc, info = env.step(rule(obs))
+        done = term or trunc
+        longest = max(longest, info['jammed_steps'])
+        st = env.episode.sim.state
+        e = np.diff(st.positions_mm[st.first_free_node:], axis=0)
+        t = e / np.linalg.norm(e, axis=1, keepdims=True)
+        bends.append(float(np.degrees(np.arccos(np.clip((t[1:] * t[:-1]).sum(1), -1.0, 1.0))).max()))
+    assert longest < 5, f'{longest} non-converged steps in a row ({info["reason"]})'
+    assert not info['reason'].startswith('wire jammed')
+    assert max(bends) < 120.0

@@ -28,6 +28,11 @@ class GuidewireConfig:
     tip_curvature_per_mm: float = 0.38
     fine_length_mm: float = 16.0         # distal part with fine elements (the part that turns into a branch)
     fine_element_mm: float = 0.75
+    #: elements of the rest of the soft segment (behind the fine part; None: the coarse elements). The soft
+    #: segment buckles when the tip is caught: with 3 mm elements there, a wire prolapsing at a liver junction
+    #: folded to 180 degrees at one node, where the discrete curvature is singular, and no later step converged.
+    #: 1.5 mm costs ~4 % of the Y bench's speed; 0.75 mm over the whole soft segment doubled its Newton iterations
+    soft_element_mm: float | None = 1.5
     coarse_element_mm: float = 3.0
     axial_stiffness_factor: float = 1.0  # scales EA (1 = the real cross-section)
 
@@ -38,6 +43,10 @@ class GuidewireConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f'GuidewireConfig.{name} must be finite and > 0, got {v}')
+        if self.soft_element_mm is not None and not (math.isfinite(self.soft_element_mm)
+                                                     and self.soft_element_mm > 0):
+            raise ValueError(f'GuidewireConfig.soft_element_mm must be None or finite and > 0, '
+                             f'got {self.soft_element_mm}')
         if not 0 <= self.poisson_ratio < 0.5:
             raise ValueError('GuidewireConfig.poisson_ratio must be in [0, 0.5)')
         for name in ('soft_length_mm', 'tip_length_mm', 'fine_length_mm', 'tip_curvature_per_mm'):
@@ -62,13 +71,19 @@ LIVER_WIRE = GuidewireConfig(tip_length_mm=6.5, tip_curvature_per_mm=0.26)
 
 
 def _edge_lengths(w: GuidewireConfig) -> np.ndarray:
-    coarse_len = w.length_mm - w.fine_length_mm
-    n_coarse = max(1, int(math.ceil(coarse_len / w.coarse_element_mm))) if coarse_len > 1e-9 else 0
-    n_fine = max(1, int(math.ceil(w.fine_length_mm / w.fine_element_mm)))
+    """(n,) rest edge lengths, proximal -> distal: coarse, then the soft segment behind the fine part in
+    ``soft_element_mm`` elements (if set and that part is not empty), then the fine distal part; each zone
+    split into equal elements no longer than its size."""
+    soft_end = (min(max(w.soft_length_mm, w.fine_length_mm), w.length_mm) if w.soft_element_mm is not None
+                else w.fine_length_mm)
+    zones = ((w.length_mm - soft_end, w.coarse_element_mm),
+             (soft_end - w.fine_length_mm, w.soft_element_mm or w.coarse_element_mm),
+             (w.fine_length_mm, w.fine_element_mm))
     parts = []
-    if n_coarse:
-        parts.append(np.full(n_coarse, coarse_len / n_coarse))
-    parts.append(np.full(n_fine, w.fine_length_mm / n_fine))
+    for zone_mm, element_mm in zones:
+        if zone_mm > 1e-9:
+            n = max(1, int(math.ceil(zone_mm / element_mm)))
+            parts.append(np.full(n, zone_mm / n))
     return np.concatenate(parts)
 
 

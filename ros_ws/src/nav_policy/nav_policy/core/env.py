@@ -8,8 +8,9 @@ speed drawn uniformly in ``insertion_mm_s_range`` and redrawn at random instants
 
 Observation and reward: :mod:`observation` (the paper's Omega and r); the three reward terms are in ``info``.
 Episode outcome: the judge of ``guidewire_sim.core.episode`` (ARCHITECTURE.md), on the *true* current vessels;
-``terminated`` on success or failure, ``truncated`` on timeout. All randomness comes from the environment's seeded
-generator (``reset(seed=...)``).
+``terminated`` on success or failure, ``truncated`` on timeout (also when the simulator has not converged for
+``EnvConfig.max_jammed_steps`` steps in a row: a jammed wire, ended early). All randomness comes from the
+environment's seeded generator (``reset(seed=...)``).
 """
 from __future__ import annotations
 
@@ -78,12 +79,19 @@ class EnvConfig:
     driver: DriverConfig = field(default_factory=DriverConfig)
     observation: ObservationConfig = field(default_factory=ObservationConfig)
     sensed_length_mm: float = SENSED_LENGTH_MM
+    #: this many non-converged simulator steps in a row (the solver finds no equilibrium from the wire's last
+    #: state, a hold and the driver's pull-back included) end the episode early as a timeout: such a wire
+    #: cannot move, and each of its steps costs about a second of Newton iterations, so running on to the
+    #: time limit froze an evaluation for tens of minutes
+    max_jammed_steps: int = 50
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.max_rotation_rad_s) and self.max_rotation_rad_s > 0):
             raise ValueError('max_rotation_rad_s must be > 0')
         if not self.sensed_length_mm > 0:
             raise ValueError('sensed_length_mm must be > 0')
+        if self.max_jammed_steps < 1:
+            raise ValueError('max_jammed_steps must be >= 1')
 
 
 class GuidewireNavEnv(gym.Env):
@@ -126,6 +134,7 @@ class GuidewireNavEnv(gym.Env):
         wire = sim.wire
         self._obs = ObservationBuilder(ep.tree, ep.target, wire.tip_length_mm, dt, self.config.observation)
         self._action = 0.0
+        self._jammed_steps = 0
         ob = self._obs.update(self.shape_source(sim.state), ep.centerlines(sim), 0.0)
         self._last = ob
         return ob.vector, self._info(ob, 'running', '')
@@ -144,16 +153,23 @@ class GuidewireNavEnv(gym.Env):
         st = res.state
         verdict = self._judge.evaluate(st.tip_mm, st.out_of_vessel, sim.time_s - self._t0,
                                        sim.centerline_points_now() if ep.moving else None)
+        outcome, reason = verdict.outcome, verdict.reason
+        self._jammed_steps = 0 if res.converged else self._jammed_steps + 1
+        if outcome == 'running' and self._jammed_steps >= self.config.max_jammed_steps:
+            outcome = 'timeout'
+            reason = (f'wire jammed: no converged simulator step for {self._jammed_steps} steps '
+                      f'({self._jammed_steps * sim.config.dt_s:.2f} s); ended early')
         ob = self._obs.update(self.shape_source(st), ep.centerlines(sim), a)
         self._last = ob
         terms = reward_terms(ob.omega, ob.lambda_t, a)
         reward = float(sum(terms.values()))
-        terminated = verdict.outcome in ('success', 'failure')
-        truncated = verdict.outcome == 'timeout'
-        info = self._info(ob, verdict.outcome, verdict.reason)
+        terminated = outcome in ('success', 'failure')
+        truncated = outcome == 'timeout'
+        info = self._info(ob, outcome, reason)
         info.update(terms)
         info['insertion_mm_s'] = v
         info['converged'] = res.converged
+        info['jammed_steps'] = self._jammed_steps
         return ob.vector, reward, terminated, truncated, info
 
     def _info(self, ob, outcome: str, reason: str) -> dict:
