@@ -31,7 +31,7 @@ class GuidewireConfig:
     #: elements of the rest of the soft segment (behind the fine part; None: the coarse elements). The soft
     #: segment buckles when the tip is caught: with 3 mm elements there, a wire prolapsing at a liver junction
     #: folded to 180 degrees at one node, where the discrete curvature is singular, and no later step converged.
-    #: 1.5 mm costs ~4 % of the Y bench's speed; 0.75 mm over the whole soft segment doubled its Newton iterations
+    #: 1.5 mm cost 2-23 % of the Y bench's steps/s (interleaved runs); 0.75 mm there doubled its Newton iterations
     soft_element_mm: float | None = 1.5
     coarse_element_mm: float = 3.0
     axial_stiffness_factor: float = 1.0  # scales EA (1 = the real cross-section)
