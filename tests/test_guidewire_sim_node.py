@@ -112,6 +112,14 @@ def test_centerline_markers_target_and_episode_messages():
 
 
 @pytest.mark.unit
+def test_a_jammed_wire_is_an_early_timeout_that_says_why():
+    from guidewire_sim.core.episode import MAX_JAMMED_STEPS, jammed_verdict
+    v = jammed_verdict(MAX_JAMMED_STEPS, 0.01)
+    assert v.outcome == 'timeout'
+    assert v.reason == 'wire jammed: no converged simulator step for 50 steps (0.50 s); ended early'
+
+
+@pytest.mark.unit
 def test_episode_judge_outcomes_on_ybif():
     from guidewire_sim.core.episode import EpisodeJudge
     tree = _ybif()
@@ -252,3 +260,40 @@ def test_node_rejects_a_missing_anatomy_file(start_process, tmp_path):
     proc = start_process(['guidewire_sim_node', '--ros-args', '-p', f'anatomy:={tmp_path / "missing.json"}'])
     assert proc.wait(30) == 2
     assert 'cannot start' in proc.output() and 'no such file' in proc.output()
+
+
+@pytest.mark.ros
+def test_node_ends_an_episode_early_when_the_wire_is_jammed(ros_context, ros_node):
+    """A simulator that stops converging: after max_jammed_steps steps in a row the node publishes a timeout
+    that says why and starts the next episode, instead of stepping a wire that cannot move until the limit."""
+    import dataclasses
+
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.parameter import Parameter
+
+    from guidewire_sim.ros import qos
+    from guidewire_sim.ros.conversions import episode_fields
+    from guidewire_sim.ros.guidewire_sim_node import GuidewireSimNode
+
+    episodes = []
+    sub = ros_node.create_subscription(DiagnosticArray, 'navigation/episode', episodes.append, qos.EPISODE)
+    sim_node = GuidewireSimNode(context=ros_context, parameter_overrides=[
+        Parameter('anatomy', value='ybif'), Parameter('rate_factor', value=10.0),
+        Parameter('max_jammed_steps', value=5)])
+    try:
+        real_step = sim_node.sim.step
+        sim_node.sim.step = lambda v, w: dataclasses.replace(real_step(v, w), converged=False)
+        wait_for_publisher_count(sub, 1, timeout_s=NODE_START_TIMEOUT_S)   # matched before it steps at all
+        ros_node.executor.add_node(sim_node)
+
+        def ended():
+            return [f for f in map(episode_fields, episodes) if f['outcome'] != 'running']
+
+        first = spin_until(ended, timeout_s=30.0, node=ros_node, what='an episode outcome')[0]
+    finally:
+        if sim_node.executor is not None:
+            sim_node.executor.remove_node(sim_node)
+        sim_node.destroy_node()
+    assert first['outcome'] == 'timeout' and first['episode'] == '0'
+    assert first['reason'] == 'wire jammed: no converged simulator step for 5 steps (0.05 s); ended early'
+    assert float(first['time_s']) == pytest.approx(0.05, abs=1e-6)

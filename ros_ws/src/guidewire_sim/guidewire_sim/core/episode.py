@@ -4,7 +4,9 @@
 **failure** when the tip is more than one vessel diameter (of the wrong branch, at its start) past a bifurcation
 into a branch not on the path to the target (the continuation of a path branch beyond the junction of the next
 path branch counts as such a branch), or the wire leaves the vessel; **timeout** after a time limit derived from
-the path length (:data:`TIMEOUT_S_PER_MM`, at least :data:`MIN_TIMEOUT_S`): 3x the time at 20 mm/s.
+the path length (:data:`TIMEOUT_S_PER_MM`, at least :data:`MIN_TIMEOUT_S`): 3x the time at 20 mm/s. A wire the
+simulator cannot move (:data:`MAX_JAMMED_STEPS` non-converged steps in a row) is a timeout reached early
+(:func:`jammed_verdict`): the training environment and the simulator node end such an episode at once.
 
 The judge works on the current centerline points (the moving vessels) without building a tree each step.
 """
@@ -18,6 +20,10 @@ from .anatomy import _closest_on_polyline as closest_on_polyline
 
 TIMEOUT_S_PER_MM = 0.15
 MIN_TIMEOUT_S = 5.0
+#: non-converged simulator steps in a row after which an episode ends early as a timeout: the solver finds no
+#: equilibrium from the wire's last state (a hold and the driver's pull-back included), so the wire cannot move,
+#: and each such step costs about a second of Newton iterations (running on to the time limit froze evaluations)
+MAX_JAMMED_STEPS = 50
 
 
 def _closest_on_polyline(points: np.ndarray, q: np.ndarray) -> tuple[int, float, float]:
@@ -30,6 +36,12 @@ def _closest_on_polyline(points: np.ndarray, q: np.ndarray) -> tuple[int, float,
 class Verdict:
     outcome: str     # running | success | failure | timeout
     reason: str = ''
+
+
+def jammed_verdict(jammed_steps: int, dt_s: float) -> Verdict:
+    """The early timeout of a jammed wire: ``jammed_steps`` non-converged steps of ``dt_s`` in a row."""
+    return Verdict('timeout', f'wire jammed: no converged simulator step for {jammed_steps} steps '
+                              f'({jammed_steps * dt_s:.2f} s); ended early')
 
 
 class EpisodeJudge:

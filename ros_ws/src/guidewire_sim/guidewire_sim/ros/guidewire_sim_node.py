@@ -22,6 +22,8 @@ name                    default    meaning
 ``max_episode_time``    0.0        s of sim time; 0 = derived from the path length: 0.15 s per mm from the
                                    insertion point to the target (3x the time at 20 mm/s), at least 5 s
 ``command_timeout``     0.5        s of sim time without a command -> zero velocities [0, 60]
+``max_jammed_steps``    50         non-converged steps in a row that end the episode early as a timeout
+                                   (``wire jammed``: the wire cannot move) [1, 100000]
 ======================  =========  ==========================================================================
 
 Topics (QoS in :mod:`guidewire_sim.ros.qos`; SI units; geometry in frame ``patient``):
@@ -50,7 +52,8 @@ Episode outcome (ARCHITECTURE.md): **success** when the tip is within the vessel
 inside the target's branch; **failure** when the tip is more than one vessel diameter (of the wrong branch, at its
 start) past a bifurcation into a branch not on the path to the target (the continuation of a path branch beyond
 the junction of the next path branch counts as such a branch), or the wire leaves the vessel
-(``state.out_of_vessel``); **timeout** after ``max_episode_time``. After an outcome the wire is reset to the
+(``state.out_of_vessel``); **timeout** after ``max_episode_time``, or early after ``max_jammed_steps``
+non-converged steps in a row (reason ``wire jammed: ...``). After an outcome the wire is reset to the
 insertion point with a new initial rotation (sim time keeps running, so the vessels' motion stays continuous).
 """
 from __future__ import annotations
@@ -68,7 +71,7 @@ from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray
 
-from guidewire_sim.core.episode import EpisodeJudge, Verdict
+from guidewire_sim.core.episode import MAX_JAMMED_STEPS, EpisodeJudge, Verdict, jammed_verdict
 from guidewire_sim.core.scenes import MOTIONS, build_tree, make_motion
 from guidewire_sim.ros import conversions as conv
 from guidewire_sim.ros import qos
@@ -122,10 +125,13 @@ class GuidewireSimNode(Node):
             fp_range=(0.0, 3600.0)))
         self.declare_parameter('command_timeout', 0.5, _descriptor(
             'sim seconds without a command after which the velocities are zeroed', D, fp_range=(0.0, 60.0)))
+        self.declare_parameter('max_jammed_steps', MAX_JAMMED_STEPS, _descriptor(
+            'non-converged simulator steps in a row that end the episode early as a timeout (a jammed wire)', N,
+            int_range=(1, 100_000)))
 
         p = {name: self.get_parameter(name).value for name in (
             'anatomy', 'motion', 'wire', 'dt', 'rate_factor', 'target', 'seed', 'initial_rotation',
-            'max_episode_time', 'command_timeout')}
+            'max_episode_time', 'command_timeout', 'max_jammed_steps')}
         if p['motion'] not in MOTIONS:
             raise ValueError(f"motion must be one of {', '.join(MOTIONS)}, got {p['motion']!r}")
         if p['wire'] not in WIRES:
@@ -190,6 +196,7 @@ class GuidewireSimNode(Node):
             self.sim.reset(initial_rotation_rad=rot)
         self.episode += 1
         self.episode_start_s = self.sim.time_s
+        self.jammed_steps = 0
         t = self.sim.time_s
         self._publish_centerlines(t, force=True)
         self._publish_target(t)
@@ -263,6 +270,9 @@ class GuidewireSimNode(Node):
         if self.moving and self._publish_centerlines(t):
             self._publish_target(t)
         verdict = self.judge.evaluate(state.tip_mm, state.out_of_vessel, t - self.episode_start_s, pts)
+        self.jammed_steps = 0 if result.converged else self.jammed_steps + 1
+        if verdict.outcome == 'running' and self.jammed_steps >= int(self.params['max_jammed_steps']):
+            verdict = jammed_verdict(self.jammed_steps, sim.config.dt_s)
         if verdict.outcome != 'running':
             self._end_episode(verdict, state, t)
 

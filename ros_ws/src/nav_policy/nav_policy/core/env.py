@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 import gymnasium as gym
 import numpy as np
 
-from guidewire_sim.core.episode import EpisodeJudge
+from guidewire_sim.core.episode import MAX_JAMMED_STEPS, EpisodeJudge, jammed_verdict
 
 from .observation import ObservationBuilder, ObservationConfig, reward_terms
 from .scenarios import Episode, ProceduralScenarios
@@ -79,11 +79,9 @@ class EnvConfig:
     driver: DriverConfig = field(default_factory=DriverConfig)
     observation: ObservationConfig = field(default_factory=ObservationConfig)
     sensed_length_mm: float = SENSED_LENGTH_MM
-    #: this many non-converged simulator steps in a row (the solver finds no equilibrium from the wire's last
-    #: state, a hold and the driver's pull-back included) end the episode early as a timeout: such a wire
-    #: cannot move, and each of its steps costs about a second of Newton iterations, so running on to the
-    #: time limit froze an evaluation for tens of minutes
-    max_jammed_steps: int = 50
+    #: this many non-converged simulator steps in a row end the episode early as a timeout (a jammed wire:
+    #: guidewire_sim.core.episode.MAX_JAMMED_STEPS)
+    max_jammed_steps: int = MAX_JAMMED_STEPS
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.max_rotation_rad_s) and self.max_rotation_rad_s > 0):
@@ -156,9 +154,8 @@ class GuidewireNavEnv(gym.Env):
         outcome, reason = verdict.outcome, verdict.reason
         self._jammed_steps = 0 if res.converged else self._jammed_steps + 1
         if outcome == 'running' and self._jammed_steps >= self.config.max_jammed_steps:
-            outcome = 'timeout'
-            reason = (f'wire jammed: no converged simulator step for {self._jammed_steps} steps '
-                      f'({self._jammed_steps * sim.config.dt_s:.2f} s); ended early')
+            jam = jammed_verdict(self._jammed_steps, sim.config.dt_s)
+            outcome, reason = jam.outcome, jam.reason
         ob = self._obs.update(self.shape_source(st), ep.centerlines(sim), a)
         self._last = ob
         terms = reward_terms(ob.omega, ob.lambda_t, a)
