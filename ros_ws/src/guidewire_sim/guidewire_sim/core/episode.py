@@ -22,7 +22,7 @@ TIMEOUT_S_PER_MM = 0.15
 MIN_TIMEOUT_S = 5.0
 #: non-converged simulator steps in a row after which an episode ends early as a timeout: the solver finds no
 #: equilibrium from the wire's last state (a hold and the driver's pull-back included), so the wire cannot move,
-#: and each such step costs about a second of Newton iterations (running on to the time limit froze evaluations)
+#: and each such step costs about 1.5 s of Newton iterations (running on to the time limit froze evaluations)
 MAX_JAMMED_STEPS = 50
 
 
@@ -42,6 +42,25 @@ def jammed_verdict(jammed_steps: int, dt_s: float) -> Verdict:
     """The early timeout of a jammed wire: ``jammed_steps`` non-converged steps of ``dt_s`` in a row."""
     return Verdict('timeout', f'wire jammed: no converged simulator step for {jammed_steps} steps '
                               f'({jammed_steps * dt_s:.2f} s); ended early')
+
+
+class JamWatch:
+    """Counts the non-converged simulator steps in a row of one episode (``steps``) and, after ``max_steps`` of
+    them, turns a running verdict into :func:`jammed_verdict` (the training environment and the simulator node
+    both use it)."""
+
+    def __init__(self, max_steps: int = MAX_JAMMED_STEPS) -> None:
+        if max_steps < 1:
+            raise ValueError(f'max_steps must be >= 1, got {max_steps}')
+        self.max_steps = int(max_steps)
+        self.steps = 0
+
+    def update(self, verdict: Verdict, converged: bool, dt_s: float) -> Verdict:
+        """The step's verdict, given the judge's ``verdict`` and whether the step converged."""
+        self.steps = 0 if converged else self.steps + 1
+        if verdict.outcome == 'running' and self.steps >= self.max_steps:
+            return jammed_verdict(self.steps, dt_s)
+        return verdict
 
 
 class EpisodeJudge:

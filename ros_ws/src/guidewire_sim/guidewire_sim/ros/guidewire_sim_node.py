@@ -71,7 +71,7 @@ from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray
 
-from guidewire_sim.core.episode import MAX_JAMMED_STEPS, EpisodeJudge, Verdict, jammed_verdict
+from guidewire_sim.core.episode import MAX_JAMMED_STEPS, EpisodeJudge, JamWatch, Verdict
 from guidewire_sim.core.scenes import MOTIONS, build_tree, make_motion
 from guidewire_sim.ros import conversions as conv
 from guidewire_sim.ros import qos
@@ -196,7 +196,7 @@ class GuidewireSimNode(Node):
             self.sim.reset(initial_rotation_rad=rot)
         self.episode += 1
         self.episode_start_s = self.sim.time_s
-        self.jammed_steps = 0
+        self.jam = JamWatch(int(self.params['max_jammed_steps']))
         t = self.sim.time_s
         self._publish_centerlines(t, force=True)
         self._publish_target(t)
@@ -270,9 +270,7 @@ class GuidewireSimNode(Node):
         if self.moving and self._publish_centerlines(t):
             self._publish_target(t)
         verdict = self.judge.evaluate(state.tip_mm, state.out_of_vessel, t - self.episode_start_s, pts)
-        self.jammed_steps = 0 if result.converged else self.jammed_steps + 1
-        if verdict.outcome == 'running' and self.jammed_steps >= int(self.params['max_jammed_steps']):
-            verdict = jammed_verdict(self.jammed_steps, sim.config.dt_s)
+        verdict = self.jam.update(verdict, result.converged, sim.config.dt_s)
         if verdict.outcome != 'running':
             self._end_episode(verdict, state, t)
 

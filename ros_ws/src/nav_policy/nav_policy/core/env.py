@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 import gymnasium as gym
 import numpy as np
 
-from guidewire_sim.core.episode import MAX_JAMMED_STEPS, EpisodeJudge, jammed_verdict
+from guidewire_sim.core.episode import MAX_JAMMED_STEPS, EpisodeJudge, JamWatch
 
 from .observation import ObservationBuilder, ObservationConfig, reward_terms
 from .scenarios import Episode, ProceduralScenarios
@@ -132,7 +132,7 @@ class GuidewireNavEnv(gym.Env):
         wire = sim.wire
         self._obs = ObservationBuilder(ep.tree, ep.target, wire.tip_length_mm, dt, self.config.observation)
         self._action = 0.0
-        self._jammed_steps = 0
+        self._jam = JamWatch(self.config.max_jammed_steps)
         ob = self._obs.update(self.shape_source(sim.state), ep.centerlines(sim), 0.0)
         self._last = ob
         return ob.vector, self._info(ob, 'running', '')
@@ -151,22 +151,18 @@ class GuidewireNavEnv(gym.Env):
         st = res.state
         verdict = self._judge.evaluate(st.tip_mm, st.out_of_vessel, sim.time_s - self._t0,
                                        sim.centerline_points_now() if ep.moving else None)
-        outcome, reason = verdict.outcome, verdict.reason
-        self._jammed_steps = 0 if res.converged else self._jammed_steps + 1
-        if outcome == 'running' and self._jammed_steps >= self.config.max_jammed_steps:
-            jam = jammed_verdict(self._jammed_steps, sim.config.dt_s)
-            outcome, reason = jam.outcome, jam.reason
+        verdict = self._jam.update(verdict, res.converged, sim.config.dt_s)
         ob = self._obs.update(self.shape_source(st), ep.centerlines(sim), a)
         self._last = ob
         terms = reward_terms(ob.omega, ob.lambda_t, a)
         reward = float(sum(terms.values()))
-        terminated = outcome in ('success', 'failure')
-        truncated = outcome == 'timeout'
-        info = self._info(ob, outcome, reason)
+        terminated = verdict.outcome in ('success', 'failure')
+        truncated = verdict.outcome == 'timeout'
+        info = self._info(ob, verdict.outcome, verdict.reason)
         info.update(terms)
         info['insertion_mm_s'] = v
         info['converged'] = res.converged
-        info['jammed_steps'] = self._jammed_steps
+        info['jammed_steps'] = self._jam.steps
         return ob.vector, reward, terminated, truncated, info
 
     def _info(self, ob, outcome: str, reason: str) -> dict:
