@@ -137,10 +137,11 @@ def test_every_seed_builds(which):
     build(0)                                              # fields cached, not timed
     for seed in range(10):
         # CPU time, not wall time: a second job on the machine must not fail the bound (a build under four
-        # processes on two cores took 40 s of wall time); it still catches a growth search that runs away
+        # processes on two cores took 40 s of wall time); it still catches a growth search that runs away.
+        # Heart seed 6 took 25.9 s of CPU time on an idle AMD EPYC (2026-12-17) and 30.7 s in a CI run there
         t0 = time.process_time()
         tree = build(seed)
-        assert time.process_time() - t0 < 30.0, seed
+        assert time.process_time() - t0 < 60.0, seed
         assert validate(tree) == [], seed
         assert all(2 <= tree.bifurcations_to(t.name) <= 4 for t in tree.targets)
 
