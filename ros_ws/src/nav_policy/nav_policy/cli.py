@@ -9,7 +9,7 @@ import shlex
 import sys
 from pathlib import Path
 
-from .core.bench import MATMUL_PRECISIONS
+from .core.bench import MATMUL_PRECISIONS, SAC_UPDATES
 
 PACKAGE_DIR = Path(__file__).resolve().parent
 #: the shipped policy (trained by the command in its training.json)
@@ -87,6 +87,9 @@ def register_policy(subparsers) -> None:
     t.add_argument('--fused-adam', action=argparse.BooleanOptionalAction, default=True,
                    help="torch's fused CPU Adam for the actor and critics (same update rule, faster; the default; "
                         "see gwnav policy bench)")
+    t.add_argument('--update', choices=SAC_UPDATES, default='fused',
+                   help="how the SAC gradient step is computed: fused (core/sac_update.py, the same update as "
+                        "SB3's without autograd; the default) or sb3 (SAC.train); see gwnav policy bench")
     t.add_argument('--json', action='store_true', help='print the summary as JSON')
     t.set_defaults(func=cli_errors(_train))
 
@@ -99,6 +102,8 @@ def register_policy(subparsers) -> None:
                    help='fp32 matmul mode (default: %(default)s, bf16 where native)')
     b.add_argument('--fused-adam', action=argparse.BooleanOptionalAction, default=True,
                    help="torch's fused CPU Adam (SacConfig.fused_adam; default on)")
+    b.add_argument('--update', choices=SAC_UPDATES, default='fused',
+                   help='the SAC gradient step timed: fused (core/sac_update.py; the default) or sb3 (SAC.train)')
     b.add_argument('--env-steps', type=int, default=2_000, help='environment steps timed (default: %(default)s)')
     b.add_argument('--updates', type=_positive_int, default=300, help='SAC updates timed (default: %(default)s)')
     b.add_argument('--seed', type=int, default=0, help='seed (default: %(default)s)')
@@ -117,7 +122,8 @@ def _train(args) -> int:
     sac = SacConfig(total_steps=args.steps, seed=args.seed, torch_threads=args.threads,
                     eval_every_steps=args.eval_every, eval_episodes=args.eval_episodes,
                     learning_starts=args.learning_starts, learning_rate=args.learning_rate,
-                    matmul_precision=args.matmul_precision, fused_adam=args.fused_adam)
+                    matmul_precision=args.matmul_precision, fused_adam=args.fused_adam,
+                    update=args.update)
     procedural = ProceduralConfig()
     if args.chain_probability is not None:
         procedural = dataclasses.replace(procedural, chain_probability=args.chain_probability)
@@ -157,7 +163,8 @@ def _bench(args) -> int:
 
     from .core.bench import PolicyBenchConfig, bench_training_step, format_bench
     cfg = PolicyBenchConfig(env_steps=args.env_steps, updates=args.updates, torch_threads=args.threads,
-                            matmul_precision=args.matmul_precision, fused_adam=args.fused_adam, seed=args.seed)
+                            matmul_precision=args.matmul_precision, fused_adam=args.fused_adam,
+                            update=args.update, seed=args.seed)
     with tqdm(total=1 + cfg.blocks, desc='policy bench', unit='part', file=sys.stderr) as bar:
         res = bench_training_step(cfg, progress=bar)
     print(json.dumps(res) if args.json else format_bench(res))

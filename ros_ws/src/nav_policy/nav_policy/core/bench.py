@@ -7,7 +7,8 @@ the simulator, the observation and one SAC update together. This measures the tw
   driven by the fixed Omega rule with a fifth of its actions random (so the wire turns into branches and
   episodes end and reset as in training); the transitions fill SAC's replay buffer;
 * **SAC update**: ``SAC.train`` with the paper's settings (3 x 256 networks, batch 256, learned entropy
-  coefficient), one gradient step per call as in training, on that buffer, with ``torch_threads`` threads
+  coefficient), computed by :mod:`.sac_update` (``update='fused'``, the training's default) or by SB3 itself
+  (``'sb3'``), one gradient step per call as in training, on that buffer, with ``torch_threads`` threads
   and fp32 matmuls at ``matmul_precision`` (:func:`matmul_precision`), with torch's per-tensor or (``fused_adam``)
   fused Adam.
 
@@ -26,6 +27,8 @@ import numpy as np
 #: fp32 matmul modes of torch's oneDNN CPU backend: 'ieee' (float32) or 'bf16' (bfloat16 products, float32
 #: accumulation; native on CPUs with AVX512-BF16 / AMX); 'auto' is 'bf16' where it is native, 'ieee' elsewhere
 MATMUL_PRECISIONS = ('auto', 'ieee', 'bf16')
+#: how the learner computes SAC's gradient step (SacConfig.update): core/sac_update.py, or SB3's SAC.train
+SAC_UPDATES = ('fused', 'sb3')
 PAPER_STEPS = 175_000
 BAR_MINUTES = 60.0
 
@@ -77,6 +80,7 @@ class PolicyBenchConfig:
     torch_threads: int = 1
     matmul_precision: str = 'auto'
     fused_adam: bool = True         # SacConfig.fused_adam
+    update: str = 'fused'           # SacConfig.update: 'fused' (core/sac_update.py) or 'sb3' (SAC.train)
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -85,6 +89,8 @@ class PolicyBenchConfig:
         if self.torch_threads < 1:
             raise ValueError('torch_threads must be >= 1')
         check_matmul_precision(self.matmul_precision)
+        if self.update not in SAC_UPDATES:
+            raise ValueError(f'update must be one of {SAC_UPDATES}, got {self.update!r}')
 
 
 def bench_training_step(cfg: PolicyBenchConfig = PolicyBenchConfig(), progress=None) -> dict:
@@ -102,7 +108,8 @@ def bench_training_step(cfg: PolicyBenchConfig = PolicyBenchConfig(), progress=N
     torch.set_num_threads(cfg.torch_threads)
     try:
         env = GuidewireNavEnv(ProceduralScenarios(ProceduralConfig()), EnvConfig())
-        model = make_sac(SacConfig(seed=cfg.seed, torch_threads=cfg.torch_threads, fused_adam=cfg.fused_adam), env)
+        model = make_sac(SacConfig(seed=cfg.seed, torch_threads=cfg.torch_threads, fused_adam=cfg.fused_adam,
+                                   update=cfg.update), env)
         model.set_logger(Logger(folder=None, output_formats=[]))
         t0 = time.perf_counter()
         demos = collect_demonstrations(env, OmegaRule(), cfg.env_steps, 0.2, seed=cfg.seed,
@@ -129,7 +136,7 @@ def bench_training_step(cfg: PolicyBenchConfig = PolicyBenchConfig(), progress=N
     projected_min = PAPER_STEPS * step_ms / 60e3
     return {
         'torch_threads': cfg.torch_threads, 'matmul_precision': resolve_matmul_precision(cfg.matmul_precision),
-        'matmul_precision_requested': cfg.matmul_precision, 'fused_adam': cfg.fused_adam,
+        'matmul_precision_requested': cfg.matmul_precision, 'fused_adam': cfg.fused_adam, 'update': cfg.update,
         'native_bf16': native_bf16(),
         'env_steps': cfg.env_steps, 'env_episodes': int(len(demos['outcomes'])),
         'env_step_ms': env_ms,
@@ -156,6 +163,6 @@ def format_bench(res: dict) -> str:
     verdict = 'within' if res['projected_within_bar'] else 'over'
     return (f"env {res['env_step_ms']:.2f} ms/step + SAC update {res['sac_update_ms']:.2f} ms "
             f"({res['torch_threads']} thread(s), matmul {res['matmul_precision']}"
-            f"{', fused Adam' if res['fused_adam'] else ''}) = {res['step_ms']:.2f} ms/step "
+            f"{', fused Adam' if res['fused_adam'] else ''}, {res['update']} update) = {res['step_ms']:.2f} ms/step "
             f"-> {PAPER_STEPS:,} steps in ~{res['projected_175k_steps_min']:.0f} min ({verdict} the "
             f"{BAR_MINUTES:.0f} min bar; {res['bar_step_ms']:.1f} ms/step)")

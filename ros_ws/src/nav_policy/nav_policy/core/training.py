@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .bench import check_matmul_precision, matmul_precision, resolve_matmul_precision
+from .bench import SAC_UPDATES, check_matmul_precision, matmul_precision, resolve_matmul_precision
 from .env import EnvConfig, GuidewireNavEnv
 from .scenarios import ProceduralConfig, ProceduralScenarios
 from .warm_start import (
@@ -55,8 +55,13 @@ class SacConfig:
     #: torch's fused (one-kernel) CPU Adam for the actor and critics instead of its per-tensor loop: the same
     #: update rule, about 1 ms less per SAC update (core/bench.py)
     fused_adam: bool = True
+    #: the gradient step: 'fused' (:mod:`.sac_update`, SB3's SAC update computed layer by layer without
+    #: autograd: the same update, a third less time here) or 'sb3' (``SAC.train`` itself)
+    update: str = 'fused'
 
     def __post_init__(self) -> None:
+        if self.update not in SAC_UPDATES:
+            raise ValueError(f'SacConfig.update must be one of {SAC_UPDATES}, got {self.update!r}')
         if self.total_steps < 1 or self.buffer_size < self.batch_size or self.batch_size < 1:
             raise ValueError('need total_steps >= 1 and buffer_size >= batch_size >= 1')
         if not (0 < self.learning_rate < 1 and 0 < self.gamma < 1):
@@ -112,9 +117,13 @@ def run_policy_episode(env: GuidewireNavEnv, policy, seed: int | None = None, de
 
 
 def make_sac(sac: SacConfig, env, sac_class=None, ent_coef: str = 'auto', learning_starts: int | None = None):
-    """SB3 SAC (or ``sac_class``) with the paper's settings of ``sac`` on ``env``, on the CPU."""
+    """SB3 SAC (or ``sac_class``) with the paper's settings of ``sac`` on ``env``, on the CPU; its ``train``
+    is :mod:`.sac_update`'s when ``sac.update`` is 'fused'."""
     if sac_class is None:
         from stable_baselines3 import SAC as sac_class
+    if sac.update == 'fused':
+        from .sac_update import make_fused_sac_class
+        sac_class = make_fused_sac_class(sac_class)
     return sac_class('MlpPolicy', env, learning_rate=sac.learning_rate, buffer_size=sac.buffer_size,
                      batch_size=sac.batch_size, gamma=sac.gamma, ent_coef=ent_coef, train_freq=sac.train_freq,
                      gradient_steps=sac.gradient_steps,

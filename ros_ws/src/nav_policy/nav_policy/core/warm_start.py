@@ -143,14 +143,20 @@ def behaviour_clone(actor, obs: np.ndarray, target_actions: np.ndarray, cfg: War
 
 
 def add_rule_regularisation(model, rule, weight: float, batch_size: int, hold_weight: float | None = None) -> None:
-    """Make every step of ``model``'s actor optimizer first add the gradient of ``mean w(s) (tanh(mu(s)) -
-    rule(s))^2`` over ``batch_size`` replay states (SB3's SAC zeroes the actor's gradients, backpropagates its
-    actor loss, then steps: the extra gradient joins that loss's); ``w(s) = weight`` where the rule turns and
-    ``hold_weight`` (default ``weight``) where it holds still (rule action 0)."""
+    """Add ``mean w(s) (tanh(mu(s)) - rule(s))^2`` to ``model``'s actor loss; ``w(s) = weight`` where the rule
+    turns and ``hold_weight`` (default ``weight``) where it holds still (rule action 0).
+
+    A model whose update is :mod:`.sac_update`'s (``SacConfig.update = 'fused'``) adds the term's gradient on
+    the actor loss's own replay batch. For SB3's ``SAC.train`` every step of the actor optimizer first adds the
+    gradient of the term over ``batch_size`` other replay states (SB3 zeroes the actor's gradients,
+    backpropagates its actor loss, then steps: the extra gradient joins that loss's)."""
     import torch
+    hold = weight if hold_weight is None else float(hold_weight)
+    if hasattr(model, 'rule_pull'):                 # the fused update
+        model.rule_pull = (rule, float(weight), hold) if (weight > 0 or hold > 0) else None
+        return
     optimizer = model.actor.optimizer
     plain_step = optimizer.step
-    hold = weight if hold_weight is None else float(hold_weight)
 
     def step(closure=None):
         if (weight > 0 or hold > 0) and model.replay_buffer.size() > 0:
