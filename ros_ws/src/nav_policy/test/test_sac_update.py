@@ -132,3 +132,20 @@ def test_a_fused_model_saves_and_loads_as_plain_sac(tmp_path):
     obs = np.random.default_rng(2).normal(size=(20, OBS_DIM)).astype(np.float32)
     np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
     assert not hasattr(loaded, '_fused_update') and getattr(loaded, 'rule_pull', None) is None
+
+
+@pytest.mark.unit
+def test_the_update_is_chosen_by_the_config():
+    """``SacConfig.update`` picks the learner: 'fused' (the default) trains with :class:`FusedSacUpdate`, 'sb3'
+    with SB3's own ``SAC.train``; anything else is refused, in the training and the bench configs."""
+    from nav_policy.core.bench import PolicyBenchConfig
+    from nav_policy.core.training import SacConfig, make_sac
+    env = _Box()
+    fused = make_sac(SacConfig(net_arch=(8,)), env)
+    plain = make_sac(SacConfig(net_arch=(8,), update='sb3'), env)
+    assert SacConfig().update == 'fused' and PolicyBenchConfig().update == 'fused'
+    assert type(fused).train is not SAC.train and hasattr(fused, 'rule_pull')
+    assert type(plain).train is SAC.train and not hasattr(plain, 'rule_pull')
+    for make in (lambda: SacConfig(update='autograd'), lambda: PolicyBenchConfig(update='autograd')):
+        with pytest.raises(ValueError, match='update'):
+            make()

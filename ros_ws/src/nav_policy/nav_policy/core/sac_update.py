@@ -3,8 +3,9 @@
 SB3's ``SAC.train`` spends about half of an update outside the matrix products on this 2-core machine: torch's
 autograd engine and ``torch.distributions`` bookkeeping, fresh 256 KB activations that the allocator maps and
 unmaps, and weight gradients of the critics in the actor's loss that are thrown away. For the paper's small
-networks (3 x 256, batch 256) that is the difference between a 175,000-step run inside and outside the issue's
-60 minutes (``gwnav policy bench --update sb3|fused``).
+networks (3 x 256, batch 256) this computes the same step in 13.0-13.3 ms against SB3's 17.2-18.3 ms with two
+threads (interleaved ``gwnav policy bench --threads 2 --update fused|sb3`` pairs, 2026-12-17, an AMD EPYC without
+native bf16), and the full 175,000-step warm-started run took 58.7 min, inside the issue's 60.
 
 :class:`FusedSacUpdate` computes the same update as ``SAC.train`` (``stable_baselines3==2.9.2``), in the same
 order and with the same random draws, for the networks ``make_sac`` builds (ReLU MLPs, squashed diagonal

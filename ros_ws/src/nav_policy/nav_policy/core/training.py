@@ -56,7 +56,7 @@ class SacConfig:
     #: update rule, about 1 ms less per SAC update (core/bench.py)
     fused_adam: bool = True
     #: the gradient step: 'fused' (:mod:`.sac_update`, SB3's SAC update computed layer by layer without
-    #: autograd: the same update, a third less time here) or 'sb3' (``SAC.train`` itself)
+    #: autograd: the same update, 24-28 % less time a step here with 2 threads) or 'sb3' (``SAC.train`` itself)
     update: str = 'fused'
 
     def __post_init__(self) -> None:
