@@ -29,12 +29,14 @@ class _Box(gym.Env):
         return np.zeros(self.observation_space.shape, np.float32), 0.0, False, False, {}
 
 
-def _model(cls, ent_coef='auto', net_arch=(48, 40), env=None, **kw):
+def _model(cls, ent_coef='auto', net_arch=(48, 40), env=None, activation=None, **kw):
     """A SAC of ``cls`` with a replay buffer of 500 random transitions (the same for every call)."""
     env = env or _Box()
+    policy_kwargs = {'net_arch': list(net_arch), 'optimizer_kwargs': {'fused': True}}
+    if activation is not None:
+        policy_kwargs['activation_fn'] = activation
     model = cls('MlpPolicy', env, learning_rate=1e-3, buffer_size=1000, batch_size=64, gamma=0.98,
-                ent_coef=ent_coef, learning_starts=0, seed=0, device='cpu',
-                policy_kwargs={'net_arch': list(net_arch), 'optimizer_kwargs': {'fused': True}}, **kw)
+                ent_coef=ent_coef, learning_starts=0, seed=0, device='cpu', policy_kwargs=policy_kwargs, **kw)
     model.set_logger(Logger(folder=None, output_formats=[]))
     rng = np.random.default_rng(0)
     n = env.observation_space.shape[0]
@@ -149,3 +151,19 @@ def test_the_update_is_chosen_by_the_config():
     for make in (lambda: SacConfig(update='autograd'), lambda: PolicyBenchConfig(update='autograd')):
         with pytest.raises(ValueError, match='update'):
             make()
+
+
+@pytest.mark.unit
+def test_only_relu_mlps_are_taken_apart():
+    from torch import nn
+
+    from nav_policy.core.sac_update import mlp_layers
+    layers, relu_last = mlp_layers(nn.Sequential(nn.Linear(3, 4), nn.ReLU(), nn.Linear(4, 1)))
+    assert [m.out_features for m in layers] == [4, 1] and not relu_last
+    assert mlp_layers(nn.Sequential(nn.Linear(3, 4), nn.ReLU()))[1]
+    for bad in (nn.Sequential(nn.Linear(3, 4), nn.Tanh(), nn.Linear(4, 1)),
+                nn.Sequential(nn.Linear(3, 4), nn.Linear(4, 1)), nn.Sequential()):
+        with pytest.raises(ValueError, match='ReLU MLPs'):
+            mlp_layers(bad)
+    with pytest.raises(ValueError, match='ReLU MLPs'):
+        FusedSacUpdate(_model(SAC, net_arch=(8,), activation=nn.Tanh))

@@ -46,33 +46,34 @@ LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0
 NARROW_INPUT = 32
 
 
-def mlp_linears(module: nn.Module) -> list[nn.Linear]:
-    """The Linear layers of an SB3 MLP (``nn.Sequential`` of Linear and ReLU, no activation after the last
-    Linear unless ``trailing_relu``); ValueError for any other layer."""
-    layers = []
-    for m in module.modules():
-        if isinstance(m, nn.Linear):
-            layers.append(m)
-        elif not isinstance(m, (nn.Sequential, nn.ReLU, nn.Flatten)):
-            raise ValueError(f'the fused SAC update handles ReLU MLPs only, found {type(m).__name__}')
-    return layers
+def mlp_layers(module: nn.Sequential) -> tuple[list[nn.Linear], bool]:
+    """The Linear layers of an SB3 MLP (``nn.Sequential`` of Linear layers, each but perhaps the last followed
+    by a ReLU) and whether the last one is followed by a ReLU too; ValueError for any other structure."""
+    children = list(module.children())
+    layers = [m for m in children if isinstance(m, nn.Linear)]
+    expected = [kind for _ in layers for kind in (nn.Linear, nn.ReLU)]
+    relu_last = bool(children) and isinstance(children[-1], nn.ReLU)
+    if not relu_last:
+        expected = expected[:-1]
+    if not layers or [type(m) for m in children] != expected:
+        raise ValueError('the fused SAC update handles ReLU MLPs only (Linear, ReLU, ..., Linear[, ReLU]), got '
+                         + ', '.join(type(m).__name__ for m in children))
+    return layers, relu_last
 
 
 class _Mlp:
-    """Forward and backward passes of a ReLU MLP given as Linear layers, into preallocated buffers.
+    """Forward and backward passes of an SB3 ReLU MLP (:func:`mlp_layers`), into preallocated buffers; a ReLU
+    after the last layer too where the MLP has one (the actor's latent network)."""
 
-    ``relu_last``: a ReLU after the last layer too (the actor's latent network)."""
-
-    def __init__(self, layers: list[nn.Linear], relu_last: bool) -> None:
-        self.layers = layers
-        self.relu_last = relu_last
+    def __init__(self, module: nn.Sequential) -> None:
+        self.layers, self.relu_last = mlp_layers(module)
         #: per pass key: its input and the buffers of its activations and input gradients
         self._passes: dict[int, tuple[torch.Tensor, list[torch.Tensor], list[torch.Tensor]]] = {}
         self._out_grads: dict[int, torch.Tensor] = {}
 
     def output_grad_buffer(self, key: int) -> torch.Tensor:
         """A buffer shaped like the output of the last :meth:`forward` of ``key``, for its gradient."""
-        x, acts, _ = self._passes[key]
+        acts = self._passes[key][1]
         if key not in self._out_grads or self._out_grads[key].shape != acts[-1].shape:
             self._out_grads[key] = torch.empty_like(acts[-1])
         return self._out_grads[key]
@@ -164,10 +165,13 @@ class FusedSacUpdate:
         if int(np.prod(model.action_space.shape)) != 1:
             raise ValueError('the fused SAC update handles one action dimension (the rotation)')
         self.model = model
-        self.latent = _Mlp(mlp_linears(model.actor.latent_pi), relu_last=True)
+        self.latent = _Mlp(model.actor.latent_pi)
         self.mu, self.log_std = model.actor.mu, model.actor.log_std
-        self.critics = [_Mlp(mlp_linears(q), relu_last=False) for q in model.critic.q_networks]
-        self.targets = [_Mlp(mlp_linears(q), relu_last=False) for q in model.critic_target.q_networks]
+        self.critics = [_Mlp(q) for q in model.critic.q_networks]
+        self.targets = [_Mlp(q) for q in model.critic_target.q_networks]
+        if not self.latent.relu_last or any(net.relu_last for net in self.critics + self.targets):
+            raise ValueError("the fused SAC update needs SB3's SAC networks: a ReLU after the actor's latent "
+                             'layers, none after the critics\' outputs')
         self.rule_pull = rule_pull
         self.critic_params = list(model.critic.parameters())
         self.target_params = list(model.critic_target.parameters())
