@@ -22,6 +22,7 @@ PUBLISHER = r'''
 import sys
 import rclpy
 from rclpy.executors import ExternalShutdownException
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 
 kind, topic = sys.argv[1], sys.argv[2]
@@ -52,6 +53,12 @@ try:
     rclpy.spin(node)
 except (KeyboardInterrupt, ExternalShutdownException):
     pass
+except _rclpy.RCLError:
+    # SIGINT's handler shuts the context down while the executor builds its next wait set: rclpy raises
+    # "context is not valid" there (as guidewire_sim_node's main handles it); only an error with the context
+    # still up is a real one
+    if rclpy.ok():
+        raise
 finally:
     print(f'published {count[0]}', flush=True)
     node.destroy_node()
