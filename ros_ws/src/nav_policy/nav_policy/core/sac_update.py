@@ -1,11 +1,12 @@
 """Stable-Baselines3's SAC gradient step, computed layer by layer without autograd (the training's learner).
 
-SB3's ``SAC.train`` spends about half of an update outside the matrix products on this 2-core machine: torch's
-autograd engine and ``torch.distributions`` bookkeeping, fresh 256 KB activations that the allocator maps and
-unmaps, and weight gradients of the critics in the actor's loss that are thrown away. For the paper's small
-networks (3 x 256, batch 256) this computes the same step in 13.0-13.3 ms against SB3's 17.2-18.3 ms with two
-threads (interleaved ``gwnav policy bench --threads 2 --update fused|sb3`` pairs, 2026-12-17, an AMD EPYC without
-native bf16), and the full 175,000-step warm-started run took 58.7 min, inside the issue's 60.
+SB3's ``SAC.train`` spends about 40 % of an update outside the matrix products on this 2-core machine: torch's
+autograd engine and ``torch.distributions`` bookkeeping, fresh 256 KB activations on every pass, a ReLU
+backward through a boolean mask, and weight gradients of the critics in the actor's loss that are thrown
+away. For the paper's small networks (3 x 256, batch 256) this computes the same step in 13.0-13.3 ms against
+SB3's 17.2-18.3 ms with two threads (interleaved ``gwnav policy bench --threads 2 --update fused|sb3`` pairs,
+2026-12-17, an AMD EPYC without native bf16), and the full 175,000-step warm-started run took 58.7 min,
+inside the issue's 60.
 
 :class:`FusedSacUpdate` computes the same update as ``SAC.train`` (``stable_baselines3==2.9.2``), in the same
 order and with the same random draws, for the networks ``make_sac`` builds (ReLU MLPs, squashed diagonal
@@ -22,7 +23,7 @@ Gaussian actor without gSDE, twin critics on ``cat(obs, action)``):
 Activations and gradients live in buffers allocated once per batch size; gradients are written into the
 parameters' ``.grad`` and the models' own Adam optimizers step on them, so learning-rate schedules (the warm
 start's frozen actor) and saved models are unchanged. The warm start's pull towards the rule
-(:mod:`.warm_start`) joins the actor's gradient on the same batch (``rule_pull``).
+(:mod:`.warm_start`) joins the actor's gradient on the same batch (the model's ``rule_pull``).
 
 Derivatives used in step 5 (per sample, action dimension 1, ``g = mu + sigma eps``, ``a = tanh g``):
 ``log pi = -eps^2/2 - log sigma - log sqrt(2 pi) - log(1 - a^2 + 1e-6)`` (SB3's squashing correction), so
@@ -33,10 +34,13 @@ Derivatives used in step 5 (per sample, action dimension 1, ``g = mu + sigma eps
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 import torch
 from torch import nn
+
+from .warm_start import rule_pull_target
 
 #: SB3's squashing correction epsilon (``SquashedDiagGaussianDistribution``) and log-std clamp (``sac.policies``)
 SQUASH_EPS = 1e-6
@@ -144,14 +148,25 @@ def _grad(p: torch.Tensor) -> torch.Tensor:
     return p.grad
 
 
+class _ActorPass(NamedTuple):
+    """What the actor's backward needs of its forward pass, each (B, 1) but ``heads_weight`` (2, latent)."""
+    action: torch.Tensor
+    log_prob: torch.Tensor
+    mean: torch.Tensor
+    std: torch.Tensor
+    eps: torch.Tensor
+    raw_log_std: torch.Tensor       # before the clamp
+    heads_weight: torch.Tensor      # the mean and log-std heads' weights, stacked
+
+
 class FusedSacUpdate:
     """SB3 SAC's gradient step for ``model`` (an SB3 ``SAC`` with an MLP policy), without autograd.
 
-    ``rule_pull``: None, or ``(rule, weight, hold_weight)`` (the warm start's regularisation: ``mean w(s)
-    (tanh(mu(s)) - rule(s))^2`` added to the actor's loss on its batch, ``w = weight`` where the rule turns and
-    ``hold_weight`` where it holds still)."""
+    The model's ``rule_pull`` (None, or ``(rule, weight, hold_weight)``, set by
+    :func:`~nav_policy.core.warm_start.add_rule_regularisation`) adds the warm start's ``mean w(s)
+    (tanh(mu(s)) - rule(s))^2`` to the actor's loss on its batch."""
 
-    def __init__(self, model, rule_pull=None) -> None:
+    def __init__(self, model) -> None:
         policy = model.policy
         if model.use_sde:
             raise ValueError('the fused SAC update does not handle gSDE (use_sde)')
@@ -172,13 +187,12 @@ class FusedSacUpdate:
         if not self.latent.relu_last or any(net.relu_last for net in self.critics + self.targets):
             raise ValueError("the fused SAC update needs SB3's SAC networks: a ReLU after the actor's latent "
                              'layers, none after the critics\' outputs')
-        self.rule_pull = rule_pull
         self.critic_params = list(model.critic.parameters())
         self.target_params = list(model.critic_target.parameters())
 
     # --- actor --------------------------------------------------------------------------------------------
-    def _actor(self, obs: torch.Tensor, key: int):
-        """(action, log_prob, mean, log_std, std, eps, raw_log_std), each (B, 1); the noise is drawn as
+    def _actor(self, obs: torch.Tensor, key: int) -> _ActorPass:
+        """The actor's squashed Gaussian sample on ``obs``; the noise is drawn as
         ``torch.distributions.Normal.rsample`` draws it."""
         lat = self.latent.forward(obs, key)
         with torch.no_grad():
@@ -194,17 +208,17 @@ class FusedSacUpdate:
             # Normal(mean, std).log_prob(g) as SB3 evaluates it, then the squashing correction
             log_prob = (-((g - mean) ** 2) / (2 * std ** 2) - log_std - math.log(math.sqrt(2 * math.pi)))
             log_prob = log_prob.sum(1, keepdim=True) - torch.log(1 - action ** 2 + SQUASH_EPS).sum(1, keepdim=True)
-        return action, log_prob, mean, log_std, std, eps, raw
+        return _ActorPass(action, log_prob, mean, std, eps, raw, heads_w)
 
-    def _actor_backward(self, obs, d_action, d_log_prob, actor_out, key: int) -> None:
-        action, _, mean, log_std, std, eps, raw = actor_out
+    def _actor_backward(self, obs, d_action, d_log_prob, fwd: _ActorPass, key: int) -> None:
         with torch.no_grad():
-            one_minus = 1 - action ** 2
-            d_g = d_action * one_minus + d_log_prob * (2 * action * one_minus / (one_minus + SQUASH_EPS))
-            d_mean = d_g.clone()
-            d_log_std = (d_g * std * eps - d_log_prob) * ((raw >= LOG_STD_MIN) & (raw <= LOG_STD_MAX))
-            if self.rule_pull is not None:
-                d_mean += self._rule_pull_grad(obs, mean)
+            one_minus = 1 - fwd.action ** 2
+            d_g = d_action * one_minus + d_log_prob * (2 * fwd.action * one_minus / (one_minus + SQUASH_EPS))
+            in_range = (fwd.raw_log_std >= LOG_STD_MIN) & (fwd.raw_log_std <= LOG_STD_MAX)
+            d_log_std = (d_g * fwd.std * fwd.eps - d_log_prob) * in_range
+            d_mean = d_g
+            if self.model.rule_pull is not None:
+                d_mean = d_mean + self._rule_pull_grad(obs, fwd.mean)
             lat = self.latent.activations(key)[-1]
             d_heads = torch.cat([d_mean, d_log_std], 1)                    # (B, 2)
             heads_grad = torch.mm(d_heads.t(), lat)                         # (2, 256)
@@ -213,14 +227,12 @@ class FusedSacUpdate:
                 _grad(head.weight).copy_(heads_grad[i:i + 1])
                 _grad(head.bias).copy_(heads_bias_grad[i:i + 1])
             d_lat = self.latent.output_grad_buffer(key)
-            torch.mm(d_heads, torch.cat([self.mu.weight, self.log_std.weight]), out=d_lat)
+            torch.mm(d_heads, fwd.heads_weight, out=d_lat)
         self.latent.backward(d_lat, key)
 
     def _rule_pull_grad(self, obs, mean) -> torch.Tensor:
         """d/d mean of ``mean_b w_b (tanh(mean_b) - rule_b)^2`` (B, 1)."""
-        rule, weight, hold = self.rule_pull
-        target = rule.batch_actions(obs)
-        w = torch.where(target != 0, weight, hold)
+        target, w = rule_pull_target(self.model.rule_pull, obs)
         t = torch.tanh(mean)
         return (2.0 / mean.shape[0]) * w * (t - target) * (1 - t ** 2)
 
@@ -240,7 +252,7 @@ class FusedSacUpdate:
         out: dict[str, float] = {}
         # 1. the actor on the batch
         actor_out = self._actor(obs, key=0)
-        action_pi, log_prob = actor_out[0], actor_out[1]
+        action_pi, log_prob = actor_out.action, actor_out.log_prob
         # 2. the entropy coefficient
         if m.ent_coef_optimizer is not None and m.log_ent_coef is not None:
             ent_coef = torch.exp(m.log_ent_coef.detach())
@@ -255,7 +267,8 @@ class FusedSacUpdate:
         with torch.no_grad():
             # 3. the soft target
             next_obs = rd.next_observations
-            next_action, next_log_prob = self._actor(next_obs, key=1)[:2]
+            next_pass = self._actor(next_obs, key=1)
+            next_action, next_log_prob = next_pass.action, next_pass.log_prob
             q_next = self._twin(self.targets, torch.cat([next_obs, next_action], 1), key=1)
             q_next = torch.minimum(q_next[0], q_next[1]) - ent_coef * next_log_prob
             target_q = rd.rewards + (1 - rd.dones) * discounts * q_next
@@ -287,8 +300,8 @@ class FusedSacUpdate:
 
 
 def make_fused_sac_class(base=None):
-    """SB3 ``SAC`` (or the subclass ``base``) whose ``train`` runs :class:`FusedSacUpdate`; the model's
-    ``rule_pull`` attribute (None by default) is passed to it."""
+    """SB3 ``SAC`` (or the subclass ``base``) whose ``train`` runs :class:`FusedSacUpdate`, with the model's
+    ``rule_pull`` (None by default)."""
     if base is None:
         from stable_baselines3 import SAC as base
 
@@ -302,8 +315,8 @@ def make_fused_sac_class(base=None):
                 optimizers += [self.ent_coef_optimizer]
             self._update_learning_rate(optimizers)
             update = getattr(self, '_fused_update', None)
-            if update is None or update.model is not self or update.rule_pull is not self.rule_pull:
-                update = self._fused_update = FusedSacUpdate(self, self.rule_pull)
+            if update is None:
+                update = self._fused_update = FusedSacUpdate(self)
             logged: dict[str, list[float]] = {}
             for gradient_step in range(gradient_steps):
                 for k, v in update.step(batch_size).items():

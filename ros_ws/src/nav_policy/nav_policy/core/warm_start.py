@@ -162,12 +162,21 @@ def add_rule_regularisation(model, rule, weight: float, batch_size: int, hold_we
         if (weight > 0 or hold > 0) and model.replay_buffer.size() > 0:
             obs = model.replay_buffer.sample(batch_size).observations
             mean, _, _ = model.actor.get_action_dist_params(obs)
-            target = rule.batch_actions(obs)
-            w = torch.where(target != 0, weight, hold)
+            target, w = rule_pull_target((rule, weight, hold), obs)
             torch.mean(w * (torch.tanh(mean) - target) ** 2).backward()
         return plain_step(closure)
 
     optimizer.step = step
+
+
+def rule_pull_target(rule_pull, obs):
+    """The rule's actions on ``obs`` (B, n), a torch tensor, and the pull's weight per state (both (B, 1)):
+    ``rule_pull = (rule, weight, hold_weight)``, ``weight`` where the rule turns, ``hold_weight`` where it holds
+    still."""
+    import torch
+    rule, weight, hold = rule_pull
+    target = rule.batch_actions(obs)
+    return target, torch.where(target != 0, weight, hold)
 
 
 def make_warm_sac_class():
