@@ -13,6 +13,8 @@ import sys
 
 import numpy as np
 
+from nav_policy.core.driver import DRIVERS, driver_config
+from nav_policy.core.env import EnvConfig
 from nav_policy.core.training import HELDOUT_SEED_OFFSET, TrainConfig, heldout_env, run_policy_episode
 from nav_policy.evaluation_cli import load_policy
 
@@ -21,10 +23,12 @@ def main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     parser.add_argument('policies', nargs='+', help="SB3 policy .zip files, or 'rule[:THRESHOLD]'")
     parser.add_argument('--episodes', type=int, default=20, help='episodes per policy (default %(default)s)')
+    parser.add_argument('--driver', choices=DRIVERS, default='paper',
+                        help="insertion driver, as gwnav policy train's --driver (default %(default)s)")
     args = parser.parse_args(argv)
     if args.episodes < 1:
         parser.error('--episodes must be >= 1')
-    env = heldout_env(TrainConfig())
+    env = heldout_env(TrainConfig(env=EnvConfig(driver=driver_config(args.driver))))
     for name in args.policies:
         try:
             policy = load_policy(name)      # one torch thread, as in the training's evaluations
@@ -32,7 +36,8 @@ def main(argv: list[str]) -> int:
             parser.error(str(exc))
         res = [run_policy_episode(env, policy, seed=HELDOUT_SEED_OFFSET + i) for i in range(args.episodes)]
         outcomes = [r['outcome'] for r in res]
-        print(json.dumps({'policy': name, 'episodes': args.episodes, 'successes': outcomes.count('success'),
+        print(json.dumps({'policy': name, 'driver': args.driver, 'episodes': args.episodes,
+                          'successes': outcomes.count('success'),
                           'timeouts': outcomes.count('timeout'),
                           'mean_return': float(np.mean([r['return'] for r in res]))}), flush=True)
     return 0

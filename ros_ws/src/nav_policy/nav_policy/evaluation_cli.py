@@ -4,6 +4,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from .core.driver import DRIVERS, driver_config
+
 ANATOMY_HELP = 'heart, liver, or a guidewire-anatomy/1 JSON file'
 POLICY_HELP = ('policy .zip (default: the shipped one), or rule[:THRESHOLD[,ZETA[,ZETA_RATE]]] for the fixed '
                'baseline that turns at full speed while omega > THRESHOLD (default -0.15) and, with ZETA, at '
@@ -15,6 +17,11 @@ def _nonneg_int(text: str) -> int:
     if v < 0:
         raise ValueError(f'must be >= 0, got {v}')
     return v
+
+
+DRIVER_HELP = ("insertion driver: 'paper' (random variable speed, short pull-back when caught; the paper's "
+               "protocol) or 'retry' (also draws the wire back out of a wrong branch and from a tip caught at a "
+               "bifurcation, then advances again; core.env.InsertionDriver) (default: %(default)s)")
 
 
 def add_eval_commands(sub) -> None:
@@ -44,6 +51,7 @@ def add_eval_commands(sub) -> None:
     e.add_argument('--update-hz', type=float, default=10.0, help='frame rate of the predicted update (default 10)')
     e.add_argument('--random-episodes', type=_nonneg_int, default=0,
                    help='also measure the random-action baseline with this many episodes')
+    e.add_argument('--driver', choices=DRIVERS, default='paper', help=DRIVER_HELP)
     e.add_argument('--out', help='folder for eval.json and eval.png')
     e.add_argument('--json', action='store_true', help='print one JSON object')
     e.set_defaults(func=cli_errors(_eval))
@@ -61,10 +69,16 @@ def add_eval_commands(sub) -> None:
     t.add_argument('--liver-update', choices=('truth', 'predicted'), default='predicted',
                    help="liver dynamic-update centerlines: the motion network's prediction from fluoroscopy "
                         '(default, as the paper) or the truth')
+    t.add_argument('--driver', choices=DRIVERS, default='paper', help=DRIVER_HELP)
     t.add_argument('--out', default='out/table1',
                    help='folder for table1.md, table1.json and table1.png (default: %(default)s)')
     t.add_argument('--json', action='store_true', help='print the table as one JSON object')
     t.set_defaults(func=cli_errors(_table))
+
+
+def _env_config(driver: str):
+    from .core.env import EnvConfig
+    return EnvConfig(driver=driver_config(driver))
 
 
 def load_policy(path: str):
@@ -92,14 +106,16 @@ def _eval(args) -> int:
                     args.motion, args.shape, args.fbg_noise_pm, args.centerlines, args.motion_model, args.update_hz)
     policy = load_policy(args.policy)
     scen = build_scenarios(spec)
+    env_config = _env_config(args.driver)
     with _progress(spec.episodes, f'{args.anatomy} {args.condition}') as bar:
-        res = evaluate(policy, spec, progress=bar, scenarios=scen)
+        res = evaluate(policy, spec, env_config, progress=bar, scenarios=scen)
     res['policy'] = str(args.policy)
+    res['driver'] = args.driver
     if args.random_episodes:
         rspec = EvalSpec(args.anatomy, args.condition, args.random_episodes, args.seed + 1, args.anatomy_seed,
                          args.wire, args.motion)
         with _progress(rspec.episodes, 'random actions') as bar:
-            rnd = evaluate(RandomPolicy(args.seed + 1), rspec, progress=bar, scenarios=scen)
+            rnd = evaluate(RandomPolicy(args.seed + 1), rspec, env_config, progress=bar, scenarios=scen)
         res['random_measured'] = {'success_rate': rnd['success_rate'], 'success_ci95': rnd['success_ci95'],
                                   'episodes': rnd['episodes']}
     if args.out:
@@ -153,9 +169,9 @@ def _table(args) -> int:
     for a in anatomies:
         for cond in CONDITIONS:
             source = args.liver_update if (a == 'liver' and cond == 'dynamic-update') else 'truth'
-            tasks.append((a, cond, args.episodes, args.seed, args.policy, False, source))
+            tasks.append((a, cond, args.episodes, args.seed, args.policy, False, source, args.driver))
         if args.random_episodes:
-            tasks.append((a, 'static', args.random_episodes, args.seed + 1, args.policy, True, 'truth'))
+            tasks.append((a, 'static', args.random_episodes, args.seed + 1, args.policy, True, 'truth', args.driver))
     cells: dict = {a: {} for a in anatomies}
     from tqdm import tqdm
     with tqdm(total=len(tasks), desc='Table I cells', unit='cell') as bar:
@@ -171,7 +187,8 @@ def _table(args) -> int:
                 cells[key[0]][key[1]] = res
                 bar.update(1)
     cells = {a: {k: cells[a][k] for k in (*CONDITIONS, 'random_measured') if k in cells[a]} for a in anatomies}
-    result = {'policy': args.policy, 'episodes': args.episodes, 'seed': args.seed, 'cells': cells,
+    result = {'policy': args.policy, 'driver': args.driver, 'episodes': args.episodes, 'seed': args.seed,
+              'cells': cells,
               'paper': PAPER_TABLE}
     (out / 'table1.json').write_text(json.dumps(result, indent=2))
     (out / 'table1.md').write_text(table_markdown(result))
@@ -187,10 +204,11 @@ def _table(args) -> int:
 def _table_cell(task):
     """One cell of Table I (runs in a worker process when --jobs > 1)."""
     from .core.evaluation import EvalSpec, RandomPolicy, evaluate
-    anatomy, condition, episodes, seed, policy_path, random, centerlines = task
+    anatomy, condition, episodes, seed, policy_path, random, centerlines, driver = task
     spec = EvalSpec(anatomy, condition, episodes, seed, centerlines=centerlines)
     policy = RandomPolicy(seed) if random else load_policy(policy_path)
-    return (anatomy, 'random_measured' if random else condition), evaluate(policy, spec)
+    env_config = _env_config(driver)
+    return (anatomy, 'random_measured' if random else condition), evaluate(policy, spec, env_config)
 
 
 def table_markdown(result: dict) -> str:
@@ -209,6 +227,9 @@ def table_markdown(result: dict) -> str:
             label = f"{cond} ({c['centerlines']})" if c.get('centerlines') else cond
             lines.append(f"| {a} | {label} | {100 * c['success_rate']:.0f} ({100 * lo:.0f}-{100 * hi:.0f}) | "
                          f"{PAPER_TABLE[a][cond]:.0f} | {100 * c['random_baseline']:.1f} | {meas} |")
+    lines.append('')
+    lines.append(f"Insertion driver: {result.get('driver', 'paper')}; {result['episodes']} episodes per cell, "
+                 f"seed {result['seed']}.")
     return '\n'.join(lines) + '\n'
 
 
@@ -236,7 +257,7 @@ def _plot_table(result: dict, png: Path) -> None:
         ax.set_title(a)
         ax.set_ylabel('success rate [%]')
         ax.legend(fontsize=8, loc='lower left')
-    fig.suptitle("Table I: navigation success")
+    fig.suptitle(f"Table I: navigation success ({result.get('driver', 'paper')} insertion driver)")
     fig.tight_layout()
     fig.savefig(png, dpi=110)
     plt.close(fig)

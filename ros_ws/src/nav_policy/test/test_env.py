@@ -4,7 +4,8 @@ import pytest
 
 from guidewire_sim.core.procedural import ybif_tree
 from guidewire_sim.core.wire import HEART_WIRE
-from nav_policy.core.env import DriverConfig, EnvConfig, GuidewireNavEnv, InsertionDriver
+from nav_policy.core.driver import DriverConfig, InsertionDriver
+from nav_policy.core.env import EnvConfig, GuidewireNavEnv
 from nav_policy.core.scenarios import AnatomyScenarios, ProceduralScenarios
 
 
@@ -77,6 +78,79 @@ def test_insertion_driver_speed_range_changes_and_pull_back():
     assert len(speeds) > 3
     pulls = [d.command(np.zeros(3)) for _ in range(100)]     # caught: the tip no longer moves
     assert min(pulls) < 0.0
+
+
+def _obs(wrong=0.0, past=-3.0, s_tip=0.0):
+    from types import SimpleNamespace
+    return SimpleNamespace(wrong_branch_diameters=wrong, past_junction_diameters=past, s_tip_mm=s_tip)
+
+
+@pytest.mark.unit
+def test_retrying_driver_draws_the_wire_out_of_a_wrong_branch():
+    cfg = DriverConfig(insertion_mm_s_range=(10.0, 10.0), retry=True, retry_trigger_diameters=0.3,
+                       retry_back_diameters=1.0, retry_speed_mm_s=15.0, retry_max_s=0.5)
+    d = InsertionDriver(cfg, 0.01)
+    d.reset(np.random.default_rng(0))
+    tip = np.zeros(3)
+    assert d.command(tip, _obs(wrong=0.2, past=0.1, s_tip=1.0)) == 10.0     # below the trigger
+    assert d.command(tip, _obs(wrong=0.3, past=0.2, s_tip=1.1)) == -15.0    # triggered
+    assert d.retries == 1
+    # out of the wrong branch but not yet a diameter before the junction: still pulling back
+    assert d.command(tip, _obs(wrong=0.0, past=-0.5, s_tip=0.5)) == -15.0
+    assert d.command(tip, _obs(wrong=0.0, past=-1.1, s_tip=0.2)) == 10.0    # back: advance
+    # a pull-back that never gets there stops after retry_max_s (50 steps), and counts once
+    d.command(tip, _obs(wrong=0.5, past=0.2))
+    stuck = [d.command(tip, _obs(wrong=0.25, past=0.2)) for _ in range(60)]
+    assert stuck[:48] == [-15.0] * 48 and stuck[-1] == 10.0 and d.retries == 2
+    with pytest.raises(ValueError, match='observation'):
+        d.command(tip)
+    # the paper's driver (the default) ignores the observation
+    plain = InsertionDriver(DriverConfig(insertion_mm_s_range=(10.0, 10.0)), 0.01)
+    plain.reset(np.random.default_rng(0))
+    assert plain.command(tip, _obs(wrong=0.9, past=0.2)) == 10.0
+    with pytest.raises(ValueError, match='retry_speed_mm_s'):
+        DriverConfig(retry_speed_mm_s=0.0)
+    with pytest.raises(ValueError, match='retry_stall_zone'):
+        DriverConfig(retry_stall_zone_diameters=(1.0, -0.5))
+
+
+@pytest.mark.unit
+def test_retrying_driver_on_a_caught_tip():
+    """Caught at a bifurcation (no path progress over the stall window, however the tip slips): a retry back
+    before it; caught elsewhere: a pull-back of the whole length pushed in since the tip last progressed."""
+    cfg = DriverConfig(insertion_mm_s_range=(10.0, 10.0), retry=True, stall_window_s=0.1, retract_s=0.03,
+                       retry_max_s=1.0)
+    d = InsertionDriver(cfg, 0.01)
+    d.reset(np.random.default_rng(0))
+    tip = np.zeros(3)
+    for k in range(30):                          # progressing 0.5 mm a step: always forward
+        assert d.command(tip, _obs(past=-2.0, s_tip=0.5 * k)) == 10.0
+    v = [d.command(tip + [0.0, 0.0, k % 2], _obs(past=-2.0, s_tip=15.0)) for k in range(40)]   # caught, slipping
+    pushed = v.index(-10.0)                      # steps pushed (1 mm each 10) before the pull-back
+    pulled = v[pushed:].index(10.0)              # steps drawn back
+    assert pushed >= 9 and abs(pulled - pushed) <= 1 and d.retries == 0    # the paper's driver: 3 steps
+    d.reset(np.random.default_rng(0))
+    v = [d.command(tip, _obs(past=0.4, s_tip=20.0)) for _ in range(12)]      # caught just past a bifurcation
+    assert v[-1] == -20.0 and d.retries == 1
+
+
+@pytest.mark.unit
+def test_retrying_driver_turns_a_wrong_branch_entry_into_another_try():
+    """A controller that aims the tip at the wrong branch (turn until omega > 0.9) takes it with the paper's
+    driver; the retrying driver draws the wire back out once and the next approach reaches the target."""
+    def run(retry: bool) -> dict:
+        env = GuidewireNavEnv(AnatomyScenarios(ybif_tree(), HEART_WIRE, 'static'),
+                              EnvConfig(driver=DriverConfig(retry=retry)))
+        env.reset(seed=0)
+        done = False
+        while not done:
+            _, _, term, trunc, info = env.step(np.array([1.0 if env._last.omega < 0.9 else 0.0], np.float32))
+            done = term or trunc
+        return info
+
+    paper, retry = run(False), run(True)
+    assert paper['outcome'] == 'failure' and 'off the path' in paper['reason'] and paper['retries'] == 0
+    assert retry['outcome'] == 'success' and retry['retries'] >= 1
 
 
 @pytest.mark.unit

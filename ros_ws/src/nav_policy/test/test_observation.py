@@ -119,6 +119,27 @@ def test_past_the_last_bifurcation_the_goal_is_the_target(tree):
     assert b.path.target_mm == pytest.approx(target)
 
 
+@pytest.mark.numerical
+def test_wrong_branch_depth_and_junction_position(tree):
+    # target T2 (outlet 2 at -x): a straight wire up the inlet whose tip is DEPTH mm along outlet 1 (the wrong
+    # branch) is DEPTH / 4 diameters into it; the same tip along outlet 2 or still in the inlet is in none
+    a = math.radians(ANGLE)
+    inlet = np.array([[0.0, 0.0, z] for z in np.arange(-20.0, 0.0, 0.5)])
+
+    def wire(direction, depth):
+        return np.concatenate([inlet, [np.asarray(direction) * s for s in np.arange(0.0, depth + 1e-9, 0.5)]])
+
+    out1, out2 = np.array([math.sin(a), 0.0, math.cos(a)]), np.array([-math.sin(a), 0.0, math.cos(a)])
+    ob = builder(tree, 'T2').update(wire(out1, 2.0), None, 0.0)
+    assert ob.wrong_branch_diameters == pytest.approx(0.5, abs=1e-9)
+    assert ob.next_junction == 0 and ob.past_junction_diameters == pytest.approx(2.0 * math.cos(2 * a) / 4.0,
+                                                                                 abs=0.02)
+    ob = builder(tree, 'T2').update(wire(out2, 2.0), None, 0.0)
+    assert ob.wrong_branch_diameters == 0.0 and ob.past_junction_diameters == pytest.approx(0.5, abs=1e-9)
+    ob = builder(tree, 'T2').update(inlet[:-4], None, 0.0)
+    assert ob.wrong_branch_diameters == 0.0 and ob.past_junction_diameters == pytest.approx(-2.5 / 4.0, abs=1e-9)
+
+
 @pytest.mark.unit
 def test_bad_input_is_refused(tree):
     b = builder(tree, 'T1')

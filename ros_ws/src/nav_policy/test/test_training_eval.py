@@ -140,3 +140,27 @@ def test_policy_cli_bad_input_is_one_line_exit_2(argv):
     assert p.returncode == 2, p.stderr
     lines = [ln for ln in p.stderr.strip().splitlines() if ln.strip()]
     assert len(lines) == 1 and lines[0].startswith('gwnav: error:'), p.stderr
+
+
+@pytest.mark.unit
+def test_eval_cli_runs_the_chosen_insertion_driver(tmp_path):
+    p = subprocess.run([sys.executable, '-m', 'guidewire_bringup.cli', 'policy', 'eval', '--anatomy', 'ybif',
+                        '--episodes', '2', '--policy', 'rule', '--driver', 'retry', '--json', '--out', str(tmp_path)],
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    res = json.loads(p.stdout)
+    assert res['driver'] == 'retry' and res['episodes'] == 2
+    assert json.loads((tmp_path / 'eval.json').read_text())['driver'] == 'retry'
+    bad = subprocess.run([sys.executable, '-m', 'guidewire_bringup.cli', 'policy', 'eval', '--anatomy', 'ybif',
+                          '--driver', 'fast'], capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and 'invalid choice' in bad.stderr
+
+
+@pytest.mark.unit
+def test_table_markdown_names_the_insertion_driver():
+    from nav_policy.evaluation_cli import table_markdown
+    cell = {'success_rate': 0.5, 'success_ci95': [0.3, 0.7], 'random_baseline': 0.125, 'centerlines': None}
+    md = table_markdown({'driver': 'retry', 'episodes': 4, 'seed': 3,
+                         'cells': {'heart': {'static': cell, 'random_measured': dict(cell, success_rate=0.25)}}})
+    assert '| heart | static | 50 (30-70) | 90 | 12.5 | 25 |' in md
+    assert 'Insertion driver: retry; 4 episodes per cell, seed 3.' in md

@@ -4,7 +4,8 @@ Action: one number in [-1, 1], the proximal rotation rate as a fraction of ``max
 one turn per second, by default). Insertion is not the policy's: :class:`InsertionDriver` advances the wire at a
 speed drawn uniformly in ``insertion_mm_s_range`` and redrawn at random instants (a Poisson process of rate
 ``speed_change_rate_hz``), and pulls back for ``retract_s`` when the tip is caught (moved less than 1 mm in
-0.4 s), as a clinician or a robot's insertion routine does.
+0.4 s), as a clinician or a robot's insertion routine does; ``DriverConfig.retry`` (not the paper's) also draws
+the wire back out of a wrong branch, or from a tip caught at a bifurcation, and advances again.
 
 Observation and reward: :mod:`observation` (the paper's Omega and r); the three reward terms are in ``info``.
 Episode outcome: the judge of ``guidewire_sim.core.episode`` (ARCHITECTURE.md), on the *true* current vessels;
@@ -22,55 +23,10 @@ import numpy as np
 
 from guidewire_sim.core.episode import MAX_JAMMED_STEPS, EpisodeJudge, JamWatch
 
+from .driver import DriverConfig, InsertionDriver
 from .observation import ObservationBuilder, ObservationConfig, reward_terms
 from .scenarios import Episode, ProceduralScenarios
 from .shape_sources import SENSED_LENGTH_MM, TrueShapeSource
-
-
-@dataclass(frozen=True)
-class DriverConfig:
-    insertion_mm_s_range: tuple[float, float] = (8.0, 20.0)
-    speed_change_rate_hz: float = 0.5
-    stall_window_s: float = 0.4
-    stall_distance_mm: float = 1.0
-    retract_s: float = 0.3
-
-    def __post_init__(self) -> None:
-        lo, hi = self.insertion_mm_s_range
-        if not (0 < lo <= hi <= 50):
-            raise ValueError('insertion_mm_s_range must satisfy 0 < lo <= hi <= 50 mm/s')
-        if self.speed_change_rate_hz < 0 or self.stall_window_s <= 0 or self.retract_s < 0:
-            raise ValueError('speed_change_rate_hz >= 0, stall_window_s > 0, retract_s >= 0 needed')
-
-
-class InsertionDriver:
-    """Random variable insertion speed with pull-back when the tip is caught."""
-
-    def __init__(self, config: DriverConfig, dt_s: float) -> None:
-        self.config, self.dt_s = config, dt_s
-        self._window = max(1, int(round(config.stall_window_s / dt_s)))
-
-    def reset(self, rng: np.random.Generator) -> None:
-        self._rng = rng
-        self.speed_mm_s = float(rng.uniform(*self.config.insertion_mm_s_range))
-        self._tips: list[np.ndarray] = []
-        self._retract_left_s = 0.0
-
-    def command(self, tip_mm: np.ndarray) -> float:
-        """Insertion speed (mm/s) for the next step, given the current tip position."""
-        cfg = self.config
-        if self._rng.random() < cfg.speed_change_rate_hz * self.dt_s:
-            self.speed_mm_s = float(self._rng.uniform(*cfg.insertion_mm_s_range))
-        if self._retract_left_s > 0.0:
-            self._retract_left_s -= self.dt_s
-            return -self.speed_mm_s
-        self._tips.append(np.array(tip_mm, float))
-        if len(self._tips) > self._window:
-            self._tips.pop(0)
-            if np.linalg.norm(self._tips[-1] - self._tips[0]) < cfg.stall_distance_mm:
-                self._retract_left_s = cfg.retract_s
-                self._tips.clear()
-        return self.speed_mm_s
 
 
 @dataclass(frozen=True)
@@ -146,7 +102,7 @@ class GuidewireNavEnv(gym.Env):
             raise ValueError(f'non-finite action {action!r}')
         a = min(max(a, -1.0), 1.0)
         sim = ep.sim
-        v = self._driver.command(sim.state.tip_mm)
+        v = self._driver.command(sim.state.tip_mm, self._last)
         res = sim.step(v, a * self.config.max_rotation_rad_s)
         st = res.state
         verdict = self._judge.evaluate(st.tip_mm, st.out_of_vessel, sim.time_s - self._t0,
@@ -163,16 +119,15 @@ class GuidewireNavEnv(gym.Env):
         info['insertion_mm_s'] = v
         info['converged'] = res.converged
         info['jammed_steps'] = self._jam.steps
+        info['retries'] = self._driver.retries
         return ob.vector, reward, terminated, truncated, info
 
     def _info(self, ob, outcome: str, reason: str) -> dict:
         ep = self.episode
-        path = self._obs.path
-        k = ob.next_junction
         # where the tip is relative to the next bifurcation on the controller's centerlines, in its diameters
         # (negative before it; NaN once none is left): for diagnostics, not part of Omega
-        past = (float((ob.s_tip_mm - path.junction_arc_mm[k]) / path.junctions[k].diameter_mm)
-                if k < len(path.junctions) else float('nan'))
         return {'outcome': outcome, 'reason': reason, 'target': ep.target, 'omega': ob.omega,
-                'lambda': ob.lambda_t, 'next_junction': ob.next_junction, 'past_junction_diameters': past,
+                'lambda': ob.lambda_t, 'next_junction': ob.next_junction,
+                'past_junction_diameters': ob.past_junction_diameters,
+                'wrong_branch_diameters': ob.wrong_branch_diameters,
                 'elapsed_s': ep.sim.time_s - self._t0, 'tip_mm': ep.sim.state.tip_mm.copy()}

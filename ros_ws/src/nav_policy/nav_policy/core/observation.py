@@ -105,6 +105,13 @@ class Observation:
     s_tip_mm: float             # tip's arc position on the path polyline
     next_junction: int          # index of the next bifurcation on the path (len(junctions) when none is left)
     distance_to_centerline_mm: float
+    #: how far the tip has gone into the next bifurcation's wrong branch, in that bifurcation's path-child
+    #: diameters, on the controller's centerlines (0 while the tip is nearer the path): not part of Omega, it is
+    #: what the insertion driver's retry watches (env.DriverConfig.retry_wrong_branch)
+    wrong_branch_diameters: float = 0.0
+    #: the tip's arc position relative to the next bifurcation, in its diameters (negative before it; NaN once
+    #: none is left)
+    past_junction_diameters: float = float('nan')
 
 
 class ObservationBuilder:
@@ -205,4 +212,23 @@ class ObservationBuilder:
         zeta_old, lam_old = self._history[0]
         a = float(np.clip(action, -1.0, 1.0))
         vec = np.concatenate([zeta, zeta_old, [lam, lam_old, a, omega, dv]]).astype(np.float32)
-        return Observation(vec, omega, lam, s_tip, k, float(dist[0]))
+        if k < njunc:
+            diameter = path.junctions[k].diameter_mm
+            past = (s_tip - path.junction_arc_mm[k]) / diameter
+            wrong = self._wrong_branch_depth_mm(tip, k, float(dist[0])) / diameter
+        else:
+            past, wrong = float('nan'), 0.0
+        return Observation(vec, omega, lam, s_tip, k, float(dist[0]), wrong, float(past))
+
+    def _wrong_branch_depth_mm(self, tip: np.ndarray, k: int, path_distance_mm: float) -> float:
+        """How far ``tip`` lies along the wrong branch of path junction ``k`` (its chord of
+        ``path.sibling_chord_diameters`` diameters from the junction), when it is nearer that chord than the path
+        polyline; else 0."""
+        path = self.path
+        start, direction = path.junction_points[k], path.sibling_dir[k]
+        along = float(np.dot(tip - start, direction))
+        if along <= 0.0:
+            return 0.0
+        chord = path.sibling_chord_diameters * path.junctions[k].diameter_mm
+        off = float(np.linalg.norm(tip - start - min(along, chord) * direction))
+        return along if off < path_distance_mm else 0.0

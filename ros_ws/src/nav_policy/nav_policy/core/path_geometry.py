@@ -46,6 +46,7 @@ class PathPolyline:
 
     def __init__(self, tree, target: str, sibling_chord_diameters: float = 1.5) -> None:
         self.tree = tree
+        self.sibling_chord_diameters = float(sibling_chord_diameters)
         self.target = tree.target(target)
         self.path = tree.target_path(target)
         sizes = [len(b.points) for b in tree.branches]

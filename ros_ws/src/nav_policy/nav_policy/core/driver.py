@@ -1,0 +1,154 @@
+"""The insertion driver of the navigation episodes: insertion is not the policy's (paper II-A).
+
+:class:`InsertionDriver` advances the wire at a random variable speed and pulls back when the tip is caught (the
+paper's protocol, ``DriverConfig()``); ``DriverConfig(retry=True)`` is a retrying routine that also draws the
+wire back out of a wrong branch. Numpy only; the environment (:mod:`.env`) calls it once per step.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class DriverConfig:
+    insertion_mm_s_range: tuple[float, float] = (8.0, 20.0)
+    speed_change_rate_hz: float = 0.5
+    stall_window_s: float = 0.4
+    stall_distance_mm: float = 1.0
+    retract_s: float = 0.3
+    #: the retrying insertion routine (not the paper's; off: the driver above, as every policy up to
+    #: 2026-12-17 was trained and evaluated with): see :class:`InsertionDriver`
+    retry: bool = False
+    retry_trigger_diameters: float = 0.3
+    retry_back_diameters: float = 1.0
+    retry_speed_mm_s: float = 20.0
+    retry_max_s: float = 2.0
+    #: where a stall starts a retry instead of a pull-back: the tip within this range of the next bifurcation,
+    #: in its diameters along the path (negative before it)
+    retry_stall_zone_diameters: tuple[float, float] = (-0.5, 1.0)
+
+    def __post_init__(self) -> None:
+        lo, hi = self.insertion_mm_s_range
+        if not (0 < lo <= hi <= 50):
+            raise ValueError('insertion_mm_s_range must satisfy 0 < lo <= hi <= 50 mm/s')
+        if self.speed_change_rate_hz < 0 or self.stall_window_s <= 0 or self.retract_s < 0:
+            raise ValueError('speed_change_rate_hz >= 0, stall_window_s > 0, retract_s >= 0 needed')
+        for name in ('retry_trigger_diameters', 'retry_back_diameters', 'retry_speed_mm_s', 'retry_max_s'):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f'DriverConfig.{name} must be finite and > 0, got {v}')
+        zlo, zhi = self.retry_stall_zone_diameters
+        if not (math.isfinite(zlo) and math.isfinite(zhi) and zlo < zhi):
+            raise ValueError(f'retry_stall_zone_diameters must be (lo, hi) with lo < hi, got '
+                             f'{self.retry_stall_zone_diameters}')
+
+
+class InsertionDriver:
+    """Random variable insertion speed (uniform in ``insertion_mm_s_range``, redrawn at Poisson instants) with a
+    pull-back of ``retract_s`` when the tip is caught (moved less than ``stall_distance_mm`` in
+    ``stall_window_s``).
+
+    With ``retry`` (not the paper's), the routine a clinician or a robot uses to draw a wire back out of a wrong
+    branch and try again, from the controller's centerlines and the wire shape only (its last
+    :class:`~nav_policy.core.observation.Observation`):
+
+    * **progress** is the tip's arc along the path, so a tip that slips back and forth while the wire stalls
+      makes none (measured: a liver tip sliding back 0.3 diameters out of the right branch while pushed, never
+      seen as caught by its displacement);
+    * **a retry** pulls back at ``retry_speed_mm_s`` until the tip is out of the wrong branch and
+      ``retry_back_diameters`` before the bifurcation (at most ``retry_max_s``), then advances again while the
+      policy keeps turning. It starts when the tip is ``retry_trigger_diameters`` into the next bifurcation's
+      wrong branch, or when the tip is caught within ``retry_stall_zone_diameters`` of that bifurcation (the
+      caught tip's wire buckles and throws it into the other daughter faster than a pull-back stops it:
+      measured 0.85 diameters in 0.2 s);
+    * **a pull-back elsewhere** draws back the whole length inserted since the tip last made
+      ``stall_distance_mm`` of progress (at least ``retract_s``), where the paper's driver leaves a quarter of
+      every stalled push in the shaft.
+    """
+
+    def __init__(self, config: DriverConfig, dt_s: float) -> None:
+        self.config, self.dt_s = config, dt_s
+        self._window = max(1, int(round(config.stall_window_s / dt_s)))
+
+    def reset(self, rng: np.random.Generator) -> None:
+        self._rng = rng
+        self.speed_mm_s = float(rng.uniform(*self.config.insertion_mm_s_range))
+        self._tips: list = []               # tip positions (paper) or path arcs (retry) over the stall window
+        self._retract_left_s = 0.0
+        self._retry_left_s = 0.0
+        self.retries = 0
+        self._progress_mm = -math.inf       # retry: path arc of the tip's last progress
+        self._pushed_mm = 0.0               # retry: length inserted (net) since then
+
+    def command(self, tip_mm: np.ndarray, observation=None) -> float:
+        """Insertion speed (mm/s) for the next step, given the current tip position (mm) and, for ``retry``,
+        the controller's last observation."""
+        cfg = self.config
+        if self._rng.random() < cfg.speed_change_rate_hz * self.dt_s:
+            self.speed_mm_s = float(self._rng.uniform(*cfg.insertion_mm_s_range))
+        if not cfg.retry:
+            return self._paper_command(np.asarray(tip_mm, float))
+        if observation is None:
+            raise ValueError('the retrying driver needs the controller\'s observation')
+        v = self._retry_command(observation)
+        self._pushed_mm += v * self.dt_s
+        return v
+
+    def _paper_command(self, tip_mm: np.ndarray) -> float:
+        if self._retract_left_s > 0.0:
+            self._retract_left_s -= self.dt_s
+            return -self.speed_mm_s
+        self._tips.append(tip_mm)
+        if len(self._tips) > self._window:
+            self._tips.pop(0)
+            if np.linalg.norm(self._tips[-1] - self._tips[0]) < self.config.stall_distance_mm:
+                self._retract_left_s = self.config.retract_s
+                self._tips.clear()
+        return self.speed_mm_s
+
+    def _start_retry(self) -> float:
+        self._retry_left_s = self.config.retry_max_s
+        self._retract_left_s = 0.0
+        self._tips.clear()
+        self.retries += 1
+        return -self.config.retry_speed_mm_s
+
+    def _retry_command(self, ob) -> float:
+        cfg = self.config
+        s = ob.s_tip_mm
+        if s >= self._progress_mm + cfg.stall_distance_mm:
+            self._progress_mm, self._pushed_mm = s, 0.0
+        if self._retry_left_s > 0.0:
+            back = ob.wrong_branch_diameters == 0.0 and not ob.past_junction_diameters > -cfg.retry_back_diameters
+            self._retry_left_s = 0.0 if back else self._retry_left_s - self.dt_s
+            if self._retry_left_s > 0.0:
+                return -cfg.retry_speed_mm_s
+        if ob.wrong_branch_diameters >= cfg.retry_trigger_diameters:
+            return self._start_retry()
+        if self._retract_left_s > 0.0:
+            self._retract_left_s -= self.dt_s
+            return -self.speed_mm_s
+        self._tips.append(s)
+        if len(self._tips) > self._window:
+            self._tips.pop(0)
+            if self._tips[-1] - self._tips[0] < cfg.stall_distance_mm:
+                lo, hi = cfg.retry_stall_zone_diameters
+                if lo <= ob.past_junction_diameters <= hi:
+                    return self._start_retry()
+                self._retract_left_s = max(cfg.retract_s, self._pushed_mm / self.speed_mm_s)
+                self._tips.clear()
+        return self.speed_mm_s
+
+
+#: the insertion drivers by name (``--driver`` of ``gwnav policy train|eval|table``)
+DRIVERS = ('paper', 'retry')
+
+
+def driver_config(name: str) -> DriverConfig:
+    """:class:`DriverConfig` of a driver named in :data:`DRIVERS`; ValueError otherwise."""
+    if name not in DRIVERS:
+        raise ValueError(f'unknown driver {name!r}; choose from {DRIVERS}')
+    return DriverConfig(retry=name == 'retry')
