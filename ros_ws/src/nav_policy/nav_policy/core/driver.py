@@ -90,23 +90,37 @@ class InsertionDriver:
         if self._rng.random() < cfg.speed_change_rate_hz * self.dt_s:
             self.speed_mm_s = float(self._rng.uniform(*cfg.insertion_mm_s_range))
         if not cfg.retry:
-            return self._paper_command(np.asarray(tip_mm, float))
+            return self._paper_command(np.array(tip_mm, float))     # a copy: the window keeps it
         if observation is None:
             raise ValueError('the retrying driver needs the controller\'s observation')
         v = self._retry_command(observation)
         self._pushed_mm += v * self.dt_s
         return v
 
+    def _pulling_back(self) -> bool:
+        """Counts down a pull-back of the caught tip; True while one lasts."""
+        if self._retract_left_s <= 0.0:
+            return False
+        self._retract_left_s -= self.dt_s
+        return True
+
+    def _stalled(self, sample, progress) -> bool:
+        """Adds ``sample`` (a tip position or path arc) to the stall window; True (window cleared) when
+        ``progress(oldest, newest)`` over a full window is below ``stall_distance_mm``."""
+        self._tips.append(sample)
+        if len(self._tips) <= self._window:
+            return False
+        self._tips.pop(0)
+        if progress(self._tips[0], self._tips[-1]) >= self.config.stall_distance_mm:
+            return False
+        self._tips.clear()
+        return True
+
     def _paper_command(self, tip_mm: np.ndarray) -> float:
-        if self._retract_left_s > 0.0:
-            self._retract_left_s -= self.dt_s
+        if self._pulling_back():
             return -self.speed_mm_s
-        self._tips.append(tip_mm)
-        if len(self._tips) > self._window:
-            self._tips.pop(0)
-            if np.linalg.norm(self._tips[-1] - self._tips[0]) < self.config.stall_distance_mm:
-                self._retract_left_s = self.config.retract_s
-                self._tips.clear()
+        if self._stalled(tip_mm, lambda a, b: np.linalg.norm(b - a)):
+            self._retract_left_s = self.config.retract_s
         return self.speed_mm_s
 
     def _start_retry(self) -> float:
@@ -128,18 +142,13 @@ class InsertionDriver:
                 return -cfg.retry_speed_mm_s
         if ob.wrong_branch_diameters >= cfg.retry_trigger_diameters:
             return self._start_retry()
-        if self._retract_left_s > 0.0:
-            self._retract_left_s -= self.dt_s
+        if self._pulling_back():
             return -self.speed_mm_s
-        self._tips.append(s)
-        if len(self._tips) > self._window:
-            self._tips.pop(0)
-            if self._tips[-1] - self._tips[0] < cfg.stall_distance_mm:
-                lo, hi = cfg.retry_stall_zone_diameters
-                if lo <= ob.past_junction_diameters <= hi:
-                    return self._start_retry()
-                self._retract_left_s = max(cfg.retract_s, self._pushed_mm / self.speed_mm_s)
-                self._tips.clear()
+        if self._stalled(s, lambda a, b: b - a):
+            lo, hi = cfg.retry_stall_zone_diameters
+            if lo <= ob.past_junction_diameters <= hi:
+                return self._start_retry()
+            self._retract_left_s = max(cfg.retract_s, self._pushed_mm / self.speed_mm_s)
         return self.speed_mm_s
 
 

@@ -107,7 +107,7 @@ class Observation:
     distance_to_centerline_mm: float
     #: how far the tip has gone into the next bifurcation's wrong branch, in that bifurcation's path-child
     #: diameters, on the controller's centerlines (0 while the tip is nearer the path): not part of Omega, it is
-    #: what the insertion driver's retry watches (env.DriverConfig.retry_wrong_branch)
+    #: what the retrying insertion driver watches (driver.DriverConfig.retry)
     wrong_branch_diameters: float = 0.0
     #: the tip's arc position relative to the next bifurcation, in its diameters (negative before it; NaN once
     #: none is left)
