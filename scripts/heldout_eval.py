@@ -13,7 +13,7 @@ import sys
 
 import numpy as np
 
-from nav_policy.core.driver import DRIVERS, driver_config
+from nav_policy.core.driver import DRIVER_HELP, DRIVERS
 from nav_policy.core.env import EnvConfig
 from nav_policy.core.training import HELDOUT_SEED_OFFSET, TrainConfig, heldout_env, run_policy_episode
 from nav_policy.evaluation_cli import load_policy
@@ -23,12 +23,11 @@ def main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     parser.add_argument('policies', nargs='+', help="SB3 policy .zip files, or 'rule[:THRESHOLD]'")
     parser.add_argument('--episodes', type=int, default=20, help='episodes per policy (default %(default)s)')
-    parser.add_argument('--driver', choices=DRIVERS, default='paper',
-                        help="insertion driver, as gwnav policy train's --driver (default %(default)s)")
+    parser.add_argument('--driver', choices=DRIVERS, default='paper', help=DRIVER_HELP)
     args = parser.parse_args(argv)
     if args.episodes < 1:
         parser.error('--episodes must be >= 1')
-    env = heldout_env(TrainConfig(env=EnvConfig(driver=driver_config(args.driver))))
+    env = heldout_env(TrainConfig(env=EnvConfig.with_driver(args.driver)))
     for name in args.policies:
         try:
             policy = load_policy(name)      # one torch thread, as in the training's evaluations

@@ -10,7 +10,7 @@ import sys
 from pathlib import Path
 
 from .core.bench import MATMUL_PRECISIONS, SAC_UPDATES
-from .core.driver import DRIVERS
+from .core.driver import DRIVER_HELP, DRIVERS
 
 PACKAGE_DIR = Path(__file__).resolve().parent
 #: the shipped policy (trained by the command in its training.json)
@@ -91,10 +91,7 @@ def register_policy(subparsers) -> None:
     t.add_argument('--update', choices=SAC_UPDATES, default='fused',
                    help="how the SAC gradient step is computed: fused (core/sac_update.py, the same update as "
                         "SB3's without autograd; the default) or sb3 (SAC.train); see gwnav policy bench")
-    t.add_argument('--driver', choices=DRIVERS, default='paper',
-                   help="insertion driver of the training episodes: 'paper' (random variable speed, short "
-                        "pull-back when caught) or 'retry' (also draws the wire back out of a wrong branch and "
-                        "from a tip caught at a bifurcation; core.env.InsertionDriver) (default: %(default)s)")
+    t.add_argument('--driver', choices=DRIVERS, default='paper', help=DRIVER_HELP)
     t.add_argument('--json', action='store_true', help='print the summary as JSON')
     t.set_defaults(func=cli_errors(_train))
 
@@ -149,10 +146,8 @@ def _train(args) -> int:
         warm = WarmStartConfig(demo_steps=args.demo_steps, critic_only_steps=args.critic_only_steps,
                                bc_weight=args.bc_weight, bc_hold_weight=args.bc_hold_weight,
                                rule=args.warm_start_rule)
-    from .core.driver import driver_config
     from .core.env import EnvConfig
-    cfg = TrainConfig(sac=sac, env=EnvConfig(driver=driver_config(args.driver)), procedural=procedural,
-                      warm_start=warm)
+    cfg = TrainConfig(sac=sac, env=EnvConfig.with_driver(args.driver), procedural=procedural, warm_start=warm)
     command = 'gwnav ' + ' '.join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv else ''
     summary = train(cfg, args.out, progress=True, command=command)
     brief = {k: v for k, v in summary.items() if k != 'config'}

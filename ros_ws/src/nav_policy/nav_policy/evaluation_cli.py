@@ -4,7 +4,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from .core.driver import DRIVERS, driver_config
+from .core.driver import DRIVER_HELP, DRIVERS
 
 ANATOMY_HELP = 'heart, liver, or a guidewire-anatomy/1 JSON file'
 POLICY_HELP = ('policy .zip (default: the shipped one), or rule[:THRESHOLD[,ZETA[,ZETA_RATE]]] for the fixed '
@@ -18,10 +18,6 @@ def _nonneg_int(text: str) -> int:
         raise ValueError(f'must be >= 0, got {v}')
     return v
 
-
-DRIVER_HELP = ("insertion driver: 'paper' (random variable speed, short pull-back when caught; the paper's "
-               "protocol) or 'retry' (also draws the wire back out of a wrong branch and from a tip caught at a "
-               "bifurcation, then advances again; core.env.InsertionDriver) (default: %(default)s)")
 
 
 def add_eval_commands(sub) -> None:
@@ -76,11 +72,6 @@ def add_eval_commands(sub) -> None:
     t.set_defaults(func=cli_errors(_table))
 
 
-def _env_config(driver: str):
-    from .core.env import EnvConfig
-    return EnvConfig(driver=driver_config(driver))
-
-
 def load_policy(path: str):
     """An SB3 policy file, or ``rule[:THRESHOLD[,ZETA[,ZETA_RATE]]]`` for the fixed baseline (``OmegaRule``)."""
     from .core.evaluation import is_rule_spec, rule_from_spec
@@ -106,7 +97,8 @@ def _eval(args) -> int:
                     args.motion, args.shape, args.fbg_noise_pm, args.centerlines, args.motion_model, args.update_hz)
     policy = load_policy(args.policy)
     scen = build_scenarios(spec)
-    env_config = _env_config(args.driver)
+    from .core.env import EnvConfig
+    env_config = EnvConfig.with_driver(args.driver)
     with _progress(spec.episodes, f'{args.anatomy} {args.condition}') as bar:
         res = evaluate(policy, spec, env_config, progress=bar, scenarios=scen)
     res['policy'] = str(args.policy)
@@ -207,7 +199,8 @@ def _table_cell(task):
     anatomy, condition, episodes, seed, policy_path, random, centerlines, driver = task
     spec = EvalSpec(anatomy, condition, episodes, seed, centerlines=centerlines)
     policy = RandomPolicy(seed) if random else load_policy(policy_path)
-    env_config = _env_config(driver)
+    from .core.env import EnvConfig
+    env_config = EnvConfig.with_driver(driver)
     return (anatomy, 'random_measured' if random else condition), evaluate(policy, spec, env_config)
 
 

@@ -255,6 +255,9 @@ def test_env_config_validation():
         DriverConfig(insertion_mm_s_range=(10.0, 5.0))
     with pytest.raises(ValueError, match='max_jammed_steps'):
         EnvConfig(max_jammed_steps=0)
+    assert EnvConfig.with_driver('retry').driver.retry and not EnvConfig.with_driver('paper').driver.retry
+    with pytest.raises(ValueError, match='unknown driver'):
+        EnvConfig.with_driver('fast')
 
 
 @pytest.mark.unit

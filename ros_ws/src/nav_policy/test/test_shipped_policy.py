@@ -4,7 +4,6 @@ import json
 import pytest
 
 from nav_policy.cli import DEFAULT_POLICY
-from nav_policy.core.driver import driver_config
 from nav_policy.core.env import EnvConfig
 from nav_policy.core.evaluation import EvalSpec, RandomPolicy, evaluate
 from nav_policy.evaluation_cli import load_policy
@@ -55,5 +54,5 @@ def test_shipped_policy_beats_random_actions_in_the_y(policy):
 def test_retrying_driver_lifts_the_shipped_policy_in_the_liver(policy):
     """The same 8 static liver episodes (seed 0) with the retrying insertion driver: 8 successes measured on
     2026-12-18 (the paper's driver: 4, all others wrong branches), so a broken retry falls below 6."""
-    res = evaluate(policy, EvalSpec('liver', 'static', EPISODES, seed=0), EnvConfig(driver=driver_config('retry')))
+    res = evaluate(policy, EvalSpec('liver', 'static', EPISODES, seed=0), EnvConfig.with_driver('retry'))
     assert res['outcomes']['success'] >= 6, res['per_target']

@@ -161,3 +161,9 @@ def driver_config(name: str) -> DriverConfig:
     if name not in DRIVERS:
         raise ValueError(f'unknown driver {name!r}; choose from {DRIVERS}')
     return DriverConfig(retry=name == 'retry')
+
+
+#: ``--driver``'s help text (``gwnav policy train|eval|table``, ``scripts/heldout_eval.py``)
+DRIVER_HELP = ("insertion driver: 'paper' (random variable speed, short pull-back when caught; the paper's "
+               "protocol) or 'retry' (also draws the wire back out of a wrong branch and from a tip caught at a "
+               "bifurcation, then advances again; nav_policy.core.driver.InsertionDriver) (default: %(default)s)")

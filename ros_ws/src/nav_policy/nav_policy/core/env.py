@@ -23,7 +23,7 @@ import numpy as np
 
 from guidewire_sim.core.episode import MAX_JAMMED_STEPS, EpisodeJudge, JamWatch
 
-from .driver import DriverConfig, InsertionDriver
+from .driver import DriverConfig, InsertionDriver, driver_config
 from .observation import ObservationBuilder, ObservationConfig, reward_terms
 from .scenarios import Episode, ProceduralScenarios
 from .shape_sources import SENSED_LENGTH_MM, TrueShapeSource
@@ -38,6 +38,11 @@ class EnvConfig:
     #: this many non-converged simulator steps in a row end the episode early as a timeout (a jammed wire:
     #: guidewire_sim.core.episode.MAX_JAMMED_STEPS)
     max_jammed_steps: int = MAX_JAMMED_STEPS
+
+    @classmethod
+    def with_driver(cls, name: str) -> EnvConfig:
+        """The default environment with the insertion driver named ``name`` (``--driver``: paper | retry)."""
+        return cls(driver=driver_config(name))
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.max_rotation_rad_s) and self.max_rotation_rad_s > 0):
@@ -124,8 +129,8 @@ class GuidewireNavEnv(gym.Env):
 
     def _info(self, ob, outcome: str, reason: str) -> dict:
         ep = self.episode
-        # where the tip is relative to the next bifurcation on the controller's centerlines, in its diameters
-        # (negative before it; NaN once none is left): for diagnostics, not part of Omega
+        # past_junction_diameters, wrong_branch_diameters: where the tip is relative to the next bifurcation on
+        # the controller's centerlines (Observation), for diagnostics and the retrying driver, not part of Omega
         return {'outcome': outcome, 'reason': reason, 'target': ep.target, 'omega': ob.omega,
                 'lambda': ob.lambda_t, 'next_junction': ob.next_junction,
                 'past_junction_diameters': ob.past_junction_diameters,
