@@ -115,6 +115,64 @@ def test_retrying_driver_draws_the_wire_out_of_a_wrong_branch():
 
 
 @pytest.mark.unit
+def test_rotate_on_retract_turns_the_wire_by_the_drawn_angle_then_advances():
+    """A retry with ``retry_turn_deg_range`` turns the wire (random sign) at ``retry_turn_rad_s`` while it pulls
+    back, holds it still once back until the turn is done, then hands the rotation back to the policy."""
+    rate = 2.0 * np.pi
+    cfg = DriverConfig(insertion_mm_s_range=(10.0, 10.0), retry=True, retry_speed_mm_s=15.0,
+                       retry_turn_deg_range=(90.0, 90.0), retry_turn_rad_s=rate)
+    signs = set()
+    for seed in range(6):
+        d = InsertionDriver(cfg, 0.01)
+        d.reset(np.random.default_rng(seed))
+        tip = np.zeros(3)
+        assert d.command(tip, _obs(wrong=0.1, past=0.1, s_tip=1.0)) == 10.0 and d.rotation_rad_s is None
+        v, w = [d.command(tip, _obs(wrong=0.4, past=0.2, s_tip=1.1))], [d.rotation_rad_s]   # triggered
+        for _ in range(2):                       # still in the wrong branch: pulling back
+            v.append(d.command(tip, _obs(wrong=0.2, past=0.0, s_tip=0.8)))
+            w.append(d.rotation_rad_s)
+        for _ in range(30):                      # back: held still while the turn lasts, then advancing
+            v.append(d.command(tip, _obs(wrong=0.0, past=-1.5, s_tip=0.0)))
+            w.append(d.rotation_rad_s)
+        turning = [x for x in w if x is not None]
+        assert len(turning) == 25 and w[:25] == turning          # 90 degrees at 2 pi rad/s: 0.25 s, at once
+        assert all(abs(abs(x) - rate) < 1e-9 for x in turning) and len({np.sign(x) for x in turning}) == 1
+        assert abs(sum(turning) * 0.01) == pytest.approx(np.pi / 2, abs=1e-9)
+        assert v[:3] == [-15.0] * 3 and v[3:25] == [0.0] * 22 and v[25:] == [10.0] * 8
+        signs.add(np.sign(turning[0]))
+    assert signs == {-1.0, 1.0}
+    # without a turn range the driver never rotates (the retrying driver as before)
+    d = InsertionDriver(DriverConfig(retry=True), 0.01)
+    d.reset(np.random.default_rng(0))
+    d.command(np.zeros(3), _obs(wrong=0.5, past=0.2))
+    assert d.retries == 1 and d.rotation_rad_s is None
+    with pytest.raises(ValueError, match='retry_turn_deg_range'):
+        DriverConfig(retry_turn_deg_range=(120.0, 90.0))
+    with pytest.raises(ValueError, match='retry_turn_rad_s'):
+        DriverConfig(retry_turn_rad_s=0.0)
+
+
+@pytest.mark.unit
+def test_env_applies_the_drivers_turn_on_retract_instead_of_the_policys_rotation():
+    """While the driver turns on a retract the simulator gets the driver's rotation, whatever the action."""
+    env = GuidewireNavEnv(AnatomyScenarios(ybif_tree(), HEART_WIRE, 'static'),
+                          EnvConfig(driver=DriverConfig(retry=True, retry_turn_deg_range=(120.0, 120.0))))
+    env.reset(seed=0)
+    seen, done = 0, False
+    while not done:
+        sim = env.episode.sim
+        before = sim.rotation_rad
+        # aims the tip at the wrong branch (omega > 0.9), so the driver retries
+        _, _, term, trunc, info = env.step(np.array([1.0 if env._last.omega < 0.9 else 0.0], np.float32))
+        turn = env._driver.rotation_rad_s
+        if turn is not None and info['converged']:
+            seen += 1
+            assert (sim.rotation_rad - before) / sim.config.dt_s == pytest.approx(turn, rel=1e-9)
+        done = term or trunc
+    assert info['retries'] >= 1 and seen >= 30          # 120 degrees at 2 pi rad/s: 34 steps a retry
+
+
+@pytest.mark.unit
 def test_retrying_driver_on_a_caught_tip():
     """Caught at a bifurcation (no path progress over the stall window, however the tip slips): a retry back
     before it; caught elsewhere: a pull-back of the whole length pushed in since the tip last progressed."""
@@ -256,6 +314,9 @@ def test_env_config_validation():
     with pytest.raises(ValueError, match='max_jammed_steps'):
         EnvConfig(max_jammed_steps=0)
     assert EnvConfig.with_driver('retry').driver.retry and not EnvConfig.with_driver('paper').driver.retry
+    assert not EnvConfig.with_driver('retry').driver.turns_on_retract
+    turn = EnvConfig.with_driver('retry-turn').driver
+    assert turn.retry and turn.turns_on_retract and turn.retry_turn_deg_range == (90.0, 180.0)
     with pytest.raises(ValueError, match='unknown driver'):
         EnvConfig.with_driver('fast')
 

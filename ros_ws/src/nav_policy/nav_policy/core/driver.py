@@ -29,6 +29,11 @@ class DriverConfig:
     #: where a stall starts a retry instead of a pull-back: the tip within this range of the next bifurcation,
     #: in its diameters along the path (negative before it)
     retry_stall_zone_diameters: tuple[float, float] = (-0.5, 1.0)
+    #: rotate on retract (not the paper's): each retry also turns the wire by an angle drawn uniformly in this
+    #: range (degrees, random sign) at ``retry_turn_rad_s``, the driver's rotation replacing the policy's
+    #: until the turn is done (the wire held still once the pull-back has got there); (0, 0): no turn
+    retry_turn_deg_range: tuple[float, float] = (0.0, 0.0)
+    retry_turn_rad_s: float = 2.0 * math.pi
 
     def __post_init__(self) -> None:
         lo, hi = self.insertion_mm_s_range
@@ -44,6 +49,16 @@ class DriverConfig:
         if not (math.isfinite(zlo) and math.isfinite(zhi) and zlo < zhi):
             raise ValueError(f'retry_stall_zone_diameters must be (lo, hi) with lo < hi, got '
                              f'{self.retry_stall_zone_diameters}')
+        tlo, thi = self.retry_turn_deg_range
+        if not (0.0 <= tlo <= thi <= 360.0):
+            raise ValueError(f'retry_turn_deg_range must be 0 <= lo <= hi <= 360 degrees, got '
+                             f'{self.retry_turn_deg_range}')
+        if not (math.isfinite(self.retry_turn_rad_s) and self.retry_turn_rad_s > 0):
+            raise ValueError(f'DriverConfig.retry_turn_rad_s must be finite and > 0, got {self.retry_turn_rad_s}')
+
+    @property
+    def turns_on_retract(self) -> bool:
+        return self.retry and self.retry_turn_deg_range[1] > 0.0
 
 
 class InsertionDriver:
@@ -64,6 +79,9 @@ class InsertionDriver:
       wrong branch, or when the tip is caught within ``retry_stall_zone_diameters`` of that bifurcation (the
       caught tip's wire buckles and throws it into the other daughter faster than a pull-back stops it:
       measured 0.85 diameters in 0.2 s);
+    * **rotate on retract** (``retry_turn_deg_range``, as robotic catheter systems offer it): a retry also turns
+      the wire by a random angle, so that the next approach in a still anatomy is not the last one again
+      (:attr:`rotation_rad_s` replaces the policy's rotation while it turns);
     * **a pull-back elsewhere** draws back the whole length inserted since the tip last made
       ``stall_distance_mm`` of progress (at least ``retract_s``), where the paper's driver leaves a quarter of
       every stalled push in the shaft.
@@ -82,6 +100,9 @@ class InsertionDriver:
         self.retries = 0
         self._progress_mm = -math.inf       # retry: path arc of the tip's last progress
         self._pushed_mm = 0.0               # retry: length inserted (net) since then
+        self._turn_left_rad = 0.0           # rotate on retract: signed turn still to make
+        #: the driver's rotation (rad/s) for the step just commanded, replacing the policy's; None: the policy's
+        self.rotation_rad_s: float | None = None
 
     def command(self, tip_mm: np.ndarray, observation=None) -> float:
         """Insertion speed (mm/s) for the next step, given the current tip position (mm) and, for ``retry``,
@@ -94,6 +115,7 @@ class InsertionDriver:
         if observation is None:
             raise ValueError('the retrying driver needs the controller\'s observation')
         v = self._retry_command(observation)
+        self.rotation_rad_s = self._turn_step() if self._turn_left_rad != 0.0 else None
         self._pushed_mm += v * self.dt_s
         return v
 
@@ -128,7 +150,20 @@ class InsertionDriver:
         self._retract_left_s = 0.0
         self._tips.clear()
         self.retries += 1
+        if self.config.turns_on_retract:
+            lo, hi = self.config.retry_turn_deg_range
+            sign = 1.0 if self._rng.random() < 0.5 else -1.0
+            self._turn_left_rad = sign * math.radians(float(self._rng.uniform(lo, hi)))
         return -self.config.retry_speed_mm_s
+
+    def _turn_step(self) -> float:
+        """Rotation (rad/s) of this step of the turn on retract; counts the turn down."""
+        step = math.copysign(min(self.config.retry_turn_rad_s * self.dt_s, abs(self._turn_left_rad)),
+                             self._turn_left_rad)
+        self._turn_left_rad -= step
+        if abs(self._turn_left_rad) < 1e-12:
+            self._turn_left_rad = 0.0
+        return step / self.dt_s
 
     def _retry_command(self, ob) -> float:
         cfg = self.config
@@ -140,6 +175,8 @@ class InsertionDriver:
             self._retry_left_s = 0.0 if back else self._retry_left_s - self.dt_s
             if self._retry_left_s > 0.0:
                 return -cfg.retry_speed_mm_s
+        if self._turn_left_rad != 0.0:
+            return 0.0                      # out of the wrong branch: held still until the turn is done
         if ob.wrong_branch_diameters >= cfg.retry_trigger_diameters:
             return self._start_retry()
         if self._pulling_back():
@@ -153,17 +190,23 @@ class InsertionDriver:
 
 
 #: the insertion drivers by name (``--driver`` of ``gwnav policy train|eval|table``)
-DRIVERS = ('paper', 'retry')
+DRIVERS = ('paper', 'retry', 'retry-turn')
+#: the turn of ``retry-turn`` on each retry (degrees, random sign): the first range written down, not tuned
+RETRY_TURN_DEG_RANGE = (90.0, 180.0)
 
 
 def driver_config(name: str) -> DriverConfig:
     """:class:`DriverConfig` of a driver named in :data:`DRIVERS`; ValueError otherwise."""
     if name not in DRIVERS:
         raise ValueError(f'unknown driver {name!r}; choose from {DRIVERS}')
+    if name == 'retry-turn':
+        return DriverConfig(retry=True, retry_turn_deg_range=RETRY_TURN_DEG_RANGE)
     return DriverConfig(retry=name == 'retry')
 
 
 #: ``--driver``'s help text (``gwnav policy train|eval|table``, ``scripts/heldout_eval.py``)
 DRIVER_HELP = ("insertion driver: 'paper' (random variable speed, short pull-back when caught; the paper's "
-               "protocol) or 'retry' (also draws the wire back out of a wrong branch and from a tip caught at a "
-               "bifurcation, then advances again; nav_policy.core.driver.InsertionDriver) (default: %(default)s)")
+               "protocol), 'retry' (also draws the wire back out of a wrong branch and from a tip caught at a "
+               "bifurcation, then advances again) or 'retry-turn' (the same, and each retry turns the wire by "
+               "90-180 degrees while it pulls back: rotate on retract) (nav_policy.core.driver.InsertionDriver) "
+               "(default: %(default)s)")

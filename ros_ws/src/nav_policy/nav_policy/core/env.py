@@ -5,7 +5,9 @@ one turn per second, by default). Insertion is not the policy's: :class:`Inserti
 speed drawn uniformly in ``insertion_mm_s_range`` and redrawn at random instants (a Poisson process of rate
 ``speed_change_rate_hz``), and pulls back for ``retract_s`` when the tip is caught (moved less than 1 mm in
 0.4 s), as a clinician or a robot's insertion routine does; ``DriverConfig.retry`` (not the paper's) also draws
-the wire back out of a wrong branch, or from a tip caught at a bifurcation, and advances again.
+the wire back out of a wrong branch, or from a tip caught at a bifurcation, and advances again, and with
+``retry_turn_deg_range`` turns the wire on each retry (rotate on retract; the driver's rotation replaces the
+policy's action while it turns, the action stays the one in the observation and the reward).
 
 Observation and reward: :mod:`observation` (the paper's Omega and r); the three reward terms are in ``info``.
 Episode outcome: the judge of ``guidewire_sim.core.episode`` (ARCHITECTURE.md), on the *true* current vessels;
@@ -108,7 +110,8 @@ class GuidewireNavEnv(gym.Env):
         a = min(max(a, -1.0), 1.0)
         sim = ep.sim
         v = self._driver.command(sim.state.tip_mm, self._last)
-        res = sim.step(v, a * self.config.max_rotation_rad_s)
+        turn = self._driver.rotation_rad_s      # rotate on retract: the driver's turn replaces the policy's
+        res = sim.step(v, a * self.config.max_rotation_rad_s if turn is None else turn)
         st = res.state
         verdict = self._judge.evaluate(st.tip_mm, st.out_of_vessel, sim.time_s - self._t0,
                                        sim.centerline_points_now() if ep.moving else None)
