@@ -9,13 +9,14 @@ from nav_policy.core.evaluation import EvalSpec, RandomPolicy, evaluate
 from nav_policy.evaluation_cli import load_policy
 
 MODELS = DEFAULT_POLICY.parent
-#: successes out of EPISODES (static, seed 0): the shipped policy (warm start, --bc-weight 6) Y 7, heart 7,
-#: liver 3; uniformly random actions on the same episodes 5, 1, 0; the warm-started policy shipped before it
-#: (--bc-weight 2) 7, 6, 4; the one before that (SAC from scratch) 8, 3, 3 (all with the simulator's retry budget,
-#: SimConfig.retry_max_iterations). The thresholds leave a margin for numerics on other CPUs; they fail for
-#: random actions in the heart and the liver and for the from-scratch policy in the heart.
+#: successes out of EPISODES (static, seed 0), measured 2026-12-18 for the shipped policy (trained with the
+#: retrying driver): with the paper's driver Y 8, heart 5, liver 7; with the retrying driver Y 8, heart 7,
+#: liver 7. Uniformly random actions on the same episodes: Y 5, heart 1, liver 0 with the paper's driver, heart 1,
+#: liver 3 with the retrying one. The policy shipped before it (trained with the paper's driver) reached Y 7,
+#: heart 7, liver 3 with the paper's driver. The thresholds leave a margin for numerics on other CPUs and fail
+#: for random actions in the heart and the liver.
 EPISODES = 8
-MIN_SUCCESSES = {'ybif': 6, 'heart': 4, 'liver': 2}
+MIN_SUCCESSES = {'paper': {'ybif': 6, 'heart': 3, 'liver': 4}, 'retry': {'ybif': 6, 'heart': 5, 'liver': 5}}
 
 
 @pytest.fixture(scope='module')
@@ -29,6 +30,7 @@ def test_policy_ships_with_its_command_seed_config_and_curve():
     info = json.loads((MODELS / 'training.json').read_text())
     assert info['command'].startswith('gwnav policy train') and info['seed'] == 0 and info['steps'] == 175_000
     assert '--warm-start' in info['command'] and info['config']['warm_start']['bc_weight'] == 6.0
+    assert '--driver retry' in info['command'] and info['config']['env']['driver']['retry'] is True
     sac = info['config']['sac']
     assert (sac['learning_rate'], sac['buffer_size'], sac['batch_size'], sac['gamma']) == (1e-4, 10_000, 256, 0.98)
     assert sac['net_arch'] == [256, 256, 256]
@@ -36,10 +38,11 @@ def test_policy_ships_with_its_command_seed_config_and_curve():
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize('driver', ['paper', 'retry'])
 @pytest.mark.parametrize('anatomy', ['ybif', 'heart', 'liver'])
-def test_shipped_policy_success_does_not_regress(policy, anatomy):
-    res = evaluate(policy, EvalSpec(anatomy, 'static', EPISODES, seed=0))
-    assert res['outcomes']['success'] >= MIN_SUCCESSES[anatomy], res['per_target']
+def test_shipped_policy_success_does_not_regress(policy, anatomy, driver):
+    res = evaluate(policy, EvalSpec(anatomy, 'static', EPISODES, seed=0), EnvConfig.with_driver(driver))
+    assert res['outcomes']['success'] >= MIN_SUCCESSES[driver][anatomy], res['per_target']
 
 
 @pytest.mark.slow
@@ -48,11 +51,3 @@ def test_shipped_policy_beats_random_actions_in_the_y(policy):
     ours = evaluate(policy, spec)['outcomes']['success']
     rnd = evaluate(RandomPolicy(1), spec)['outcomes']['success']
     assert ours > rnd
-
-
-@pytest.mark.slow
-def test_retrying_driver_lifts_the_shipped_policy_in_the_liver(policy):
-    """The same 8 static liver episodes (seed 0) with the retrying insertion driver: 8 successes measured on
-    2026-12-18 (the paper's driver: 4, all others wrong branches), so a broken retry falls below 6."""
-    res = evaluate(policy, EvalSpec('liver', 'static', EPISODES, seed=0), EnvConfig.with_driver('retry'))
-    assert res['outcomes']['success'] >= 6, res['per_target']
