@@ -1,6 +1,7 @@
 """Success of policies on validation anatomies: CT trees grown with other seeds than Table I's (one JSON line each).
 
-    .venv/bin/python scripts/validation_eval.py --driver retry-turn --episodes 20 ros_ws/src/nav_policy/nav_policy/models/sac_policy.zip
+    .venv/bin/python scripts/validation_eval.py --driver retry --episodes 20 \
+        ros_ws/src/nav_policy/nav_policy/models/sac_policy.zip rule
 
 Table I's heart and liver are the trees of growth seed 0 (``gwnav anatomy build heart|liver``); the same
 builders with seeds 1 and 2 (``--anatomy-seed``) give other trees in the same CT vessels, with the same sizes
