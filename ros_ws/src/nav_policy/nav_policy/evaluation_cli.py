@@ -19,7 +19,6 @@ def _nonneg_int(text: str) -> int:
     return v
 
 
-
 def add_eval_commands(sub) -> None:
     from .cli import DEFAULT_POLICY, _positive_int, cli_errors
     from .core.scenarios import CONDITIONS

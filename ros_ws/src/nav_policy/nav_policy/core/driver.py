@@ -208,5 +208,5 @@ def driver_config(name: str) -> DriverConfig:
 DRIVER_HELP = ("insertion driver: 'paper' (random variable speed, short pull-back when caught; the paper's "
                "protocol), 'retry' (also draws the wire back out of a wrong branch and from a tip caught at a "
                "bifurcation, then advances again) or 'retry-turn' (the same, and each retry turns the wire by "
-               "90-180 degrees while it pulls back: rotate on retract) (nav_policy.core.driver.InsertionDriver) "
-               "(default: %(default)s)")
+               f"{RETRY_TURN_DEG_RANGE[0]:g}-{RETRY_TURN_DEG_RANGE[1]:g} degrees while it pulls back: rotate on "
+               "retract) (nav_policy.core.driver.InsertionDriver) (default: %(default)s)")

@@ -43,7 +43,8 @@ class EnvConfig:
 
     @classmethod
     def with_driver(cls, name: str) -> EnvConfig:
-        """The default environment with the insertion driver named ``name`` (``--driver``: paper | retry)."""
+        """The default environment with the insertion driver named ``name`` (``--driver``: one of
+        :data:`~nav_policy.core.driver.DRIVERS`)."""
         return cls(driver=driver_config(name))
 
     def __post_init__(self) -> None:
