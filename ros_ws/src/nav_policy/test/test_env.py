@@ -80,9 +80,10 @@ def test_insertion_driver_speed_range_changes_and_pull_back():
     assert min(pulls) < 0.0
 
 
-def _obs(wrong=0.0, past=-3.0, s_tip=0.0):
+def _obs(wrong=0.0, past=-3.0, s_tip=0.0, junction=0):
     from types import SimpleNamespace
-    return SimpleNamespace(wrong_branch_diameters=wrong, past_junction_diameters=past, s_tip_mm=s_tip)
+    return SimpleNamespace(wrong_branch_diameters=wrong, past_junction_diameters=past, s_tip_mm=s_tip,
+                           next_junction=junction)
 
 
 @pytest.mark.unit
@@ -150,6 +151,76 @@ def test_rotate_on_retract_turns_the_wire_by_the_drawn_angle_then_advances():
         DriverConfig(retry_turn_deg_range=(120.0, 90.0))
     with pytest.raises(ValueError, match='retry_turn_rad_s'):
         DriverConfig(retry_turn_rad_s=0.0)
+
+
+@pytest.mark.unit
+def test_a_retry_is_not_back_while_the_observation_places_the_tip_at_a_later_bifurcation():
+    """A tip stuck just past a bifurcation flickers between it and the next one on the path (measured in the
+    heart); the retry pulls back until the tip is before the bifurcation it started at, or an earlier one."""
+    for later, earlier_ends in ((2, True), (2, False)):
+        d = InsertionDriver(DriverConfig(insertion_mm_s_range=(10.0, 10.0), retry=True, retry_speed_mm_s=15.0),
+                            0.01)
+        d.reset(np.random.default_rng(0))
+        tip = np.zeros(3)
+        assert d.command(tip, _obs(wrong=0.4, past=0.5, s_tip=1.0, junction=1)) == -15.0     # retry at 1
+        # placed at the next bifurcation, 3 diameters before it: still past bifurcation 1, still pulling back
+        assert d.command(tip, _obs(wrong=0.0, past=-3.0, s_tip=1.2, junction=later)) == -15.0
+        assert d.command(tip, _obs(wrong=0.0, past=-0.5, s_tip=0.5, junction=1)) == -15.0
+        if earlier_ends:     # before an earlier bifurcation: back
+            assert d.command(tip, _obs(wrong=0.0, past=0.5, s_tip=0.0, junction=0)) == 10.0
+        else:                # a diameter before bifurcation 1: back
+            assert d.command(tip, _obs(wrong=0.0, past=-1.1, s_tip=0.0, junction=1)) == 10.0
+        assert d.retries == 1
+
+
+def _turn_of_caught_retry(d, junction=0):
+    """Drives ``d`` through one retry of a tip caught at ``junction`` (out of the wrong branch, stalled 0.5
+    diameters past it): the signed turn (rad) the driver made, and the speeds it commanded."""
+    speeds, turn = [], 0.0
+    for _ in range(200):                          # stalled in the zone: the retry starts within the window
+        speeds.append(d.command(np.zeros(3), _obs(wrong=0.0, past=0.5, s_tip=5.0, junction=junction)))
+        turn += (d.rotation_rad_s or 0.0) * 0.01
+        if speeds[-1] < 0:
+            break
+    assert speeds[-1] == -d.config.retry_speed_mm_s
+    for _ in range(100):                          # back: held until the turn is done, then advancing
+        speeds.append(d.command(np.zeros(3), _obs(wrong=0.0, past=-1.5, s_tip=0.0, junction=junction)))
+        turn += (d.rotation_rad_s or 0.0) * 0.01
+        if speeds[-1] > 0:
+            break
+    assert speeds[-1] > 0 and d.rotation_rad_s is None
+    return turn, speeds
+
+
+@pytest.mark.unit
+def test_search_turn_sweeps_the_rolls_around_a_caught_tip_and_restarts_at_each_bifurcation():
+    """``retry_stall_turn_step_deg``: the k-th retry of a tip caught at one bifurcation (out of its wrong
+    branch) turns k steps, alternating in sign (rolls +a, -a, +2a, -2a from the first); a new bifurcation starts
+    again at one step; a retry out of a wrong branch does not turn."""
+    step = np.radians(30.0)
+    first_signs = set()
+    for seed in range(8):
+        d = InsertionDriver(DriverConfig(insertion_mm_s_range=(10.0, 10.0), retry=True,
+                                         retry_stall_turn_step_deg=30.0), 0.01)
+        d.reset(np.random.default_rng(seed))
+        turns = [_turn_of_caught_retry(d)[0] for _ in range(4)]
+        sign = np.sign(turns[0])
+        first_signs.add(sign)
+        assert turns == pytest.approx([sign * step, -2 * sign * step, 3 * sign * step, -4 * sign * step], abs=1e-9)
+        assert np.cumsum(turns) == pytest.approx([sign * step, -sign * step, 2 * sign * step, -2 * sign * step],
+                                                 abs=1e-9)
+        assert _turn_of_caught_retry(d, junction=1)[0] == pytest.approx(sign * step, abs=1e-9)
+        d.command(np.zeros(3), _obs(wrong=0.5, past=0.6, s_tip=6.0, junction=1))     # into the wrong branch
+        assert d.retries == 6 and d.rotation_rad_s is None
+    assert first_signs == {-1.0, 1.0}
+    # off (the default): a caught tip's retry does not turn, and the speeds are those of the plain retry
+    plain = InsertionDriver(DriverConfig(insertion_mm_s_range=(10.0, 10.0), retry=True), 0.01)
+    plain.reset(np.random.default_rng(0))
+    turn, speeds = _turn_of_caught_retry(plain)
+    assert turn == 0.0 and plain.retries == 1 and 0.0 not in speeds
+    assert EnvConfig.with_driver('retry-search').driver.retry_stall_turn_step_deg == 30.0
+    with pytest.raises(ValueError, match='retry_stall_turn_step_deg'):
+        DriverConfig(retry_stall_turn_step_deg=-1.0)
 
 
 @pytest.mark.unit

@@ -34,6 +34,12 @@ class DriverConfig:
     #: until the turn is done (the wire held still once the pull-back has got there); (0, 0): no turn
     retry_turn_deg_range: tuple[float, float] = (0.0, 0.0)
     retry_turn_rad_s: float = 2.0 * math.pi
+    #: search turn on a caught tip (not the paper's): a retry started by a tip caught at a bifurcation while out
+    #: of the wrong branch (so turned the right way, but stuck) turns the wire by a growing, alternating angle
+    #: (k-th such retry at the same bifurcation: k times this step, the sign flipping each time, the first sign
+    #: random), so the approaches sweep the rolls on either side of the one that stuck (+a, -a, +2a, -2a, ...
+    #: from it); degrees, 0: off. It replaces ``retry_turn_deg_range`` on those retries.
+    retry_stall_turn_step_deg: float = 0.0
 
     def __post_init__(self) -> None:
         lo, hi = self.insertion_mm_s_range
@@ -55,10 +61,14 @@ class DriverConfig:
                              f'{self.retry_turn_deg_range}')
         if not (math.isfinite(self.retry_turn_rad_s) and self.retry_turn_rad_s > 0):
             raise ValueError(f'DriverConfig.retry_turn_rad_s must be finite and > 0, got {self.retry_turn_rad_s}')
+        if not (math.isfinite(self.retry_stall_turn_step_deg) and 0.0 <= self.retry_stall_turn_step_deg <= 180.0):
+            raise ValueError(f'DriverConfig.retry_stall_turn_step_deg must be in [0, 180] degrees, got '
+                             f'{self.retry_stall_turn_step_deg}')
 
     @property
     def turns_on_retract(self) -> bool:
-        return self.retry and self.retry_turn_deg_range[1] > 0.0
+        """Whether retries turn the wire (rotate on retract, or the search turn on a caught tip)."""
+        return self.retry and (self.retry_turn_deg_range[1] > 0.0 or self.retry_stall_turn_step_deg > 0.0)
 
 
 class InsertionDriver:
@@ -74,14 +84,19 @@ class InsertionDriver:
       makes none (measured: a liver tip sliding back 0.3 diameters out of the right branch while pushed, never
       seen as caught by its displacement);
     * **a retry** pulls back at ``retry_speed_mm_s`` until the tip is out of the wrong branch and
-      ``retry_back_diameters`` before the bifurcation (at most ``retry_max_s``), then advances again while the
-      policy keeps turning. It starts when the tip is ``retry_trigger_diameters`` into the next bifurcation's
+      ``retry_back_diameters`` before the bifurcation (at most ``retry_max_s``; a tip the observation places at
+      a later bifurcation is still past this one), then advances again while the policy keeps turning. It starts when the tip is ``retry_trigger_diameters`` into the next bifurcation's
       wrong branch, or when the tip is caught within ``retry_stall_zone_diameters`` of that bifurcation (the
       caught tip's wire buckles and throws it into the other daughter faster than a pull-back stops it:
       measured 0.85 diameters in 0.2 s);
     * **rotate on retract** (``retry_turn_deg_range``, as robotic catheter systems offer it): a retry also turns
       the wire by a random angle, so that the next approach in a still anatomy is not the last one again
       (:attr:`rotation_rad_s` replaces the policy's rotation while it turns);
+    * **search turn on a caught tip** (``retry_stall_turn_step_deg``): a tip caught at a bifurcation while it is
+      out of the wrong branch points the right way but catches the wall, and in a still anatomy the policy
+      brings it back to the same roll, so the same approach sticks again (measured: liver T5 and heart T1
+      timeouts of the shipped policy, 4 to 12 retries each, all at one bifurcation with omega near -0.8); each
+      such retry turns the wire a growing, alternating step further from the roll that stuck;
     * **a pull-back elsewhere** draws back the whole length inserted since the tip last made
       ``stall_distance_mm`` of progress (at least ``retract_s``), where the paper's driver leaves a quarter of
       every stalled push in the shaft.
@@ -97,10 +112,14 @@ class InsertionDriver:
         self._tips: list = []               # tip positions (paper) or path arcs (retry) over the stall window
         self._retract_left_s = 0.0
         self._retry_left_s = 0.0
+        self._retry_junction = 0            # retry: the bifurcation it draws the tip back out of
         self.retries = 0
         self._progress_mm = -math.inf       # retry: path arc of the tip's last progress
         self._pushed_mm = 0.0               # retry: length inserted (net) since then
         self._turn_left_rad = 0.0           # rotate on retract: signed turn still to make
+        self._search_junction = None        # search turn: the bifurcation of the caught-tip retries counted
+        self._search_count = 0              # search turn: caught-tip retries there so far
+        self._search_sign = 0.0             # search turn: sign of the first turn (drawn at the first one)
         #: the driver's rotation (rad/s) for the step just commanded, replacing the policy's; None: the policy's
         self.rotation_rad_s: float | None = None
 
@@ -145,16 +164,38 @@ class InsertionDriver:
             self._retract_left_s = self.config.retract_s
         return self.speed_mm_s
 
-    def _start_retry(self) -> float:
-        self._retry_left_s = self.config.retry_max_s
+    def _start_retry(self, ob, caught: bool) -> float:
+        """Starts a retry (``caught``: of a tip caught at the bifurcation, out of its wrong branch)."""
+        cfg = self.config
+        self._retry_left_s = cfg.retry_max_s
+        self._retry_junction = ob.next_junction
         self._retract_left_s = 0.0
         self._tips.clear()
         self.retries += 1
-        if self.config.turns_on_retract:
-            lo, hi = self.config.retry_turn_deg_range
+        if caught and cfg.retry_stall_turn_step_deg > 0.0:
+            if ob.next_junction != self._search_junction:
+                self._search_junction, self._search_count = ob.next_junction, 0
+            self._search_count += 1
+            if self._search_sign == 0.0:    # drawn here, so the other drivers' random streams stay as they were
+                self._search_sign = 1.0 if self._rng.random() < 0.5 else -1.0
+            k = self._search_count      # the k-th turn: k steps, alternating, so the rolls tried are +a, -a, +2a, ...
+            sign = self._search_sign * (1.0 if k % 2 else -1.0)
+            self._turn_left_rad = sign * k * math.radians(cfg.retry_stall_turn_step_deg)
+        elif cfg.retry_turn_deg_range[1] > 0.0:
+            lo, hi = cfg.retry_turn_deg_range
             sign = 1.0 if self._rng.random() < 0.5 else -1.0
             self._turn_left_rad = sign * math.radians(float(self._rng.uniform(lo, hi)))
-        return -self.config.retry_speed_mm_s
+        return -cfg.retry_speed_mm_s
+
+    def _back_before(self, ob, junction: int) -> bool:
+        """Whether the tip is back out of bifurcation ``junction`` (index along the path): out of its wrong branch
+        and ``retry_back_diameters`` before it, or before an earlier one. A tip that the observation places at
+        a later bifurcation is not back: it is still past this one (measured: a heart tip stuck 0.7 diameters
+        into the right branch flickers between the two bifurcations; taken for back, the retry stopped at once
+        and the wire went on into the wrong branch)."""
+        if ob.next_junction != junction:
+            return ob.next_junction < junction
+        return ob.wrong_branch_diameters == 0.0 and not ob.past_junction_diameters > -self.config.retry_back_diameters
 
     def _turn_step(self) -> float:
         """Rotation (rad/s) of this step of the turn on retract; counts the turn down."""
@@ -171,28 +212,30 @@ class InsertionDriver:
         if s >= self._progress_mm + cfg.stall_distance_mm:
             self._progress_mm, self._pushed_mm = s, 0.0
         if self._retry_left_s > 0.0:
-            back = ob.wrong_branch_diameters == 0.0 and not ob.past_junction_diameters > -cfg.retry_back_diameters
+            back = self._back_before(ob, self._retry_junction)
             self._retry_left_s = 0.0 if back else self._retry_left_s - self.dt_s
             if self._retry_left_s > 0.0:
                 return -cfg.retry_speed_mm_s
         if self._turn_left_rad != 0.0:
             return 0.0                      # out of the wrong branch: held still until the turn is done
         if ob.wrong_branch_diameters >= cfg.retry_trigger_diameters:
-            return self._start_retry()
+            return self._start_retry(ob, caught=False)
         if self._pulling_back():
             return -self.speed_mm_s
         if self._stalled(s, lambda a, b: b - a):
             lo, hi = cfg.retry_stall_zone_diameters
             if lo <= ob.past_junction_diameters <= hi:
-                return self._start_retry()
+                return self._start_retry(ob, caught=ob.wrong_branch_diameters == 0.0)
             self._retract_left_s = max(cfg.retract_s, self._pushed_mm / self.speed_mm_s)
         return self.speed_mm_s
 
 
 #: the insertion drivers by name (``--driver`` of ``gwnav policy train|eval|table``)
-DRIVERS = ('paper', 'retry', 'retry-turn')
+DRIVERS = ('paper', 'retry', 'retry-turn', 'retry-search')
 #: the turn of ``retry-turn`` on each retry (degrees, random sign): the first range written down, not tuned
 RETRY_TURN_DEG_RANGE = (90.0, 180.0)
+#: the search step of ``retry-search`` (degrees): a twelfth of a turn, the first value written down
+RETRY_SEARCH_STEP_DEG = 30.0
 
 
 def driver_config(name: str) -> DriverConfig:
@@ -201,12 +244,16 @@ def driver_config(name: str) -> DriverConfig:
         raise ValueError(f'unknown driver {name!r}; choose from {DRIVERS}')
     if name == 'retry-turn':
         return DriverConfig(retry=True, retry_turn_deg_range=RETRY_TURN_DEG_RANGE)
+    if name == 'retry-search':
+        return DriverConfig(retry=True, retry_stall_turn_step_deg=RETRY_SEARCH_STEP_DEG)
     return DriverConfig(retry=name == 'retry')
 
 
 #: ``--driver``'s help text (``gwnav policy train|eval|table``, ``scripts/heldout_eval.py``)
 DRIVER_HELP = ("insertion driver: 'paper' (random variable speed, short pull-back when caught; the paper's "
                "protocol), 'retry' (also draws the wire back out of a wrong branch and from a tip caught at a "
-               "bifurcation, then advances again) or 'retry-turn' (the same, and each retry turns the wire by "
+               "bifurcation, then advances again), 'retry-turn' (the same, and each retry turns the wire by "
                f"{RETRY_TURN_DEG_RANGE[0]:g}-{RETRY_TURN_DEG_RANGE[1]:g} degrees while it pulls back: rotate on "
-               "retract) (nav_policy.core.driver.InsertionDriver) (default: %(default)s)")
+               "retract) or 'retry-search' (the same as 'retry', and the k-th retry of a tip caught at one "
+               f"bifurcation turns the wire k x {RETRY_SEARCH_STEP_DEG:g} degrees, alternating: a search of the "
+               "rolls around the one that stuck) (nav_policy.core.driver.InsertionDriver) (default: %(default)s)")
