@@ -85,10 +85,11 @@ class InsertionDriver:
       seen as caught by its displacement);
     * **a retry** pulls back at ``retry_speed_mm_s`` until the tip is out of the wrong branch and
       ``retry_back_diameters`` before the bifurcation (at most ``retry_max_s``; a tip the observation places at
-      a later bifurcation is still past this one), then advances again while the policy keeps turning. It starts when the tip is ``retry_trigger_diameters`` into the next bifurcation's
-      wrong branch, or when the tip is caught within ``retry_stall_zone_diameters`` of that bifurcation (the
-      caught tip's wire buckles and throws it into the other daughter faster than a pull-back stops it:
-      measured 0.85 diameters in 0.2 s);
+      a later bifurcation is still past this one), then advances again while the policy keeps turning. It
+      starts when the tip is ``retry_trigger_diameters`` into the next bifurcation's wrong branch, or when
+      the tip is caught within ``retry_stall_zone_diameters`` of that bifurcation (the caught tip's wire
+      buckles and throws it into the other daughter faster than a pull-back stops it: measured 0.85
+      diameters in 0.2 s);
     * **rotate on retract** (``retry_turn_deg_range``, as robotic catheter systems offer it): a retry also turns
       the wire by a random angle, so that the next approach in a still anatomy is not the last one again
       (:attr:`rotation_rad_s` replaces the policy's rotation while it turns);
