@@ -4,7 +4,7 @@ import pytest
 
 from guidewire_sim.core.procedural import ybif_tree
 from guidewire_sim.core.wire import HEART_WIRE
-from nav_policy.core.driver import DriverConfig, InsertionDriver
+from nav_policy.core.driver import RETRY_SEARCH_STEP_DEG, DriverConfig, InsertionDriver
 from nav_policy.core.env import EnvConfig, GuidewireNavEnv
 from nav_policy.core.scenarios import AnatomyScenarios, ProceduralScenarios
 
@@ -218,7 +218,7 @@ def test_search_turn_sweeps_the_rolls_around_a_caught_tip_and_restarts_at_each_b
     plain.reset(np.random.default_rng(0))
     turn, speeds = _turn_of_caught_retry(plain)
     assert turn == 0.0 and plain.retries == 1 and 0.0 not in speeds
-    assert EnvConfig.with_driver('retry-search').driver.retry_stall_turn_step_deg == 30.0
+    assert EnvConfig.with_driver('retry-search').driver.retry_stall_turn_step_deg == RETRY_SEARCH_STEP_DEG
     with pytest.raises(ValueError, match='retry_stall_turn_step_deg'):
         DriverConfig(retry_stall_turn_step_deg=-1.0)
 

@@ -235,8 +235,8 @@ class InsertionDriver:
 DRIVERS = ('paper', 'retry', 'retry-turn', 'retry-search')
 #: the turn of ``retry-turn`` on each retry (degrees, random sign): the first range written down, not tuned
 RETRY_TURN_DEG_RANGE = (90.0, 180.0)
-#: the search step of ``retry-search`` (degrees): a twelfth of a turn, the first value written down
-RETRY_SEARCH_STEP_DEG = 30.0
+#: the search step of ``retry-search`` (degrees): chosen on the validation trees (15: 73 of 80, as ``retry``; 30: 65)
+RETRY_SEARCH_STEP_DEG = 15.0
 
 
 def driver_config(name: str) -> DriverConfig:
