@@ -157,14 +157,14 @@ def test_rotate_on_retract_turns_the_wire_by_the_drawn_angle_then_advances():
 def test_a_retry_is_not_back_while_the_observation_places_the_tip_at_a_later_bifurcation():
     """A tip stuck just past a bifurcation flickers between it and the next one on the path (measured in the
     heart); the retry pulls back until the tip is before the bifurcation it started at, or an earlier one."""
-    for later, earlier_ends in ((2, True), (2, False)):
+    for earlier_ends in (True, False):
         d = InsertionDriver(DriverConfig(insertion_mm_s_range=(10.0, 10.0), retry=True, retry_speed_mm_s=15.0),
                             0.01)
         d.reset(np.random.default_rng(0))
         tip = np.zeros(3)
         assert d.command(tip, _obs(wrong=0.4, past=0.5, s_tip=1.0, junction=1)) == -15.0     # retry at 1
         # placed at the next bifurcation, 3 diameters before it: still past bifurcation 1, still pulling back
-        assert d.command(tip, _obs(wrong=0.0, past=-3.0, s_tip=1.2, junction=later)) == -15.0
+        assert d.command(tip, _obs(wrong=0.0, past=-3.0, s_tip=1.2, junction=2)) == -15.0
         assert d.command(tip, _obs(wrong=0.0, past=-0.5, s_tip=0.5, junction=1)) == -15.0
         if earlier_ends:     # before an earlier bifurcation: back
             assert d.command(tip, _obs(wrong=0.0, past=0.5, s_tip=0.0, junction=0)) == 10.0

@@ -165,15 +165,16 @@ class InsertionDriver:
             self._retract_left_s = self.config.retract_s
         return self.speed_mm_s
 
-    def _start_retry(self, ob, caught: bool) -> float:
-        """Starts a retry (``caught``: of a tip caught at the bifurcation, out of its wrong branch)."""
+    def _start_retry(self, ob) -> float:
+        """Starts a retry at ``ob``'s next bifurcation; a tip out of its wrong branch there is a caught one (the
+        wrong-branch trigger needs ``retry_trigger_diameters`` > 0 into it)."""
         cfg = self.config
         self._retry_left_s = cfg.retry_max_s
         self._retry_junction = ob.next_junction
         self._retract_left_s = 0.0
         self._tips.clear()
         self.retries += 1
-        if caught and cfg.retry_stall_turn_step_deg > 0.0:
+        if ob.wrong_branch_diameters == 0.0 and cfg.retry_stall_turn_step_deg > 0.0:
             if ob.next_junction != self._search_junction:
                 self._search_junction, self._search_count = ob.next_junction, 0
             self._search_count += 1
@@ -220,13 +221,13 @@ class InsertionDriver:
         if self._turn_left_rad != 0.0:
             return 0.0                      # out of the wrong branch: held still until the turn is done
         if ob.wrong_branch_diameters >= cfg.retry_trigger_diameters:
-            return self._start_retry(ob, caught=False)
+            return self._start_retry(ob)
         if self._pulling_back():
             return -self.speed_mm_s
         if self._stalled(s, lambda a, b: b - a):
             lo, hi = cfg.retry_stall_zone_diameters
             if lo <= ob.past_junction_diameters <= hi:
-                return self._start_retry(ob, caught=ob.wrong_branch_diameters == 0.0)
+                return self._start_retry(ob)
             self._retract_left_s = max(cfg.retract_s, self._pushed_mm / self.speed_mm_s)
         return self.speed_mm_s
 
