@@ -223,6 +223,43 @@ def test_search_turn_sweeps_the_rolls_around_a_caught_tip_and_restarts_at_each_b
         DriverConfig(retry_stall_turn_step_deg=-1.0)
 
 
+def _turn_of_wrong_branch_retry(d, junction=0):
+    """Drives ``d`` into a wrong-branch retry at ``junction`` and back out; the turn the driver made."""
+    turn = 0.0
+    assert d.command(np.zeros(3), _obs(wrong=0.5, past=0.2, s_tip=1.0, junction=junction)) < 0
+    turn += (d.rotation_rad_s or 0.0) * 0.01
+    for _ in range(100):
+        v = d.command(np.zeros(3), _obs(wrong=0.0, past=-1.5, s_tip=0.0, junction=junction))
+        turn += (d.rotation_rad_s or 0.0) * 0.01
+        if v > 0:
+            return turn
+    raise AssertionError('the retry did not end')
+
+
+@pytest.mark.unit
+def test_search_on_every_retry_turns_out_of_a_wrong_branch_too_and_counts_both_kinds():
+    """``retry_search_every_retry`` (``retry-search-all``): a retry out of the wrong branch turns k steps like a
+    caught tip's, one count for both kinds at a bifurcation; without it such a retry does not turn."""
+    step = np.radians(15.0)
+    cfg = DriverConfig(insertion_mm_s_range=(10.0, 10.0), retry=True, retry_stall_turn_step_deg=15.0,
+                       retry_search_every_retry=True)
+    d = InsertionDriver(cfg, 0.01)
+    d.reset(np.random.default_rng(3))
+    first = _turn_of_wrong_branch_retry(d)
+    sign = np.sign(first)
+    assert first == pytest.approx(sign * step, abs=1e-9)
+    assert _turn_of_caught_retry(d)[0] == pytest.approx(-2 * sign * step, abs=1e-9)
+    assert _turn_of_wrong_branch_retry(d) == pytest.approx(3 * sign * step, abs=1e-9)
+    assert _turn_of_wrong_branch_retry(d, junction=1) == pytest.approx(sign * step, abs=1e-9)
+    caught_only = InsertionDriver(DriverConfig(insertion_mm_s_range=(10.0, 10.0), retry=True,
+                                               retry_stall_turn_step_deg=15.0), 0.01)
+    caught_only.reset(np.random.default_rng(3))
+    assert _turn_of_wrong_branch_retry(caught_only) == 0.0
+    all_cfg = EnvConfig.with_driver('retry-search-all').driver
+    assert all_cfg.retry_search_every_retry and all_cfg.retry_stall_turn_step_deg == RETRY_SEARCH_STEP_DEG
+    assert not EnvConfig.with_driver('retry-search').driver.retry_search_every_retry
+
+
 @pytest.mark.unit
 def test_env_applies_the_drivers_turn_on_retract_instead_of_the_policys_rotation():
     """While the driver turns on a retract the simulator gets the driver's rotation, whatever the action."""

@@ -40,6 +40,10 @@ class DriverConfig:
     #: random), so the approaches sweep the rolls on either side of the one that stuck (+a, -a, +2a, -2a, ...
     #: from it); degrees, 0: off. It replaces ``retry_turn_deg_range`` on those retries.
     retry_stall_turn_step_deg: float = 0.0
+    #: the search turn on every retry at a bifurcation (not the paper's): the retries that draw the tip out of the
+    #: wrong branch count and turn as well (measured: liver tips that enter the wrong branch again on every
+    #: re-advance, up to 20 identical retries, the tip turned away from it; no effect with a zero step)
+    retry_search_every_retry: bool = False
 
     def __post_init__(self) -> None:
         lo, hi = self.insertion_mm_s_range
@@ -98,6 +102,10 @@ class InsertionDriver:
       brings it back to the same roll, so the same approach sticks again (measured: liver T5 and heart T1
       timeouts of the shipped policy, 4 to 12 retries each, all at one bifurcation with omega near -0.8); each
       such retry turns the wire a growing, alternating step further from the roll that stuck;
+    * **search on every retry** (``retry_search_every_retry``, with the step above): the retries out of a wrong
+      branch turn and count too, for the loop in which every re-advance enters the wrong branch with the tip
+      turned away from it (measured: liver T2 and T4 of the shipped policy, up to 20 identical retries at the
+      bifurcation whose daughters diverge by 116 degrees);
     * **a pull-back elsewhere** draws back the whole length inserted since the tip last made
       ``stall_distance_mm`` of progress (at least ``retract_s``), where the paper's driver leaves a quarter of
       every stalled push in the shaft.
@@ -167,14 +175,16 @@ class InsertionDriver:
 
     def _start_retry(self, ob) -> float:
         """Starts a retry at ``ob``'s next bifurcation; a tip out of its wrong branch there is a caught one (the
-        wrong-branch trigger needs ``retry_trigger_diameters`` > 0 into it)."""
+        wrong-branch trigger needs ``retry_trigger_diameters`` > 0 into it). The search turn counts the caught
+        ones, or with ``retry_search_every_retry`` all of them."""
         cfg = self.config
         self._retry_left_s = cfg.retry_max_s
         self._retry_junction = ob.next_junction
         self._retract_left_s = 0.0
         self._tips.clear()
         self.retries += 1
-        if ob.wrong_branch_diameters == 0.0 and cfg.retry_stall_turn_step_deg > 0.0:
+        searched = ob.wrong_branch_diameters == 0.0 or cfg.retry_search_every_retry
+        if searched and cfg.retry_stall_turn_step_deg > 0.0:
             if ob.next_junction != self._search_junction:
                 self._search_junction, self._search_count = ob.next_junction, 0
             self._search_count += 1
@@ -233,10 +243,11 @@ class InsertionDriver:
 
 
 #: the insertion drivers by name (``--driver`` of ``gwnav policy train|eval|table``)
-DRIVERS = ('paper', 'retry', 'retry-turn', 'retry-search')
+DRIVERS = ('paper', 'retry', 'retry-turn', 'retry-search', 'retry-search-all')
 #: the turn of ``retry-turn`` on each retry (degrees, random sign): the first range written down, not tuned
 RETRY_TURN_DEG_RANGE = (90.0, 180.0)
-#: the search step of ``retry-search`` (degrees): chosen on the validation trees (15: 73 of 80, as ``retry``; 30: 65)
+#: the search step of ``retry-search`` and ``retry-search-all`` (degrees): chosen on the validation trees (static,
+#: ``retry-search``: 15: 73 of 80, as ``retry``; 30: 65)
 RETRY_SEARCH_STEP_DEG = 15.0
 
 
@@ -246,8 +257,9 @@ def driver_config(name: str) -> DriverConfig:
         raise ValueError(f'unknown driver {name!r}; choose from {DRIVERS}')
     if name == 'retry-turn':
         return DriverConfig(retry=True, retry_turn_deg_range=RETRY_TURN_DEG_RANGE)
-    if name == 'retry-search':
-        return DriverConfig(retry=True, retry_stall_turn_step_deg=RETRY_SEARCH_STEP_DEG)
+    if name in ('retry-search', 'retry-search-all'):
+        return DriverConfig(retry=True, retry_stall_turn_step_deg=RETRY_SEARCH_STEP_DEG,
+                            retry_search_every_retry=name == 'retry-search-all')
     return DriverConfig(retry=name == 'retry')
 
 
@@ -258,4 +270,6 @@ DRIVER_HELP = ("insertion driver: 'paper' (random variable speed, short pull-bac
                f"{RETRY_TURN_DEG_RANGE[0]:g}-{RETRY_TURN_DEG_RANGE[1]:g} degrees while it pulls back: rotate on "
                "retract) or 'retry-search' (the same as 'retry', and the k-th retry of a tip caught at one "
                f"bifurcation turns the wire k x {RETRY_SEARCH_STEP_DEG:g} degrees, alternating: a search of the "
-               "rolls around the one that stuck) (nav_policy.core.driver.InsertionDriver) (default: %(default)s)")
+               "rolls around the one that stuck) or 'retry-search-all' (the same search on every retry at a "
+               "bifurcation, those out of a wrong branch too) (nav_policy.core.driver.InsertionDriver) "
+               "(default: %(default)s)")
