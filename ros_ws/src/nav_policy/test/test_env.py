@@ -258,6 +258,8 @@ def test_search_on_every_retry_turns_out_of_a_wrong_branch_too_and_counts_both_k
     all_cfg = EnvConfig.with_driver('retry-search-all').driver
     assert all_cfg.retry_search_every_retry and all_cfg.retry_stall_turn_step_deg == RETRY_SEARCH_STEP_DEG
     assert not EnvConfig.with_driver('retry-search').driver.retry_search_every_retry
+    with pytest.raises(ValueError, match='retry_search_every_retry'):
+        DriverConfig(retry=True, retry_search_every_retry=True)       # no search step: it would do nothing
 
 
 @pytest.mark.unit

@@ -42,7 +42,7 @@ class DriverConfig:
     retry_stall_turn_step_deg: float = 0.0
     #: the search turn on every retry at a bifurcation (not the paper's): the retries that draw the tip out of the
     #: wrong branch count and turn as well (measured: liver tips that enter the wrong branch again on every
-    #: re-advance, up to 20 identical retries, the tip turned away from it; no effect with a zero step)
+    #: re-advance, up to 20 identical retries, the tip turned away from it); needs a step above
     retry_search_every_retry: bool = False
 
     def __post_init__(self) -> None:
@@ -68,6 +68,9 @@ class DriverConfig:
         if not (math.isfinite(self.retry_stall_turn_step_deg) and 0.0 <= self.retry_stall_turn_step_deg <= 180.0):
             raise ValueError(f'DriverConfig.retry_stall_turn_step_deg must be in [0, 180] degrees, got '
                              f'{self.retry_stall_turn_step_deg}')
+        if self.retry_search_every_retry and not (self.retry and self.retry_stall_turn_step_deg > 0.0):
+            raise ValueError('DriverConfig.retry_search_every_retry needs retry=True and a '
+                             'retry_stall_turn_step_deg > 0 (the search it extends)')
 
     @property
     def turns_on_retract(self) -> bool:
@@ -268,7 +271,7 @@ DRIVER_HELP = ("insertion driver: 'paper' (random variable speed, short pull-bac
                "protocol), 'retry' (also draws the wire back out of a wrong branch and from a tip caught at a "
                "bifurcation, then advances again), 'retry-turn' (the same, and each retry turns the wire by "
                f"{RETRY_TURN_DEG_RANGE[0]:g}-{RETRY_TURN_DEG_RANGE[1]:g} degrees while it pulls back: rotate on "
-               "retract) or 'retry-search' (the same as 'retry', and the k-th retry of a tip caught at one "
+               "retract), 'retry-search' (the same as 'retry', and the k-th retry of a tip caught at one "
                f"bifurcation turns the wire k x {RETRY_SEARCH_STEP_DEG:g} degrees, alternating: a search of the "
                "rolls around the one that stuck) or 'retry-search-all' (the same search on every retry at a "
                "bifurcation, those out of a wrong branch too) (nav_policy.core.driver.InsertionDriver) "
