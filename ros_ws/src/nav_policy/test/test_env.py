@@ -173,6 +173,19 @@ def test_a_retry_is_not_back_while_the_observation_places_the_tip_at_a_later_bif
         assert d.retries == 1
 
 
+def _advance_after_retry(d, junction):
+    """Feeds ``d``, retrying at ``junction``, a tip back before it until the driver advances again (held until
+    its turn is done): the signed turn (rad) it made meanwhile, and the speeds it commanded."""
+    speeds, turn = [], 0.0
+    for _ in range(100):
+        speeds.append(d.command(np.zeros(3), _obs(wrong=0.0, past=-1.5, s_tip=0.0, junction=junction)))
+        turn += (d.rotation_rad_s or 0.0) * 0.01
+        if speeds[-1] > 0:
+            break
+    assert speeds[-1] > 0 and d.rotation_rad_s is None
+    return turn, speeds
+
+
 def _turn_of_caught_retry(d, junction=0):
     """Drives ``d`` through one retry of a tip caught at ``junction`` (out of the wrong branch, stalled 0.5
     diameters past it): the signed turn (rad) the driver made, and the speeds it commanded."""
@@ -183,13 +196,8 @@ def _turn_of_caught_retry(d, junction=0):
         if speeds[-1] < 0:
             break
     assert speeds[-1] == -d.config.retry_speed_mm_s
-    for _ in range(100):                          # back: held until the turn is done, then advancing
-        speeds.append(d.command(np.zeros(3), _obs(wrong=0.0, past=-1.5, s_tip=0.0, junction=junction)))
-        turn += (d.rotation_rad_s or 0.0) * 0.01
-        if speeds[-1] > 0:
-            break
-    assert speeds[-1] > 0 and d.rotation_rad_s is None
-    return turn, speeds
+    back_turn, back_speeds = _advance_after_retry(d, junction)
+    return turn + back_turn, speeds + back_speeds
 
 
 @pytest.mark.unit
@@ -224,16 +232,9 @@ def test_search_turn_sweeps_the_rolls_around_a_caught_tip_and_restarts_at_each_b
 
 
 def _turn_of_wrong_branch_retry(d, junction=0):
-    """Drives ``d`` into a wrong-branch retry at ``junction`` and back out; the turn the driver made."""
-    turn = 0.0
+    """Drives ``d`` into a wrong-branch retry at ``junction`` and back out; the turn (rad) the driver made."""
     assert d.command(np.zeros(3), _obs(wrong=0.5, past=0.2, s_tip=1.0, junction=junction)) < 0
-    turn += (d.rotation_rad_s or 0.0) * 0.01
-    for _ in range(100):
-        v = d.command(np.zeros(3), _obs(wrong=0.0, past=-1.5, s_tip=0.0, junction=junction))
-        turn += (d.rotation_rad_s or 0.0) * 0.01
-        if v > 0:
-            return turn
-    raise AssertionError('the retry did not end')
+    return (d.rotation_rad_s or 0.0) * 0.01 + _advance_after_retry(d, junction)[0]
 
 
 @pytest.mark.unit
