@@ -4,7 +4,13 @@ import pytest
 
 from guidewire_sim.core.procedural import ybif_tree
 from guidewire_sim.core.wire import HEART_WIRE
-from nav_policy.core.driver import RETRY_SEARCH_STEP_DEG, DriverConfig, InsertionDriver
+from nav_policy.core.driver import (
+    RETRY_SEARCH_STEP_DEG,
+    RETRY_SHORT_BACK_DIAMETERS,
+    RETRY_SHORT_FROM_DIAMETERS,
+    DriverConfig,
+    InsertionDriver,
+)
 from nav_policy.core.env import EnvConfig, GuidewireNavEnv
 from nav_policy.core.scenarios import AnatomyScenarios, ProceduralScenarios
 
@@ -261,6 +267,50 @@ def test_search_on_every_retry_turns_out_of_a_wrong_branch_too_and_counts_both_k
     assert not EnvConfig.with_driver('retry-search').driver.retry_search_every_retry
     with pytest.raises(ValueError, match='retry_search_every_retry'):
         DriverConfig(retry=True, retry_search_every_retry=True)       # no search step: it would do nothing
+
+
+def _stall_until_retry(d, past, junction=0):
+    """Feeds ``d`` a tip stalled ``past`` diameters past ``junction`` (out of its wrong branch) until it retries."""
+    for _ in range(200):
+        if d.command(np.zeros(3), _obs(wrong=0.0, past=past, s_tip=5.0, junction=junction)) < 0:
+            return
+    raise AssertionError('no retry started')
+
+
+@pytest.mark.unit
+def test_short_retry_of_a_tip_caught_deep_in_the_right_branch_keeps_it_in_the_branch():
+    """``retry_short_from_diameters`` (``retry-search-short``): a tip caught 0.5 diameters or more past the
+    bifurcation, out of its wrong branch, is drawn back ``retry_short_back_diameters`` from where it was caught
+    (not out of the bifurcation); one caught nearer, and one in the wrong branch, get the full retry."""
+    cfg = DriverConfig(insertion_mm_s_range=(10.0, 10.0), retry=True, retry_speed_mm_s=15.0,
+                       retry_short_from_diameters=0.5, retry_short_back_diameters=0.3)
+    d = InsertionDriver(cfg, 0.01)
+    d.reset(np.random.default_rng(0))
+    _stall_until_retry(d, past=0.8)
+    assert d.retries == 1
+    assert d.command(np.zeros(3), _obs(wrong=0.0, past=0.6, s_tip=4.5)) == -15.0    # 0.2 back: not yet
+    assert d.command(np.zeros(3), _obs(wrong=0.1, past=0.45, s_tip=4.4)) == -15.0   # near the wrong branch
+    assert d.command(np.zeros(3), _obs(wrong=0.0, past=0.5, s_tip=4.3)) == 10.0     # 0.3 back, in the branch
+    # caught nearer the bifurcation: drawn a diameter before it, as without the option
+    _stall_until_retry(d, past=0.4)
+    for past in (0.1, -0.5, -0.9):
+        assert d.command(np.zeros(3), _obs(wrong=0.0, past=past, s_tip=3.0)) == -15.0
+    assert d.command(np.zeros(3), _obs(wrong=0.0, past=-1.1, s_tip=1.0)) == 10.0
+    # into the wrong branch deep past the bifurcation: the full retry
+    assert d.command(np.zeros(3), _obs(wrong=0.5, past=0.7, s_tip=6.0)) == -15.0
+    assert d.command(np.zeros(3), _obs(wrong=0.0, past=0.2, s_tip=4.0)) == -15.0
+    assert d.command(np.zeros(3), _obs(wrong=0.0, past=-1.1, s_tip=1.0)) == 10.0 and d.retries == 3
+    short = EnvConfig.with_driver('retry-search-short').driver
+    assert (short.retry_short_from_diameters, short.retry_short_back_diameters) == (
+        RETRY_SHORT_FROM_DIAMETERS, RETRY_SHORT_BACK_DIAMETERS)
+    assert short.retry_search_every_retry and short.retry_stall_turn_step_deg == RETRY_SEARCH_STEP_DEG
+    assert EnvConfig.with_driver('retry-search-all').driver.retry_short_from_diameters == np.inf
+    with pytest.raises(ValueError, match='retry_short_from_diameters'):
+        DriverConfig(retry_short_from_diameters=0.5)                    # no retrying driver: it would do nothing
+    with pytest.raises(ValueError, match='retry_short_from_diameters'):
+        DriverConfig(retry=True, retry_short_from_diameters=1.2)        # above the stall zone: never used
+    with pytest.raises(ValueError, match='retry_short_back_diameters'):
+        DriverConfig(retry=True, retry_short_back_diameters=0.0)
 
 
 @pytest.mark.unit

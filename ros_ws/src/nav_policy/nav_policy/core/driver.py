@@ -44,6 +44,12 @@ class DriverConfig:
     #: wrong branch count and turn as well (measured: liver tips that enter the wrong branch again on every
     #: re-advance, up to 20 identical retries, the tip turned away from it); needs a step above
     retry_search_every_retry: bool = False
+    #: short retry of a tip caught deep in the right branch (not the paper's): a retry of a tip caught out of the
+    #: wrong branch at least this many diameters past the next bifurcation (its stall zone's upper part) draws it
+    #: back only ``retry_short_back_diameters`` from there, so it stays in the right branch, instead of out of
+    #: the bifurcation; inf: off
+    retry_short_from_diameters: float = math.inf
+    retry_short_back_diameters: float = 0.3
 
     def __post_init__(self) -> None:
         lo, hi = self.insertion_mm_s_range
@@ -68,6 +74,16 @@ class DriverConfig:
         if not (math.isfinite(self.retry_stall_turn_step_deg) and 0.0 <= self.retry_stall_turn_step_deg <= 180.0):
             raise ValueError(f'DriverConfig.retry_stall_turn_step_deg must be in [0, 180] degrees, got '
                              f'{self.retry_stall_turn_step_deg}')
+        if not (self.retry_short_from_diameters > 0.0 and not math.isnan(self.retry_short_from_diameters)):
+            raise ValueError(f'DriverConfig.retry_short_from_diameters must be > 0 (inf: off), got '
+                             f'{self.retry_short_from_diameters}')
+        if math.isfinite(self.retry_short_from_diameters) and not (
+                self.retry and self.retry_short_from_diameters < zhi):
+            raise ValueError('DriverConfig.retry_short_from_diameters needs retry=True and a value below the stall '
+                             f'zone\'s upper end ({zhi:g} diameters), where caught tips start retries')
+        if not (math.isfinite(self.retry_short_back_diameters) and self.retry_short_back_diameters > 0.0):
+            raise ValueError(f'DriverConfig.retry_short_back_diameters must be finite and > 0, got '
+                             f'{self.retry_short_back_diameters}')
         if self.retry_search_every_retry and not (self.retry and self.retry_stall_turn_step_deg > 0.0):
             raise ValueError('DriverConfig.retry_search_every_retry needs retry=True and a '
                              'retry_stall_turn_step_deg > 0 (the search it extends)')
@@ -109,6 +125,11 @@ class InsertionDriver:
       branch turn and count too, for the loop in which every re-advance enters the wrong branch with the tip
       turned away from it (measured: liver T2 and T4 of the shipped policy, up to 20 identical retries at the
       bifurcation whose daughters diverge by 116 degrees);
+    * **short retry of a tip caught deep in the right branch** (``retry_short_from_diameters``): a tip caught
+      well past the bifurcation, out of its wrong branch, has chosen the branch and catches the wall of the
+      branch's own bend; it is drawn back ``retry_short_back_diameters`` (still in the branch) and not out of the
+      bifurcation, which took about 1.7 s a retry and brought it to the same catch again (measured: liver T5
+      timeouts of ``retry-search-all``, three to five catches 0.7 to 0.95 diameters into the right branch);
     * **a pull-back elsewhere** draws back the whole length inserted since the tip last made
       ``stall_distance_mm`` of progress (at least ``retract_s``), where the paper's driver leaves a quarter of
       every stalled push in the shaft.
@@ -125,6 +146,7 @@ class InsertionDriver:
         self._retract_left_s = 0.0
         self._retry_left_s = 0.0
         self._retry_junction = 0            # retry: the bifurcation it draws the tip back out of
+        self._retry_back_to = None          # short retry: back to this many diameters past it (None: full retry)
         self.retries = 0
         self._progress_mm = -math.inf       # retry: path arc of the tip's last progress
         self._pushed_mm = 0.0               # retry: length inserted (net) since then
@@ -183,6 +205,8 @@ class InsertionDriver:
         cfg = self.config
         self._retry_left_s = cfg.retry_max_s
         self._retry_junction = ob.next_junction
+        caught_deep = ob.wrong_branch_diameters == 0.0 and ob.past_junction_diameters >= cfg.retry_short_from_diameters
+        self._retry_back_to = ob.past_junction_diameters - cfg.retry_short_back_diameters if caught_deep else None
         self._retract_left_s = 0.0
         self._tips.clear()
         self.retries += 1
@@ -204,13 +228,15 @@ class InsertionDriver:
 
     def _back_before(self, ob, junction: int) -> bool:
         """Whether the tip is back out of bifurcation ``junction`` (index along the path): out of its wrong branch
-        and ``retry_back_diameters`` before it, or before an earlier one. A tip that the observation places at
+        and ``retry_back_diameters`` before it (a short retry: ``retry_short_back_diameters`` before where it was
+        caught), or before an earlier one. A tip that the observation places at
         a later bifurcation is not back: it is still past this one (measured: a heart tip stuck 0.7 diameters
         into the right branch flickers between the two bifurcations; taken for back, the retry stopped at once
         and the wire went on into the wrong branch)."""
         if ob.next_junction != junction:
             return ob.next_junction < junction
-        return ob.wrong_branch_diameters == 0.0 and not ob.past_junction_diameters > -self.config.retry_back_diameters
+        back_to = -self.config.retry_back_diameters if self._retry_back_to is None else self._retry_back_to
+        return ob.wrong_branch_diameters == 0.0 and not ob.past_junction_diameters > back_to
 
     def _turn_step(self) -> float:
         """Rotation (rad/s) of this step of the turn on retract; counts the turn down."""
@@ -246,12 +272,16 @@ class InsertionDriver:
 
 
 #: the insertion drivers by name (``--driver`` of ``gwnav policy train|eval|table``)
-DRIVERS = ('paper', 'retry', 'retry-turn', 'retry-search', 'retry-search-all')
+DRIVERS = ('paper', 'retry', 'retry-turn', 'retry-search', 'retry-search-all', 'retry-search-short')
 #: the turn of ``retry-turn`` on each retry (degrees, random sign): the first range written down, not tuned
 RETRY_TURN_DEG_RANGE = (90.0, 180.0)
 #: the search step of ``retry-search`` and ``retry-search-all`` (degrees): chosen on the validation trees (static,
 #: ``retry-search``: 15: 73 of 80, as ``retry``; 30: 65)
 RETRY_SEARCH_STEP_DEG = 15.0
+#: the short retry of ``retry-search-short`` (diameters past the bifurcation from which a caught tip's retry is
+#: short, and how far back it draws the tip): chosen on the validation trees (README of nav_policy)
+RETRY_SHORT_FROM_DIAMETERS = 0.5
+RETRY_SHORT_BACK_DIAMETERS = 0.3
 
 
 def driver_config(name: str) -> DriverConfig:
@@ -260,9 +290,11 @@ def driver_config(name: str) -> DriverConfig:
         raise ValueError(f'unknown driver {name!r}; choose from {DRIVERS}')
     if name == 'retry-turn':
         return DriverConfig(retry=True, retry_turn_deg_range=RETRY_TURN_DEG_RANGE)
-    if name in ('retry-search', 'retry-search-all'):
+    if name in ('retry-search', 'retry-search-all', 'retry-search-short'):
+        short = {'retry_short_from_diameters': RETRY_SHORT_FROM_DIAMETERS,
+                 'retry_short_back_diameters': RETRY_SHORT_BACK_DIAMETERS} if name == 'retry-search-short' else {}
         return DriverConfig(retry=True, retry_stall_turn_step_deg=RETRY_SEARCH_STEP_DEG,
-                            retry_search_every_retry=name == 'retry-search-all')
+                            retry_search_every_retry=name != 'retry-search', **short)
     return DriverConfig(retry=name == 'retry')
 
 
@@ -273,6 +305,9 @@ DRIVER_HELP = ("insertion driver: 'paper' (random variable speed, short pull-bac
                f"{RETRY_TURN_DEG_RANGE[0]:g}-{RETRY_TURN_DEG_RANGE[1]:g} degrees while it pulls back: rotate on "
                "retract), 'retry-search' (the same as 'retry', and the k-th retry of a tip caught at one "
                f"bifurcation turns the wire k x {RETRY_SEARCH_STEP_DEG:g} degrees, alternating: a search of the "
-               "rolls around the one that stuck) or 'retry-search-all' (the same search on every retry at a "
-               "bifurcation, those out of a wrong branch too) (nav_policy.core.driver.InsertionDriver) "
+               "rolls around the one that stuck), 'retry-search-all' (the same search on every retry at a "
+               "bifurcation, those out of a wrong branch too) or 'retry-search-short' (the same, and a tip caught "
+               f"{RETRY_SHORT_FROM_DIAMETERS:g} diameters or more into the right branch is drawn back "
+               f"{RETRY_SHORT_BACK_DIAMETERS:g} diameters, not out of the bifurcation) "
+               "(nav_policy.core.driver.InsertionDriver) "
                "(default: %(default)s)")
