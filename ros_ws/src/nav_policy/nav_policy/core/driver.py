@@ -129,7 +129,7 @@ class InsertionDriver:
       well past the bifurcation, out of its wrong branch, has chosen the branch and catches the wall of the
       branch's own bend; it is drawn back ``retry_short_back_diameters`` (still in the branch) and not out of the
       bifurcation, which took about 1.7 s a retry and brought it to the same catch again (measured: liver T5
-      timeouts of ``retry-search-all``, three to five catches 0.7 to 0.95 diameters into the right branch);
+      timeouts of ``retry-search-all``, four to seven catches each, most 0.7 to 1 diameter into the right branch);
     * **a pull-back elsewhere** draws back the whole length inserted since the tip last made
       ``stall_distance_mm`` of progress (at least ``retract_s``), where the paper's driver leaves a quarter of
       every stalled push in the shaft.
