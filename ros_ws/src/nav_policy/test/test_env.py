@@ -192,16 +192,23 @@ def _advance_after_retry(d, junction):
     return turn, speeds
 
 
-def _turn_of_caught_retry(d, junction=0):
-    """Drives ``d`` through one retry of a tip caught at ``junction`` (out of the wrong branch, stalled 0.5
-    diameters past it): the signed turn (rad) the driver made, and the speeds it commanded."""
+def _stall_until_retry(d, past=0.5, junction=0):
+    """Feeds ``d`` a tip stalled ``past`` diameters past ``junction`` (out of its wrong branch) until it retries
+    (within the stall window): the signed turn (rad) the driver made meanwhile, and the speeds it commanded."""
     speeds, turn = [], 0.0
-    for _ in range(200):                          # stalled in the zone: the retry starts within the window
-        speeds.append(d.command(np.zeros(3), _obs(wrong=0.0, past=0.5, s_tip=5.0, junction=junction)))
+    for _ in range(200):
+        speeds.append(d.command(np.zeros(3), _obs(wrong=0.0, past=past, s_tip=5.0, junction=junction)))
         turn += (d.rotation_rad_s or 0.0) * 0.01
         if speeds[-1] < 0:
             break
     assert speeds[-1] == -d.config.retry_speed_mm_s
+    return turn, speeds
+
+
+def _turn_of_caught_retry(d, junction=0):
+    """Drives ``d`` through one retry of a tip caught at ``junction`` (out of the wrong branch, stalled 0.5
+    diameters past it): the signed turn (rad) the driver made, and the speeds it commanded."""
+    turn, speeds = _stall_until_retry(d, junction=junction)
     back_turn, back_speeds = _advance_after_retry(d, junction)
     return turn + back_turn, speeds + back_speeds
 
@@ -267,14 +274,6 @@ def test_search_on_every_retry_turns_out_of_a_wrong_branch_too_and_counts_both_k
     assert not EnvConfig.with_driver('retry-search').driver.retry_search_every_retry
     with pytest.raises(ValueError, match='retry_search_every_retry'):
         DriverConfig(retry=True, retry_search_every_retry=True)       # no search step: it would do nothing
-
-
-def _stall_until_retry(d, past, junction=0):
-    """Feeds ``d`` a tip stalled ``past`` diameters past ``junction`` (out of its wrong branch) until it retries."""
-    for _ in range(200):
-        if d.command(np.zeros(3), _obs(wrong=0.0, past=past, s_tip=5.0, junction=junction)) < 0:
-            return
-    raise AssertionError('no retry started')
 
 
 @pytest.mark.unit

@@ -74,7 +74,7 @@ class DriverConfig:
         if not (math.isfinite(self.retry_stall_turn_step_deg) and 0.0 <= self.retry_stall_turn_step_deg <= 180.0):
             raise ValueError(f'DriverConfig.retry_stall_turn_step_deg must be in [0, 180] degrees, got '
                              f'{self.retry_stall_turn_step_deg}')
-        if not (self.retry_short_from_diameters > 0.0 and not math.isnan(self.retry_short_from_diameters)):
+        if not self.retry_short_from_diameters > 0.0:                   # NaN fails too
             raise ValueError(f'DriverConfig.retry_short_from_diameters must be > 0 (inf: off), got '
                              f'{self.retry_short_from_diameters}')
         if math.isfinite(self.retry_short_from_diameters) and not (
@@ -128,7 +128,7 @@ class InsertionDriver:
     * **short retry of a tip caught deep in the right branch** (``retry_short_from_diameters``): a tip caught
       well past the bifurcation, out of its wrong branch, has chosen the branch and catches the wall of the
       branch's own bend; it is drawn back ``retry_short_back_diameters`` (still in the branch) and not out of the
-      bifurcation, which took about 1.7 s a retry and brought it to the same catch again (measured: liver T5
+      bifurcation, which brought it to the same catch again 1.7 to 2.2 s later (measured: liver T5
       timeouts of ``retry-search-all``, four to seven catches each, most 0.7 to 1 diameter into the right branch);
     * **a pull-back elsewhere** draws back the whole length inserted since the tip last made
       ``stall_distance_mm`` of progress (at least ``retract_s``), where the paper's driver leaves a quarter of
@@ -205,12 +205,13 @@ class InsertionDriver:
         cfg = self.config
         self._retry_left_s = cfg.retry_max_s
         self._retry_junction = ob.next_junction
-        caught_deep = ob.wrong_branch_diameters == 0.0 and ob.past_junction_diameters >= cfg.retry_short_from_diameters
-        self._retry_back_to = ob.past_junction_diameters - cfg.retry_short_back_diameters if caught_deep else None
+        caught = ob.wrong_branch_diameters == 0.0
+        deep = caught and ob.past_junction_diameters >= cfg.retry_short_from_diameters
+        self._retry_back_to = ob.past_junction_diameters - cfg.retry_short_back_diameters if deep else None
         self._retract_left_s = 0.0
         self._tips.clear()
         self.retries += 1
-        searched = ob.wrong_branch_diameters == 0.0 or cfg.retry_search_every_retry
+        searched = caught or cfg.retry_search_every_retry
         if searched and cfg.retry_stall_turn_step_deg > 0.0:
             if ob.next_junction != self._search_junction:
                 self._search_junction, self._search_count = ob.next_junction, 0
@@ -291,10 +292,10 @@ def driver_config(name: str) -> DriverConfig:
     if name == 'retry-turn':
         return DriverConfig(retry=True, retry_turn_deg_range=RETRY_TURN_DEG_RANGE)
     if name in ('retry-search', 'retry-search-all', 'retry-search-short'):
-        short = {'retry_short_from_diameters': RETRY_SHORT_FROM_DIAMETERS,
-                 'retry_short_back_diameters': RETRY_SHORT_BACK_DIAMETERS} if name == 'retry-search-short' else {}
         return DriverConfig(retry=True, retry_stall_turn_step_deg=RETRY_SEARCH_STEP_DEG,
-                            retry_search_every_retry=name != 'retry-search', **short)
+                            retry_search_every_retry=name != 'retry-search',
+                            retry_short_from_diameters=RETRY_SHORT_FROM_DIAMETERS if name == 'retry-search-short'
+                            else math.inf, retry_short_back_diameters=RETRY_SHORT_BACK_DIAMETERS)
     return DriverConfig(retry=name == 'retry')
 
 
