@@ -292,10 +292,10 @@ def driver_config(name: str) -> DriverConfig:
     if name == 'retry-turn':
         return DriverConfig(retry=True, retry_turn_deg_range=RETRY_TURN_DEG_RANGE)
     if name in ('retry-search', 'retry-search-all', 'retry-search-short'):
+        short_from = RETRY_SHORT_FROM_DIAMETERS if name == 'retry-search-short' else math.inf   # inf: no short retry
         return DriverConfig(retry=True, retry_stall_turn_step_deg=RETRY_SEARCH_STEP_DEG,
-                            retry_search_every_retry=name != 'retry-search',
-                            retry_short_from_diameters=RETRY_SHORT_FROM_DIAMETERS if name == 'retry-search-short'
-                            else math.inf, retry_short_back_diameters=RETRY_SHORT_BACK_DIAMETERS)
+                            retry_search_every_retry=name != 'retry-search', retry_short_from_diameters=short_from,
+                            retry_short_back_diameters=RETRY_SHORT_BACK_DIAMETERS)
     return DriverConfig(retry=name == 'retry')
 
 
