@@ -18,5 +18,6 @@ setup(
     python_requires='>=3.10',
     entry_points={
         'gwnav.groups': ['policy = nav_policy.cli:register_policy'],
+        'console_scripts': ['nav_policy_node = nav_policy.ros.nav_policy_node:main'],
     },
 )

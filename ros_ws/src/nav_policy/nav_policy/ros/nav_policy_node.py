@@ -1,0 +1,249 @@
+"""``nav_policy_node``: the trained policy and the insertion driver (:mod:`nav_policy.core.controller`) on the graph.
+
+It sees only what a robot has: the sensed wire shape, the centerlines it is given, the target and the joint
+states, and commands the device with ``[insertion m/s, rotation rad/s]``; so it runs unchanged against
+``guidewire_sim_node`` or a real robot driver. **One control step per ``guidewire/tip_shape`` message** (the
+shape sensor sets the rate; the policy was trained at 0.01 s, the simulator's step): if the shape stops, so do
+the commands, and the device's command timeout stops the wire (``guidewire_sim_node``: ``command_timeout``).
+
+Episodes: the controller (re)starts towards the target of ``navigation/target`` (matched by name to the nearest
+target of the anatomy, moved with the newest centerlines) when that target changes, and when the wire is back at
+the insertion point: the ``insertion`` joint or the tip jumps back by more than ``reset_jump`` mm between two
+messages (the simulator resets the wire after every outcome), or the stamps go back in time (a replay restarted).
+
+Parameters (read-only after start):
+
+=================  ======================  ===================================================================
+name               default                 meaning
+=================  ======================  ===================================================================
+``anatomy``        ``ybif``                ``ybif`` | ``heart`` | ``liver`` or a ``guidewire-anatomy/1`` JSON:
+                                           the topology and radii (the centerlines' points come on the topic)
+``anatomy_seed``   0                       seed of the named anatomies' construction (as the simulator's
+                                           ``seed``)
+``wire``           ``auto``                ``heart`` | ``liver`` | ``auto`` (the liver wire for ``liver``):
+                                           the curved tip length the observation uses
+``policy``         the shipped policy      SB3 ``.zip``, or ``rule[:THRESHOLD[,ZETA[,ZETA_RATE]]]``
+``driver``         ``retry-search-short``  insertion driver (``gwnav policy eval --driver``)
+``dt``             0.01                    control period (s) the observation history and the driver count in
+``max_rotation``   2 pi                    rad/s of action 1 (the training's)
+``seed``           0                       seeds the driver's random insertion speeds (per episode: seed + k)
+``reset_jump``     5.0                     mm back in one message that mean a new episode
+=================  ======================  ===================================================================
+
+Topics (QoS of :mod:`guidewire_sim.ros.qos`, so it matches the simulator and the bag tools): subscribes
+``guidewire/tip_shape`` (``nav_msgs/Path``, best effort), ``vessels/centerlines`` (``MarkerArray``, latched),
+``navigation/target`` (``PointStamped``, latched), ``/joint_states``; publishes ``guidewire_controller/commands``
+(reliable keep-last 10). In simulation remap the first two to ``guidewire/shape_truth`` and
+``vessels/centerlines_truth`` for the true shape and vessels. A malformed message gets a throttled warning and
+is dropped (the last good centerlines stay in use); nothing is commanded before a target and a shape arrived.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import rclpy
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.node import Node
+
+from guidewire_sim.ros import conversions as sim_conv
+from guidewire_sim.ros import qos
+from nav_policy.core.controller import ControllerConfig, NavigationController, identify_target, sensed_shape
+from nav_policy.core.driver import DRIVERS, driver_config
+from nav_policy.ros import conversions as conv
+
+ANATOMY_NAMES = ('ybif', 'heart', 'liver')
+WIRES = ('auto', 'heart', 'liver')
+THROTTLE_S = 2.0
+#: a target point farther than this from every target of the anatomy is not one of them
+TARGET_MATCH_MM = 15.0
+
+
+def _descriptor(description: str, ptype: int, *, fp_range=None, int_range=None,
+                choices: tuple[str, ...] = ()) -> ParameterDescriptor:
+    d = ParameterDescriptor(description=description, type=ptype, read_only=True)
+    if choices:
+        d.additional_constraints = 'one of: ' + ', '.join(choices)
+    if fp_range is not None:
+        d.floating_point_range = [FloatingPointRange(from_value=float(fp_range[0]), to_value=float(fp_range[1]),
+                                                     step=0.0)]
+    if int_range is not None:
+        d.integer_range = [IntegerRange(from_value=int(int_range[0]), to_value=int(int_range[1]), step=1)]
+    return d
+
+
+class NavPolicyNode(Node):
+    """The controller node (see the module docstring for parameters, topics and episode rules)."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__('nav_policy_node', **kwargs)
+        from nav_policy.cli import DEFAULT_POLICY
+        S, D, N = ParameterType.PARAMETER_STRING, ParameterType.PARAMETER_DOUBLE, ParameterType.PARAMETER_INTEGER
+        self.declare_parameter('anatomy', 'ybif', _descriptor(
+            'ybif | heart | liver, or a guidewire-anatomy/1 JSON file: topology and radii', S,
+            choices=ANATOMY_NAMES + ('FILE',)))
+        self.declare_parameter('anatomy_seed', 0, _descriptor('seed of the named anatomy (the simulator\'s seed)', N,
+                                                              int_range=(0, 2 ** 31 - 1)))
+        self.declare_parameter('wire', 'auto', _descriptor('guidewire: heart | liver | auto (by anatomy)', S,
+                                                           choices=WIRES))
+        self.declare_parameter('policy', str(DEFAULT_POLICY), _descriptor(
+            'SB3 policy .zip, or rule[:THRESHOLD[,ZETA[,ZETA_RATE]]] for the fixed omega rule', S))
+        self.declare_parameter('driver', 'retry-search-short', _descriptor('insertion driver', S, choices=DRIVERS))
+        self.declare_parameter('dt', 0.01, _descriptor('control period (s)', D, fp_range=(1e-4, 0.1)))
+        self.declare_parameter('max_rotation', 2.0 * math.pi, _descriptor('rotation of action 1 (rad/s)', D,
+                                                                          fp_range=(0.01, 100.0)))
+        self.declare_parameter('seed', 0, _descriptor('seed of the driver\'s insertion speeds', N,
+                                                      int_range=(0, 2 ** 31 - 1)))
+        self.declare_parameter('reset_jump', 5.0, _descriptor(
+            'mm the insertion or the tip goes back in one message that mean a new episode', D,
+            fp_range=(0.5, 1000.0)))
+        p = {name: self.get_parameter(name).value for name in (
+            'anatomy', 'anatomy_seed', 'wire', 'policy', 'driver', 'dt', 'max_rotation', 'seed', 'reset_jump')}
+        if p['wire'] not in WIRES:
+            raise ValueError(f"wire must be one of {', '.join(WIRES)}, got {p['wire']!r}")
+        self.params = p
+
+        from guidewire_sim.core.scenes import build_tree
+        from guidewire_sim.core.wire import HEART_WIRE, LIVER_WIRE
+        from nav_policy.evaluation_cli import load_policy
+        self.tree = build_tree(p['anatomy'], int(p['anatomy_seed']))
+        if not self.tree.targets:
+            raise ValueError(f'anatomy {self.tree.name!r} has no targets')
+        wire_name = p['wire'] if p['wire'] != 'auto' else ('liver' if p['anatomy'] == 'liver' else 'heart')
+        wire = LIVER_WIRE if wire_name == 'liver' else HEART_WIRE
+        policy = load_policy(p['policy'])
+        config = ControllerConfig(dt_s=float(p['dt']), max_rotation_rad_s=float(p['max_rotation']),
+                                  driver=driver_config(p['driver']))
+        self.controller = NavigationController(self.tree, wire.tip_length_mm, policy, config)
+        self.insertion_direction = np.asarray(self.tree.insertion.direction, float)
+
+        self._centerlines: np.ndarray | None = None      # newest valid centerlines (mm)
+        self._centerlines_new = False                     # not yet given to the controller
+        self._target_paths: dict = {}
+        self._target_name: str | None = None
+        self._restart = False
+        self._last_insertion_mm: float | None = None
+        self._last_tip_mm: np.ndarray | None = None
+        self._last_stamp_s = -math.inf
+        self.episodes = 0
+        self.steps = 0
+        self.dropped = 0
+
+        self.pub_commands = self.create_publisher(conv.Float64MultiArray, 'guidewire_controller/commands',
+                                                  qos.COMMANDS)
+        self.create_subscription(sim_conv.Path, 'guidewire/tip_shape', self._on_shape, qos.SHAPE)
+        self.create_subscription(sim_conv.MarkerArray, 'vessels/centerlines', self._on_centerlines, qos.CENTERLINES)
+        self.create_subscription(sim_conv.PointStamped, 'navigation/target', self._on_target, qos.TARGET)
+        self.create_subscription(sim_conv.JointState, '/joint_states', self._on_joints, qos.JOINT_STATES)
+        self.get_logger().info(
+            f"nav_policy_node ready: anatomy={self.tree.name} ({len(self.tree.branches)} branches, targets "
+            f"{[t.name for t in self.tree.targets]}), wire={wire_name}, policy={p['policy']}, driver={p['driver']}")
+
+    # ---------------------------------------------------------------------------------- inputs
+    def _drop(self, topic: str, exc: Exception) -> None:
+        self.dropped += 1
+        self.get_logger().warning(f'dropping a message on {topic}: {exc} ({self.dropped} dropped so far)',
+                                  throttle_duration_sec=THROTTLE_S)
+
+    def _on_centerlines(self, msg) -> None:
+        try:
+            self._centerlines = conv.centerline_points_mm(msg, self.tree)
+        except ValueError as exc:
+            self._drop('vessels/centerlines', exc)
+            return
+        self._centerlines_new = True
+
+    def _on_target(self, msg) -> None:
+        try:
+            name, dist = identify_target(self.tree, conv.point_mm(msg), self._centerlines, self._target_paths)
+        except ValueError as exc:
+            self._drop('navigation/target', exc)
+            return
+        if dist > TARGET_MATCH_MM:
+            self._drop('navigation/target', ValueError(f'the point is {dist:.1f} mm from the nearest target '
+                                                       f'({name}) of the anatomy'))
+            return
+        if name != self._target_name:
+            self._target_name = name
+            self._restart = True
+
+    def _on_joints(self, msg) -> None:
+        try:
+            ins = conv.insertion_mm(msg)
+        except ValueError as exc:
+            self._drop('/joint_states', exc)
+            return
+        if self._last_insertion_mm is not None and self._last_insertion_mm - ins > float(self.params['reset_jump']):
+            self._restart = True
+        self._last_insertion_mm = ins
+
+    def _on_shape(self, msg) -> None:
+        try:
+            shape = sensed_shape(conv.shape_mm(msg), self.insertion_direction,
+                                 self.controller.config.sensed_length_mm)
+        except ValueError as exc:
+            self._drop('guidewire/tip_shape', exc)
+            return
+        t = conv.stamp_s(msg)
+        tip = shape[-1]
+        jump = float(self.params['reset_jump'])
+        if t < self._last_stamp_s or (self._last_tip_mm is not None
+                                      and np.linalg.norm(tip - self._last_tip_mm) > jump):
+            self._restart = True
+        self._last_stamp_s, self._last_tip_mm = t, tip
+        if self._target_name is None:
+            self.get_logger().info('waiting for navigation/target', throttle_duration_sec=THROTTLE_S)
+            return
+        if self._restart or not self.controller.running:
+            self._start_episode()
+        centerlines = self._centerlines if self._centerlines_new else None
+        try:
+            cmd = self.controller.step(shape, centerlines)
+        except ValueError as exc:
+            self._drop('guidewire/tip_shape', exc)
+            return
+        self._centerlines_new = False
+        self.steps += 1
+        self.pub_commands.publish(conv.command(cmd.insertion_mm_s, cmd.rotation_rad_s))
+
+    def _start_episode(self) -> None:
+        # the wire's reset and the new target arrive on two topics, in either order: a restart within the
+        # Omega history of the last start is that same episode, re-targeted (not a new one)
+        same = self.controller.running and self.controller.steps <= self.controller.config.observation.history_steps
+        episode = self.episodes - 1 if same else self.episodes
+        rng = np.random.default_rng([int(self.params['seed']), episode])
+        self.controller.start(self._target_name, rng)
+        self._centerlines_new = self._centerlines is not None    # the new builder gets the newest ones
+        self._restart = False
+        self.get_logger().info(f'episode {episode}: navigating to {self._target_name}'
+                               + (' (re-targeted)' if same else ''))
+        self.episodes += 0 if same else 1
+
+
+def main(args=None) -> int:
+    rclpy.init(args=args)
+    node = None
+    try:
+        try:
+            node = NavPolicyNode()
+        except (ValueError, KeyError, OSError, ParameterException) as exc:
+            rclpy.logging.get_logger('nav_policy_node').error(f'cannot start: {exc}')
+            return 2
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except _rclpy.RCLError:
+        if rclpy.ok():      # a publish racing SIGINT's shutdown fails with "context is invalid": not an error
+            raise
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
