@@ -32,7 +32,9 @@ def parse_args(argv):
     p.add_argument('--centerlines', default='truth', choices=('truth', 'rest'),
                    help="the controller's centerlines: the simulator's current ones (truth) or none (rest)")
     p.add_argument('--episodes', type=int, default=20, help='episodes to count (default 20)')
-    p.add_argument('--seed', type=int, default=0, help="seed of the simulator's initial rotations and targets")
+    p.add_argument('--seed', type=int, default=0,
+                   help="the simulator's seed: its initial rotations and targets, and for heart and liver the growth "
+                        "seed of the tree (0: Table I's trees); the controller gets the same tree")
     p.add_argument('--rate-factor', type=float, default=1.0, help='sim seconds per wall second (default 1.0)')
     p.add_argument('--policy', default=None, help='policy of nav_policy_node (default: the shipped one)')
     p.add_argument('--driver', default=None, help='insertion driver of nav_policy_node (default: its default)')
@@ -45,6 +47,8 @@ def parse_args(argv):
         p.error('--episodes must be >= 1')
     if not 0.01 <= a.rate_factor <= 100:
         p.error('--rate-factor must be in [0.01, 100]')
+    if a.seed < 0:
+        p.error('--seed must be >= 0')
     if not 1 <= a.domain_id <= 101:
         p.error('--domain-id must be in 1..101')
     return a
@@ -77,6 +81,7 @@ def main(argv=None) -> int:
     os.environ.update(ROS_DOMAIN_ID=env['ROS_DOMAIN_ID'], ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
     bindir = Path(sys.executable).parent
     nav_cmd = [str(bindir / 'nav_policy_node'), '--ros-args', '-p', f'anatomy:={a.anatomy}',
+               '-p', f'anatomy_seed:={a.seed}',
                '-r', 'guidewire/tip_shape:=guidewire/shape_truth']
     if a.centerlines == 'truth':
         nav_cmd += ['-r', 'vessels/centerlines:=vessels/centerlines_truth']

@@ -7,7 +7,8 @@
 #   ANATOMY      ybif | heart | liver | FILE.json            (default heart)
 #   MOTION       none | sway | heart | breathing              (default: heart for heart, breathing for liver, else none)
 #   CENTERLINES  truth (the current vessels: dynamic-update) | rest (none sent: the anatomy's rest centerlines)
-# environment: ROS_DOMAIN_ID (default 0), RATE_FACTOR (sim seconds per wall second, default 1.0), SEED (0)
+# environment: ROS_DOMAIN_ID (default 0), RATE_FACTOR (sim seconds per wall second, default 1.0), SEED (0: the
+#   simulator's initial rotations and targets, and for heart and liver the growth seed of the tree, Table I's = 0)
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 bin="$root/.venv/bin"
@@ -25,7 +26,8 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE="${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST
 pids=()
 stop() { for p in "${pids[@]}"; do kill -INT "$p" 2>/dev/null || true; done; wait; }
 trap stop INT TERM EXIT
-"$bin/nav_policy_node" --ros-args -p "anatomy:=$anatomy" -r guidewire/tip_shape:=guidewire/shape_truth \
+"$bin/nav_policy_node" --ros-args -p "anatomy:=$anatomy" -p "anatomy_seed:=${SEED:-0}" \
+  -r guidewire/tip_shape:=guidewire/shape_truth \
   "${remap_cl[@]}" & pids+=($!)
 "$bin/guidewire_sim_node" --ros-args -p "anatomy:=$anatomy" -p "motion:=$motion" -p target:=random \
   -p "seed:=${SEED:-0}" -p "rate_factor:=${RATE_FACTOR:-1.0}" & pids+=($!)
