@@ -62,12 +62,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import rclpy
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
+from rcl_interfaces.msg import ParameterType
 from rclpy.clock import Clock, ClockType
-from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray
 
@@ -75,6 +71,7 @@ from guidewire_sim.core.episode import MAX_JAMMED_STEPS, EpisodeJudge, JamWatch,
 from guidewire_sim.core.scenes import MOTIONS, build_tree, make_motion
 from guidewire_sim.ros import conversions as conv
 from guidewire_sim.ros import qos
+from guidewire_sim.ros.node_util import descriptor, run_node
 
 ANATOMY_NAMES = ('ybif', 'heart', 'liver')
 WIRES = ('auto', 'heart', 'liver')
@@ -84,48 +81,35 @@ THROTTLE_S = 2.0
 
 
 # ------------------------------------------------------------------------------------------------ node
-def _descriptor(description: str, ptype: int, *, fp_range=None, int_range=None,
-                choices: tuple[str, ...] = ()) -> ParameterDescriptor:
-    d = ParameterDescriptor(description=description, type=ptype, read_only=True)
-    if choices:
-        d.additional_constraints = 'one of: ' + ', '.join(choices)
-    if fp_range is not None:
-        d.floating_point_range = [FloatingPointRange(from_value=float(fp_range[0]), to_value=float(fp_range[1]),
-                                                     step=0.0)]
-    if int_range is not None:
-        d.integer_range = [IntegerRange(from_value=int(int_range[0]), to_value=int(int_range[1]), step=1)]
-    return d
-
-
 class GuidewireSimNode(Node):
     """The simulator node (see the module docstring for parameters, topics and episode rules)."""
 
     def __init__(self, **kwargs) -> None:
         super().__init__('guidewire_sim_node', **kwargs)
         S, D, N = ParameterType.PARAMETER_STRING, ParameterType.PARAMETER_DOUBLE, ParameterType.PARAMETER_INTEGER
-        self.declare_parameter('anatomy', 'ybif', _descriptor(
+        self.declare_parameter('anatomy', 'ybif', descriptor(
             'ybif | heart | liver, or a path to a guidewire-anatomy/1 JSON file (mm, patient frame)', S,
             choices=ANATOMY_NAMES + ('FILE',)))
-        self.declare_parameter('motion', 'none', _descriptor('vessel motion: none | sway | heart | breathing', S,
+        self.declare_parameter('motion', 'none', descriptor('vessel motion: none | sway | heart | breathing', S,
                                                              choices=MOTIONS))
-        self.declare_parameter('wire', 'auto', _descriptor('guidewire: heart | liver | auto (by anatomy)', S,
+        self.declare_parameter('wire', 'auto', descriptor('guidewire: heart | liver | auto (by anatomy)', S,
                                                            choices=WIRES))
-        self.declare_parameter('dt', 0.01, _descriptor('control step (s of sim time)', D, fp_range=(1e-4, 0.1)))
-        self.declare_parameter('rate_factor', 1.0, _descriptor(
+        self.declare_parameter('dt', 0.01, descriptor('control step (s of sim time)', D, fp_range=(1e-4, 0.1)))
+        self.declare_parameter('rate_factor', 1.0, descriptor(
             'sim seconds per wall second (1.0 = real time); the node steps every dt/rate_factor wall seconds', D,
             fp_range=(0.01, 100.0)))
-        self.declare_parameter('target', '', _descriptor(
+        self.declare_parameter('target', '', descriptor(
             "target name; '' = the anatomy's first target; 'random' = a random target per episode", S))
-        self.declare_parameter('seed', 0, _descriptor('seed of the initial-rotation (and random-target) generator',
+        self.declare_parameter('seed', 0, descriptor('seed of the initial-rotation (and random-target) generator',
                                                       N, int_range=(0, 2 ** 31 - 1)))
-        self.declare_parameter('initial_rotation', float('nan'), _descriptor(
+        self.declare_parameter('initial_rotation', float('nan'), descriptor(
             'initial wire rotation (rad); NaN = random in [-pi, pi) per episode from the seeded generator', D))
-        self.declare_parameter('max_episode_time', 0.0, _descriptor(
+        self.declare_parameter('max_episode_time', 0.0, descriptor(
             'episode time limit (s of sim time); 0 = 0.15 s per mm of path to the target, at least 5 s', D,
             fp_range=(0.0, 3600.0)))
-        self.declare_parameter('command_timeout', 0.5, _descriptor(
+        self.declare_parameter('command_timeout', 0.5, descriptor(
             'sim seconds without a command after which the velocities are zeroed', D, fp_range=(0.0, 60.0)))
-        self.declare_parameter('max_jammed_steps', MAX_JAMMED_STEPS, _descriptor(
+        self.declare_parameter('max_jammed_steps', MAX_JAMMED_STEPS, descriptor(
             'non-converged simulator steps in a row that end the episode early as a timeout (a jammed wire)', N,
             int_range=(1, 100_000)))
 
@@ -292,27 +276,7 @@ class _BranchView:
 
 
 def main(args=None) -> int:
-    rclpy.init(args=args)
-    node = None
-    try:
-        try:
-            node = GuidewireSimNode()
-        except (ValueError, KeyError, OSError, ParameterException) as exc:   # AnatomyError is a ValueError
-            rclpy.logging.get_logger('guidewire_sim_node').error(f'cannot start: {exc}')
-            return 2
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except _rclpy.RCLError:
-        # SIGINT shuts the context down while a timer callback may still be publishing: that publish fails
-        # with "context is invalid"; only a middleware error with the context still up is a real one
-        if rclpy.ok():
-            raise
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(GuidewireSimNode, 'guidewire_sim_node', args)
 
 
 if __name__ == '__main__':

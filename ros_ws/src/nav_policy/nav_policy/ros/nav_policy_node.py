@@ -42,15 +42,12 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import rclpy
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
-from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rcl_interfaces.msg import ParameterType
 from rclpy.node import Node
 
 from guidewire_sim.ros import conversions as sim_conv
 from guidewire_sim.ros import qos
+from guidewire_sim.ros.node_util import descriptor, run_node
 from nav_policy.core.controller import ControllerConfig, NavigationController, identify_target, sensed_shape
 from nav_policy.core.driver import DRIVERS, driver_config
 from nav_policy.ros import conversions as conv
@@ -62,19 +59,6 @@ THROTTLE_S = 2.0
 TARGET_MATCH_MM = 15.0
 
 
-def _descriptor(description: str, ptype: int, *, fp_range=None, int_range=None,
-                choices: tuple[str, ...] = ()) -> ParameterDescriptor:
-    d = ParameterDescriptor(description=description, type=ptype, read_only=True)
-    if choices:
-        d.additional_constraints = 'one of: ' + ', '.join(choices)
-    if fp_range is not None:
-        d.floating_point_range = [FloatingPointRange(from_value=float(fp_range[0]), to_value=float(fp_range[1]),
-                                                     step=0.0)]
-    if int_range is not None:
-        d.integer_range = [IntegerRange(from_value=int(int_range[0]), to_value=int(int_range[1]), step=1)]
-    return d
-
-
 class NavPolicyNode(Node):
     """The controller node (see the module docstring for parameters, topics and episode rules)."""
 
@@ -82,22 +66,22 @@ class NavPolicyNode(Node):
         super().__init__('nav_policy_node', **kwargs)
         from nav_policy.cli import DEFAULT_POLICY
         S, D, N = ParameterType.PARAMETER_STRING, ParameterType.PARAMETER_DOUBLE, ParameterType.PARAMETER_INTEGER
-        self.declare_parameter('anatomy', 'ybif', _descriptor(
+        self.declare_parameter('anatomy', 'ybif', descriptor(
             'ybif | heart | liver, or a guidewire-anatomy/1 JSON file: topology and radii', S,
             choices=ANATOMY_NAMES + ('FILE',)))
-        self.declare_parameter('anatomy_seed', 0, _descriptor('seed of the named anatomy (the simulator\'s seed)', N,
+        self.declare_parameter('anatomy_seed', 0, descriptor('seed of the named anatomy (the simulator\'s seed)', N,
                                                               int_range=(0, 2 ** 31 - 1)))
-        self.declare_parameter('wire', 'auto', _descriptor('guidewire: heart | liver | auto (by anatomy)', S,
+        self.declare_parameter('wire', 'auto', descriptor('guidewire: heart | liver | auto (by anatomy)', S,
                                                            choices=WIRES))
-        self.declare_parameter('policy', str(DEFAULT_POLICY), _descriptor(
+        self.declare_parameter('policy', str(DEFAULT_POLICY), descriptor(
             'SB3 policy .zip, or rule[:THRESHOLD[,ZETA[,ZETA_RATE]]] for the fixed omega rule', S))
-        self.declare_parameter('driver', 'retry-search-short', _descriptor('insertion driver', S, choices=DRIVERS))
-        self.declare_parameter('dt', 0.01, _descriptor('control period (s)', D, fp_range=(1e-4, 0.1)))
-        self.declare_parameter('max_rotation', 2.0 * math.pi, _descriptor('rotation of action 1 (rad/s)', D,
+        self.declare_parameter('driver', 'retry-search-short', descriptor('insertion driver', S, choices=DRIVERS))
+        self.declare_parameter('dt', 0.01, descriptor('control period (s)', D, fp_range=(1e-4, 0.1)))
+        self.declare_parameter('max_rotation', 2.0 * math.pi, descriptor('rotation of action 1 (rad/s)', D,
                                                                           fp_range=(0.01, 100.0)))
-        self.declare_parameter('seed', 0, _descriptor('seed of the driver\'s insertion speeds', N,
+        self.declare_parameter('seed', 0, descriptor('seed of the driver\'s insertion speeds', N,
                                                       int_range=(0, 2 ** 31 - 1)))
-        self.declare_parameter('reset_jump', 5.0, _descriptor(
+        self.declare_parameter('reset_jump', 5.0, descriptor(
             'mm the insertion or the tip goes back in one message that mean a new episode', D,
             fp_range=(0.5, 1000.0)))
         p = {name: self.get_parameter(name).value for name in (
@@ -224,25 +208,7 @@ class NavPolicyNode(Node):
 
 
 def main(args=None) -> int:
-    rclpy.init(args=args)
-    node = None
-    try:
-        try:
-            node = NavPolicyNode()
-        except (ValueError, KeyError, OSError, ParameterException) as exc:
-            rclpy.logging.get_logger('nav_policy_node').error(f'cannot start: {exc}')
-            return 2
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except _rclpy.RCLError:
-        if rclpy.ok():      # a publish racing SIGINT's shutdown fails with "context is invalid": not an error
-            raise
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(NavPolicyNode, 'nav_policy_node', args)
 
 
 if __name__ == '__main__':
