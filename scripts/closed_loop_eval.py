@@ -76,9 +76,9 @@ def main(argv=None) -> int:
     a = parse_args(sys.argv[1:] if argv is None else argv)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
-    env = dict(os.environ, ROS_DOMAIN_ID=str(a.domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
-               PYTHONUNBUFFERED='1')
-    os.environ.update(ROS_DOMAIN_ID=env['ROS_DOMAIN_ID'], ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    # this process's own subscriber (rclpy reads os.environ) and the two nodes share the domain
+    os.environ.update(ROS_DOMAIN_ID=str(a.domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    env = dict(os.environ, PYTHONUNBUFFERED='1')
     bindir = Path(sys.executable).parent
     nav_cmd = [str(bindir / 'nav_policy_node'), '--ros-args', '-p', f'anatomy:={a.anatomy}',
                '-p', f'anatomy_seed:={a.seed}',
@@ -96,9 +96,11 @@ def main(argv=None) -> int:
     from diagnostic_msgs.msg import DiagnosticArray
     from tqdm import tqdm
 
+    from guidewire_sim.core.scenes import build_tree
     from guidewire_sim.ros import qos
     from guidewire_sim.ros.conversions import episode_fields
-    from nav_policy.core.evaluation import wilson_interval
+    from nav_policy.core.evaluation import EvalSpec, summarize
+    from nav_policy.evaluation_cli import plot_targets
 
     rclpy.init()
     node = rclpy.create_node('closed_loop_eval')
@@ -136,52 +138,27 @@ def main(argv=None) -> int:
         node.destroy_node()
         rclpy.try_shutdown()
     wall_s = time.monotonic() - t0
-    n = len(ended)
-    succ = [e for e in ended if e['outcome'] == 'success']
-    lo, hi = wilson_interval(len(succ), n)
-    per_target = {}
-    for e in ended:
-        d = per_target.setdefault(e['target'], {'episodes': 0, 'successes': 0})
-        d['episodes'] += 1
-        d['successes'] += e['outcome'] == 'success'
-    outcomes = {k: sum(e['outcome'] == k for e in ended) for k in ('success', 'failure', 'timeout')}
-    summary = {'anatomy': a.anatomy, 'motion': a.motion, 'centerlines': a.centerlines, 'episodes': n,
-               'seed': a.seed, 'rate_factor': a.rate_factor, 'policy': a.policy or 'shipped',
-               'driver': a.driver or 'default', 'success_rate': len(succ) / n, 'success_ci95': [lo, hi],
-               'outcomes': outcomes, 'per_target': dict(sorted(per_target.items())),
-               'mean_time_to_target_s': (sum(float(e['time_s']) for e in succ) / len(succ)) if succ else None,
-               'misses': [{k: e[k] for k in ('episode', 'target', 'outcome', 'reason', 'time_s')}
-                          for e in ended if e['outcome'] != 'success'],
-               'wall_s': round(wall_s, 1), 'wall_s_episodes': round(time.monotonic() - t_sim, 1)}
+    # the env's evaluation summary (Wilson interval, per target, failure kinds, random baseline) of these episodes
+    condition = 'static' if a.motion == 'none' else ('dynamic-update' if a.centerlines == 'truth' else 'dynamic')
+    results = [{'outcome': e['outcome'], 'target': e['target'], 'reason': e['reason'], 'time_s': float(e['time_s'])}
+               for e in ended]
+    summary = summarize(results, build_tree(a.anatomy, a.seed),
+                        EvalSpec(a.anatomy, condition, len(ended), a.seed, anatomy_seed=a.seed))
+    summary.update({'motion': a.motion, 'centerlines': a.centerlines, 'rate_factor': a.rate_factor,
+                    'policy': a.policy or 'shipped', 'driver': a.driver or 'default',
+                    'misses': [{k: e[k] for k in ('episode', 'target', 'outcome', 'reason', 'time_s')}
+                               for e in ended if e['outcome'] != 'success'],
+                    'wall_s': round(wall_s, 1), 'wall_s_episodes': round(time.monotonic() - t_sim, 1)})
     (out / 'closed_loop.json').write_text(json.dumps(summary, indent=2) + '\n')
-    _plot(summary, out / 'closed_loop.png')
+    plot_targets(summary, out / 'closed_loop.png')
     if a.json:
         print(json.dumps(summary))
     else:
-        print(f"{a.anatomy} motion={a.motion} centerlines={a.centerlines}: {len(succ)}/{n} successes "
-              f"({100 * len(succ) / n:.0f} %, 95 % CI {100 * lo:.0f}-{100 * hi:.0f}); {out / 'closed_loop.json'}")
+        lo, hi = summary['success_ci95']
+        print(f"{a.anatomy} motion={a.motion} centerlines={a.centerlines}: {summary['outcomes']['success']}/"
+              f"{len(ended)} successes ({100 * summary['success_rate']:.0f} %, 95 % CI {100 * lo:.0f}-{100 * hi:.0f}); "
+              f"{out / 'closed_loop.json'}")
     return 0
-
-
-def _plot(summary, path):
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
-    names = list(summary['per_target'])
-    rates = [summary['per_target'][k]['successes'] / summary['per_target'][k]['episodes'] for k in names]
-    fig, ax = plt.subplots(figsize=(1.2 * len(names) + 2.5, 3.2))
-    ax.bar(names, rates, color='tab:blue')
-    for i, k in enumerate(names):
-        d = summary['per_target'][k]
-        ax.text(i, rates[i] + 0.02, f"{d['successes']}/{d['episodes']}", ha='center', fontsize=8)
-    ax.set_ylim(0, 1.12)
-    ax.set_ylabel('success rate')
-    ax.set_title(f"closed loop over DDS: {summary['anatomy']}, motion {summary['motion']}, centerlines "
-                 f"{summary['centerlines']}: {100 * summary['success_rate']:.0f} % of {summary['episodes']}",
-                 fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 if __name__ == '__main__':

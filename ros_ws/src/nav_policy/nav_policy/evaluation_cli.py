@@ -113,7 +113,7 @@ def _eval(args) -> int:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
         (out / 'eval.json').write_text(json.dumps(res, indent=2))
-        _plot_targets(res, out / 'eval.png')
+        plot_targets(res, out / 'eval.png')
     if args.json:
         print(json.dumps(res))
     else:
@@ -127,7 +127,9 @@ def _eval(args) -> int:
     return 0
 
 
-def _plot_targets(res: dict, png: Path) -> None:
+def plot_targets(res: dict, png: Path) -> None:
+    """Per-target success bars of an evaluation summary (:func:`~.core.evaluation.summarize`), with the overall
+    rate and the analytic random baseline."""
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt

@@ -25,7 +25,7 @@ import numpy as np
 from .driver import DriverConfig, InsertionDriver, driver_config
 from .observation import Observation, ObservationBuilder, ObservationConfig
 from .path_geometry import PathPolyline, wire_arc
-from .shape_sources import SENSED_LENGTH_MM
+from .shape_sources import SENSED_LENGTH_MM, distal_part
 
 #: the insertion driver a controller runs by default: the one of the main job and Table I
 DEFAULT_DRIVER = 'retry-search-short'
@@ -57,6 +57,13 @@ class ControlCommand:
     action: float                   # the policy's action in [-1, 1] (kept in Omega even while the driver turns)
     observation: Observation
     driver_turning: bool            # the rotation is the driver's (rotate on retract), not the policy's
+
+
+def policy_action(policy, obs: np.ndarray, deterministic: bool = True) -> np.ndarray:
+    """The action of ``policy`` (an SB3 model, via ``predict``, or a callable ``obs -> action``) for ``obs``."""
+    if hasattr(policy, 'predict'):
+        return policy.predict(obs, deterministic=deterministic)[0]
+    return policy(obs)
 
 
 class NavigationController:
@@ -102,10 +109,7 @@ class NavigationController:
             raise RuntimeError('call start() before step()')
         shape = np.asarray(shape_mm, float)
         ob = self._builder.update(shape, centerline_points_mm, self._action)
-        if hasattr(self.policy, 'predict'):
-            act, _ = self.policy.predict(ob.vector, deterministic=True)
-        else:
-            act = self.policy(ob.vector)
+        act = policy_action(self.policy, ob.vector)
         a = float(np.asarray(act, float).reshape(-1)[0])
         if not math.isfinite(a):
             raise ValueError(f'the policy returned a non-finite action {act!r}')
@@ -142,28 +146,29 @@ def sensed_shape(positions_mm: np.ndarray, insertion_direction: np.ndarray, leng
         n = int(math.ceil(missing / spacing_mm))
         back = p[0] - d * (spacing_mm * np.arange(n, 0, -1))[:, None]
         return np.concatenate([back, p])
-    first = int(np.searchsorted(arc, arc[-1] - length_mm))
-    return p[max(first - 1, 0):]
+    return distal_part(p, arc, length_mm)
 
 
 def identify_target(tree, point_mm: np.ndarray, centerline_points_mm: np.ndarray | None = None,
-                    _paths: dict | None = None) -> tuple[str, float]:
+                    paths: dict | None = None) -> tuple[str, float]:
     """(name, distance mm) of the tree's target nearest to ``point_mm`` (3,), each target moved with its branch
-    when ``centerline_points_mm`` (P, 3) are given. ``_paths``: a cache of PathPolylines per target name."""
+    when ``centerline_points_mm`` (P, 3) are given. ``paths``: a dict the caller keeps, to reuse the per-target
+    :class:`PathPolyline` between calls."""
     q = np.asarray(point_mm, float).reshape(3)
     if not np.all(np.isfinite(q)):
         raise ValueError('target point contains NaN or inf')
     if not tree.targets:
         raise ValueError(f'the anatomy {tree.name!r} has no targets')
+    paths = {} if paths is None else paths
     best, best_d = None, math.inf
     for t in tree.targets:
         if centerline_points_mm is None:
             p = np.asarray(t.point, float)
         else:
-            paths = _paths if _paths is not None else {}
-            path = paths.get(t.name) or paths.setdefault(t.name, PathPolyline(tree, t.name))
-            path.update(centerline_points_mm)
-            p = path.target_mm
+            if t.name not in paths:
+                paths[t.name] = PathPolyline(tree, t.name)
+            paths[t.name].update(centerline_points_mm)
+            p = paths[t.name].target_mm
         dist = float(np.linalg.norm(p - q))
         if dist < best_d:
             best, best_d = t.name, dist

@@ -13,11 +13,16 @@ import numpy as np
 SENSED_LENGTH_MM = 30.0
 
 
+def distal_part(positions_mm: np.ndarray, arc_mm: np.ndarray, length_mm: float) -> np.ndarray:
+    """The points of a polyline (K, 3) that cover its distal ``length_mm`` (the one point before it included),
+    given its arc lengths ``arc_mm`` (K,)."""
+    first = int(np.searchsorted(arc_mm, arc_mm[-1] - length_mm))
+    return positions_mm[max(first - 1, 0):]
+
+
 def wire_shape(state, sensed_length_mm: float = SENSED_LENGTH_MM) -> np.ndarray:
     """The distal ``sensed_length_mm`` of the simulated wire (K, 3), proximal -> distal (simulator truth)."""
-    s = state.arc_length_mm
-    first = int(np.searchsorted(s, s[-1] - sensed_length_mm))
-    return state.positions_mm[max(first - 1, 0):]
+    return distal_part(state.positions_mm, state.arc_length_mm, sensed_length_mm)
 
 
 class TrueShapeSource:

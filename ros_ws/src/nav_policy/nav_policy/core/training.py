@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from .bench import SAC_UPDATES, check_matmul_precision, matmul_precision, resolve_matmul_precision
+from .controller import policy_action
 from .env import EnvConfig, GuidewireNavEnv
 from .scenarios import ProceduralConfig, ProceduralScenarios
 from .warm_start import (
@@ -97,10 +98,7 @@ def run_policy_episode(env: GuidewireNavEnv, policy, seed: int | None = None, de
     tips = [info['tip_mm']] if record else None
     done = False
     while not done:
-        if hasattr(policy, 'predict'):
-            action, _ = policy.predict(obs, deterministic=deterministic)
-        else:
-            action = policy(obs)
+        action = policy_action(policy, obs, deterministic)
         obs, r, term, trunc, info = env.step(action)
         ret += r
         steps += 1
