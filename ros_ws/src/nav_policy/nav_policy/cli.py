@@ -59,6 +59,9 @@ def register_policy(subparsers) -> None:
     t.add_argument('--chain-probability', type=float, default=None,
                    help='fraction of training episodes on two Ys in series, a bifurcation behind a bend '
                         '(default: ProceduralConfig, 0 = the paper\'s single Ys)')
+    t.add_argument('--period-range-s', type=float, nargs=2, default=None, metavar=('LO', 'HI'),
+                   help='range of the period of the training shape variation, drawn per episode (default: '
+                        'ProceduralConfig, 2 to 6 s)')
     t.add_argument('--inlet-mm', type=float, default=None,
                    help='inlet chord length of the training Ys (default: BifurcationGeometry, 40 mm)')
     t.add_argument('--outlet-mm', type=float, default=None,
@@ -129,6 +132,8 @@ def _train(args) -> int:
     procedural = ProceduralConfig()
     if args.chain_probability is not None:
         procedural = dataclasses.replace(procedural, chain_probability=args.chain_probability)
+    if args.period_range_s is not None:
+        procedural = dataclasses.replace(procedural, period_range_s=tuple(args.period_range_s))
     geometry = procedural.geometry
     if args.inlet_mm is not None:
         geometry = dataclasses.replace(geometry, inlet_length_mm=args.inlet_mm)

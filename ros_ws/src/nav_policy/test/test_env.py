@@ -1,4 +1,6 @@
 """The gymnasium environment: API checks, determinism, reward terms, the insertion driver, outcomes."""
+import math
+
 import numpy as np
 import pytest
 
@@ -434,6 +436,18 @@ def test_chained_training_trees_have_a_second_decision_and_clear_tubes():
     assert len(junctions) >= 2
     with pytest.raises(ValueError, match='chain_probability'):
         ProceduralConfig(chain_probability=1.5)
+
+
+@pytest.mark.unit
+def test_training_motion_period_is_drawn_in_the_configured_range():
+    from nav_policy.core.scenarios import ProceduralConfig
+    scen = ProceduralScenarios(ProceduralConfig(period_range_s=(1.0, 1.5)))
+    rng = np.random.default_rng(3)
+    periods = [scen.sample(rng).sim.motion.config.period_s for _ in range(8)]
+    assert all(1.0 <= p <= 1.5 for p in periods) and len(set(periods)) == 8
+    for bad in ((0.0, 2.0), (3.0, 2.0), (1.0, math.inf), (math.nan, 2.0)):
+        with pytest.raises(ValueError, match='period_range_s'):
+            ProceduralConfig(period_range_s=bad)
 
 
 @pytest.mark.unit

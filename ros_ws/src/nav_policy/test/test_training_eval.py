@@ -133,7 +133,11 @@ def test_eval_spec_validation():
                                   ['policy', 'train', '--warm-start', '--warm-start-rule', 'omega', '--steps', '10',
                                    '--out', '/tmp/gwnav-x'],
                                   ['policy', 'train', '--inlet-mm', '-5', '--steps', '10', '--out', '/tmp/gwnav-x'],
-                                  ['policy', 'train', '--nu-max-deg', '95', '--steps', '10', '--out', '/tmp/gwnav-x']])
+                                  ['policy', 'train', '--nu-max-deg', '95', '--steps', '10', '--out', '/tmp/gwnav-x'],
+                                  ['policy', 'train', '--period-range-s', '3', '1', '--steps', '10',
+                                   '--out', '/tmp/gwnav-x'],
+                                  ['policy', 'train', '--period-range-s', '0.5', 'nan', '--steps', '10',
+                                   '--out', '/tmp/gwnav-x']])
 def test_policy_cli_bad_input_is_one_line_exit_2(argv):
     p = subprocess.run([sys.executable, '-m', 'guidewire_bringup.cli', *argv], capture_output=True, text=True,
                        timeout=120)

@@ -105,8 +105,8 @@ class ProceduralConfig:
 
     def __post_init__(self) -> None:
         lo, hi = self.period_range_s
-        if not (0 < lo <= hi):
-            raise ValueError('period_range_s must be 0 < lo <= hi')
+        if not (0 < lo <= hi < math.inf):
+            raise ValueError(f'period_range_s must be 0 < lo <= hi (finite), not {self.period_range_s}')
         if not 0 <= self.tilt_max_deg < 45:
             raise ValueError('tilt_max_deg must be in [0, 45)')
         if not 0 <= self.chain_probability <= 1:
