@@ -40,3 +40,14 @@ def test_motion_speeds_rejects_bad_arguments(argv):
     with pytest.raises(SystemExit) as exc:
         main(argv)
     assert exc.value.code == 2
+
+
+@pytest.mark.numerical
+def test_training_y_speeds_scale_as_one_over_the_period():
+    from guidewire_sim.core.procedural import ShapeVariation, ShapeVariationConfig
+    from nav_policy.core.scenarios import ProceduralScenarios
+    subset = ProceduralScenarios().shapes.sample_subset(np.random.default_rng(5))
+    fast, slow = (point_speeds_mm_s(ShapeVariation(subset, ShapeVariationConfig(period_s=p, seed=11)), p, p / 100)
+                  for p in (1.0, 3.0))
+    assert fast.max() > 0.1
+    np.testing.assert_allclose(slow, fast / 3.0, rtol=1e-9, atol=1e-9)
