@@ -17,7 +17,7 @@ import sys
 import numpy as np
 
 from guidewire_sim.core.procedural import ShapeVariation, ShapeVariationConfig
-from nav_policy.core.evaluation import EvalSpec, build_scenarios
+from guidewire_sim.core.scenes import SCENE_MOTION, build_tree, make_motion
 from nav_policy.core.scenarios import ProceduralScenarios
 
 
@@ -43,8 +43,8 @@ def main(argv):
         p.error('need --subsets >= 1, 0 < --step-s < --duration-s, periods > 0 and --samples-per-period >= 2')
     out = {}
     for anatomy in ('heart', 'liver'):
-        sim = build_scenarios(EvalSpec(anatomy, 'dynamic-update')).sim
-        v = point_speeds_mm_s(sim.motion, a.duration_s, a.step_s)
+        motion = make_motion(build_tree(anatomy, 0), SCENE_MOTION[anatomy])     # Table I's trees and motions
+        v = point_speeds_mm_s(motion, a.duration_s, a.step_s)
         out[anatomy] = {'rms_mm_s': float(np.sqrt((v ** 2).mean())), 'max_mm_s': float(v.max())}
     scenarios, rng = ProceduralScenarios(), np.random.default_rng(a.seed)
     drawn = [(scenarios.shapes.sample_subset(rng), int(rng.integers(2 ** 31))) for _ in range(a.subsets)]
