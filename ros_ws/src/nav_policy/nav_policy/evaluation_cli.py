@@ -9,7 +9,8 @@ from .core.driver import DRIVER_HELP, DRIVERS
 ANATOMY_HELP = 'heart, liver, or a guidewire-anatomy/1 JSON file'
 POLICY_HELP = ('policy .zip (default: the shipped one), or rule[:THRESHOLD[,ZETA[,ZETA_RATE]]] for the fixed '
                'baseline that turns at full speed while omega > THRESHOLD (default -0.15) and, with ZETA, at '
-               'ZETA_RATE (default full speed) while zeta_t[0] < ZETA')
+               'ZETA_RATE (default full speed) while zeta_t[0] < ZETA; A+B+... of those for the mean of their '
+               'actions')
 
 
 def _nonneg_int(text: str) -> int:
@@ -72,8 +73,14 @@ def add_eval_commands(sub) -> None:
 
 
 def load_policy(path: str):
-    """An SB3 policy file, or ``rule[:THRESHOLD[,ZETA[,ZETA_RATE]]]`` for the fixed baseline (``OmegaRule``)."""
+    """An SB3 policy file, ``rule[:THRESHOLD[,ZETA[,ZETA_RATE]]]`` for the fixed baseline (``OmegaRule``), or
+    ``A+B+...`` of those for the mean of their actions (``PolicyEnsemble``; a file whose name has a '+' is
+    that file)."""
+    from .core.ensemble import PolicyEnsemble, is_ensemble_spec, split_ensemble_spec
     from .core.evaluation import is_rule_spec, rule_from_spec
+    if is_ensemble_spec(path) and not Path(path).is_file():
+        members = split_ensemble_spec(path)
+        return PolicyEnsemble([load_policy(m) for m in members], names=members)
     if is_rule_spec(path):
         return rule_from_spec(path)
     import torch

@@ -22,7 +22,8 @@ name               default                 meaning
                                            ``seed``)
 ``wire``           ``auto``                ``heart`` | ``liver`` | ``auto`` (the liver wire for ``liver``):
                                            the curved tip length the observation uses
-``policy``         the shipped policy      SB3 ``.zip``, or ``rule[:THRESHOLD[,ZETA[,ZETA_RATE]]]``
+``policy``         the shipped policy      SB3 ``.zip``, or ``rule[:THRESHOLD[,ZETA[,ZETA_RATE]]]``, or
+                                           ``A+B+...`` of those (the mean of their actions)
 ``driver``         ``retry-search-short``  insertion driver (``gwnav policy eval --driver``)
 ``dt``             0.01                    control period (s) the observation history and the driver count in
 ``max_rotation``   2 pi                    rad/s of action 1 (the training's)
@@ -74,7 +75,8 @@ class NavPolicyNode(Node):
         self.declare_parameter('wire', 'auto', descriptor('guidewire: heart | liver | auto (by anatomy)', S,
                                                            choices=WIRES))
         self.declare_parameter('policy', str(DEFAULT_POLICY), descriptor(
-            'SB3 policy .zip, or rule[:THRESHOLD[,ZETA[,ZETA_RATE]]] for the fixed omega rule', S))
+            'SB3 policy .zip, rule[:THRESHOLD[,ZETA[,ZETA_RATE]]] for the fixed omega rule, or A+B+... of those '
+            'for the mean of their actions', S))
         self.declare_parameter('driver', 'retry-search-short', descriptor('insertion driver', S, choices=DRIVERS))
         self.declare_parameter('dt', 0.01, descriptor('control period (s)', D, fp_range=(1e-4, 0.1)))
         self.declare_parameter('max_rotation', 2.0 * math.pi, descriptor('rotation of action 1 (rad/s)', D,
