@@ -79,8 +79,7 @@ def load_policy(path: str):
     from .core.ensemble import PolicyEnsemble, is_ensemble_spec, split_ensemble_spec
     from .core.evaluation import is_rule_spec, rule_from_spec
     if is_ensemble_spec(path) and not Path(path).is_file():
-        members = split_ensemble_spec(path)
-        return PolicyEnsemble([load_policy(m) for m in members], names=members)
+        return PolicyEnsemble([load_policy(m) for m in split_ensemble_spec(path)])
     if is_rule_spec(path):
         return rule_from_spec(path)
     import torch

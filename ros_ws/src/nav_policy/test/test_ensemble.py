@@ -22,7 +22,6 @@ def test_mean_of_members_actions():
     assert state is None and action.dtype == np.float32 and action.shape == (1,)
     assert float(action[0]) == pytest.approx((0.2 + 0.6 - 1.0) / 3, abs=1e-7)
     np.testing.assert_allclose(ens.actions(np.zeros(5))[:, 0], [0.2, 0.6, -1.0], atol=1e-7)
-    assert float(ens(np.zeros(5))[0]) == pytest.approx(-0.2 / 3, abs=1e-7)
     assert float(PolicyEnsemble([_constant(1.0), _constant(1.0)]).predict(np.zeros(5))[0][0]) == 1.0
 
 
@@ -30,8 +29,6 @@ def test_mean_of_members_actions():
 def test_bad_members_are_rejected():
     with pytest.raises(ValueError, match='two or more'):
         PolicyEnsemble([_constant(0.1)])
-    with pytest.raises(ValueError, match='names'):
-        PolicyEnsemble([_constant(0.1), _constant(0.2)], names=['a'])
     with pytest.raises(ValueError, match='shapes'):
         PolicyEnsemble([_constant(0.1), _constant(0.2, size=2)]).predict(np.zeros(5))
     with pytest.raises(ValueError, match='non-finite'):
@@ -49,8 +46,8 @@ def test_bad_ensemble_specs(text):
 def test_load_policy_builds_an_ensemble_of_rules():
     """Two omega rules with different thresholds: with omega between them one turns and the other holds."""
     ens = load_policy('rule + rule:-0.5')
-    assert isinstance(ens, PolicyEnsemble) and ens.names == ['rule', 'rule:-0.5']
-    assert all(isinstance(m, OmegaRule) for m in ens.members)
+    assert isinstance(ens, PolicyEnsemble) and all(isinstance(m, OmegaRule) for m in ens.members)
+    assert [m.threshold for m in ens.members] == [-0.15, -0.5]
     names = ObservationConfig().names()
     obs = np.zeros(len(names), np.float32)
     obs[names.index('omega')] = -0.3

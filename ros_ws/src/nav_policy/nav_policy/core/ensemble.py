@@ -31,16 +31,13 @@ class PolicyEnsemble:
     """The mean action of ``members`` (SB3 models, via ``predict``, or callables ``obs -> action``).
 
     Each member's action is its own (deterministic when asked), in [-1, 1]; the mean of actions in [-1, 1] is in
-    [-1, 1] again, so nothing is rescaled. It has SB3's ``predict`` signature, so it goes wherever a policy goes
-    (the env's evaluation, ``NavigationController``)."""
+    [-1, 1] again (the clip only absorbs rounding), so nothing is rescaled. It has SB3's ``predict`` signature,
+    so it goes wherever a policy goes (the env's evaluation, ``NavigationController``)."""
 
-    def __init__(self, members: list, names: list[str] | None = None) -> None:
+    def __init__(self, members: list) -> None:
         if len(members) < 2:
             raise ValueError(f'an ensemble needs two or more policies, got {len(members)}')
-        if names is not None and len(names) != len(members):
-            raise ValueError(f'{len(names)} names for {len(members)} policies')
         self.members = list(members)
-        self.names = list(names) if names is not None else [type(m).__name__ for m in members]
 
     def actions(self, obs, deterministic: bool = True) -> np.ndarray:
         """Every member's action for ``obs``: (M, action_dim); ValueError when their shapes differ or one is
@@ -59,6 +56,3 @@ class PolicyEnsemble:
         """SB3's signature: (mean action as float32 (action_dim,), None)."""
         mean = self.actions(observation, deterministic).mean(axis=0)
         return np.clip(mean, -1.0, 1.0).astype(np.float32), None
-
-    def __call__(self, obs) -> np.ndarray:
-        return self.predict(obs)[0]
