@@ -1,16 +1,21 @@
 """What every node of the workspace shares: read-only parameter descriptors with ranges, and the Jazzy ``main``.
 
 ``run_node(factory, name)`` is ros2/demos' pattern (``rclpy.init``; ``spin``; ``KeyboardInterrupt`` /
-``ExternalShutdownException`` end it quietly; ``destroy_node`` and ``try_shutdown`` always), plus: a node whose
-configuration is bad (``factory`` raising ``ValueError``, ``KeyError``, ``OSError`` or a ``ParameterException``)
-logs one ``cannot start: ...`` line and exits with 2.
+``ExternalShutdownException`` end it quietly; ``destroy_node`` and ``try_shutdown`` always), plus:
+
+- a node whose configuration is bad (``factory`` raising ``ValueError``, ``KeyError``, ``OSError`` or a
+  ``ParameterException``) logs one ``cannot start: ...`` line and exits with 2;
+- it spins in a :class:`TolerantExecutor`: a message the middleware delivers but rclpy cannot turn into a Python
+  message (``take_message`` raising ``RuntimeError: Unable to convert call argument '0' to Python object``, seen
+  once in CI on ``nav_policy_node`` under load) costs that one message and a throttled warning naming the topic,
+  not the node. An exception in a callback still ends the node: only the take is guarded.
 """
 from __future__ import annotations
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 
 
@@ -29,6 +34,40 @@ def descriptor(description: str, ptype: int, *, fp_range=None, int_range=None,
     return d
 
 
+class TolerantExecutor(SingleThreadedExecutor):
+    """A ``SingleThreadedExecutor`` whose failed *takes* drop the one message instead of raising out of spin.
+
+    rclpy 7.1 raises a take's ``RuntimeError`` (the C message could not be converted) from ``spin_once``, which
+    ends ``rclpy.spin`` and with it the node; here it is logged (throttled) and counted in ``failed_takes``
+    per topic, and the subscription goes on with the next message."""
+
+    THROTTLE_S = 2.0
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.failed_takes: dict[str, int] = {}
+
+    def _take_subscription(self, sub):
+        try:
+            return super()._take_subscription(sub)
+        except RuntimeError as exc:
+            topic = getattr(sub, 'topic_name', '?')
+            self.failed_takes[topic] = self.failed_takes.get(topic, 0) + 1
+            rclpy.logging.get_logger('tolerant_executor').warning(
+                f'lost a message on {topic}: rclpy could not take it ({exc}); '
+                f'{self.failed_takes[topic]} lost on this topic so far', throttle_duration_sec=self.THROTTLE_S)
+            return None
+
+
+def spin_tolerant(node) -> None:
+    """``rclpy.spin(node)`` in a :class:`TolerantExecutor` (until the context shuts down)."""
+    executor = TolerantExecutor(context=node.context)
+    try:
+        rclpy.spin(node, executor)
+    finally:
+        executor.shutdown()
+
+
 def run_node(factory, name: str, args=None) -> int:
     """Create the node with ``factory()`` and spin it until Ctrl-C or shutdown; 2 if it cannot start, else 0."""
     rclpy.init(args=args)
@@ -39,7 +78,7 @@ def run_node(factory, name: str, args=None) -> int:
         except (ValueError, KeyError, OSError, ParameterException) as exc:   # AnatomyError is a ValueError
             rclpy.logging.get_logger(name).error(f'cannot start: {exc}')
             return 2
-        rclpy.spin(node)
+        spin_tolerant(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except _rclpy.RCLError:

@@ -1,0 +1,79 @@
+"""``node_util.TolerantExecutor`` over real DDS: a message rclpy cannot take costs that message, not the node;
+an exception in a callback still ends the spin."""
+import pytest
+from ros_helpers import spin_until, wait_for_subscription_count
+
+pytestmark = pytest.mark.ros
+TOPIC = 'gwnav_test/tolerant'
+
+
+@pytest.fixture
+def poisoned_string(monkeypatch):
+    """``std_msgs/String`` whose ``data`` setter refuses ``'poison'``: rclpy's C-to-Python conversion of such a
+    message fails inside ``take_message`` exactly as the CI failure did (``Unable to convert call argument``)."""
+    from std_msgs.msg import String
+    original = String.data
+
+    def refusing_setter(self, value):
+        if value == 'poison':
+            raise ValueError('poisoned')
+        original.fset(self, value)
+
+    monkeypatch.setattr(String, 'data', property(original.fget, refusing_setter))
+    return String
+
+
+def _message(cls, text):
+    msg = cls()
+    msg._data = text            # past the refusing setter: the publisher side only reads the field
+    return msg
+
+
+def test_a_message_rclpy_cannot_take_is_lost_and_the_next_ones_arrive(ros_context, ros_node, poisoned_string):
+    from rclpy.node import Node
+
+    from guidewire_sim.ros.node_util import TolerantExecutor
+    received = []
+    node = Node('gwnav_test_tolerant_sub', context=ros_context)
+    executor = TolerantExecutor(context=ros_context)
+    executor.add_node(node)
+    try:
+        node.create_subscription(poisoned_string, TOPIC, lambda m: received.append(m.data), 10)
+        pub = ros_node.create_publisher(poisoned_string, TOPIC, 10)
+        wait_for_subscription_count(pub, 1, timeout_s=10.0)
+        pub.publish(_message(poisoned_string, 'poison'))
+        pub.publish(_message(poisoned_string, 'good 1'))
+        pub.publish(_message(poisoned_string, 'good 2'))
+        spin_until(lambda: len(received) >= 2, timeout_s=10.0, node=node, what='the two good messages')
+        assert received == ['good 1', 'good 2']
+        assert executor.failed_takes == {'/' + TOPIC: 1}
+    finally:
+        executor.remove_node(node)
+        executor.shutdown(timeout_sec=1.0)
+        node.destroy_node()
+
+
+def test_an_exception_in_a_callback_still_ends_the_spin(ros_context, ros_node):
+    from rclpy.node import Node
+    from std_msgs.msg import String
+
+    from guidewire_sim.ros.node_util import TolerantExecutor
+
+    def callback(msg):
+        raise ZeroDivisionError(msg.data)
+
+    node = Node('gwnav_test_tolerant_cb', context=ros_context)
+    executor = TolerantExecutor(context=ros_context)
+    executor.add_node(node)
+    try:
+        node.create_subscription(String, TOPIC + '_cb', callback, 10)
+        pub = ros_node.create_publisher(String, TOPIC + '_cb', 10)
+        wait_for_subscription_count(pub, 1, timeout_s=10.0)
+        pub.publish(String(data='boom'))
+        with pytest.raises(ZeroDivisionError, match='boom'):
+            spin_until(lambda: False, timeout_s=10.0, node=node, what='the callback to raise')
+        assert executor.failed_takes == {}
+    finally:
+        executor.remove_node(node)
+        executor.shutdown(timeout_sec=1.0)
+        node.destroy_node()
