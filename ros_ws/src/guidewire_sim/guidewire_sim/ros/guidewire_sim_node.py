@@ -30,7 +30,8 @@ Topics (QoS in :mod:`guidewire_sim.ros.qos`; SI units; geometry in frame ``patie
 
 - subscribes ``guidewire_controller/commands`` (``std_msgs/Float64MultiArray`` ``[insertion m/s, rotation
   rad/s]``, reliable keep-last 10): anything but two finite numbers gets a throttled warning and is ignored; the
-  last valid command is held until ``command_timeout`` of sim time passes without one, then zero.
+  last valid command is held until ``command_timeout`` of sim time passes without one, then zero (a message
+  rclpy cannot take at all is lost with a throttled warning: ``node_util.TolerantExecutor``).
 - ``/clock`` (``rosgraph_msgs/Clock``, reliable keep-last 1) every step.
 - ``/joint_states`` (``sensor_msgs/JointState``, reliable keep-last 10) every step: joints ``insertion`` (m of
   wire beyond the insertion point) and ``rotation`` (rad); velocity = the applied velocities (m/s, rad/s);

@@ -36,7 +36,8 @@ Topics (QoS of :mod:`guidewire_sim.ros.qos`, so it matches the simulator and the
 ``navigation/target`` (``PointStamped``, latched), ``/joint_states``; publishes ``guidewire_controller/commands``
 (reliable keep-last 10). In simulation remap the first two to ``guidewire/shape_truth`` and
 ``vessels/centerlines_truth`` for the true shape and vessels. A malformed message gets a throttled warning and
-is dropped (the last good centerlines stay in use); nothing is commanded before a target and a shape arrived.
+is dropped (the last good centerlines stay in use), and one rclpy cannot take at all is lost with a throttled
+warning (``node_util.TolerantExecutor``), not the node; nothing is commanded before a target and a shape arrived.
 """
 from __future__ import annotations
 
