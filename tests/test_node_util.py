@@ -23,6 +23,14 @@ def poisoned_string(monkeypatch):
     return String
 
 
+class RecordingLogger:
+    def __init__(self):
+        self.warnings = []
+
+    def warning(self, text, **kwargs):
+        self.warnings.append(text)
+
+
 def _message(cls, text):
     msg = cls()
     msg._data = text            # past the refusing setter: the publisher side only reads the field
@@ -33,9 +41,9 @@ def test_a_message_rclpy_cannot_take_is_lost_and_the_next_ones_arrive(ros_contex
     from rclpy.node import Node
 
     from guidewire_sim.ros.node_util import TolerantExecutor
-    received = []
+    received, logger = [], RecordingLogger()
     node = Node('gwnav_test_tolerant_sub', context=ros_context)
-    executor = TolerantExecutor(context=ros_context)
+    executor = TolerantExecutor(context=ros_context, logger=logger)
     executor.add_node(node)
     try:
         node.create_subscription(poisoned_string, TOPIC, lambda m: received.append(m.data), 10)
@@ -47,6 +55,7 @@ def test_a_message_rclpy_cannot_take_is_lost_and_the_next_ones_arrive(ros_contex
         spin_until(lambda: len(received) >= 2, timeout_s=10.0, node=node, what='the two good messages')
         assert received == ['good 1', 'good 2']
         assert executor.failed_takes == {'/' + TOPIC: 1}
+        assert len(logger.warnings) == 1 and f'lost a message on /{TOPIC}' in logger.warnings[0]
     finally:
         executor.remove_node(node)
         executor.shutdown(timeout_sec=1.0)

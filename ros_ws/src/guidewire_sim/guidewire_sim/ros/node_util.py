@@ -7,8 +7,8 @@
   ``ParameterException``) logs one ``cannot start: ...`` line and exits with 2;
 - it spins in a :class:`TolerantExecutor`: a message the middleware delivers but rclpy cannot turn into a Python
   message (``take_message`` raising ``RuntimeError: Unable to convert call argument '0' to Python object``, seen
-  once in CI on ``nav_policy_node`` under load) costs that one message and a throttled warning naming the topic,
-  not the node. An exception in a callback still ends the node: only the take is guarded.
+  once in CI on ``nav_policy_node``) costs that one message and a throttled warning in the node's log naming the
+  topic, not the node. An exception in a callback still ends the node: only the take is guarded.
 """
 from __future__ import annotations
 
@@ -39,13 +39,15 @@ class TolerantExecutor(SingleThreadedExecutor):
 
     rclpy 7.1 raises a take's ``RuntimeError`` (the C message could not be converted) from ``spin_once``, which
     ends ``rclpy.spin`` and with it the node; here it is logged (throttled) and counted in ``failed_takes``
-    per topic, and the subscription goes on with the next message."""
+    per topic, and the subscription goes on with the next message. ``logger``: where the warning goes (the
+    node's, from :func:`spin_tolerant`)."""
 
     THROTTLE_S = 2.0
 
-    def __init__(self, *args, **kwargs) -> None:
+    def __init__(self, *args, logger=None, **kwargs) -> None:
         super().__init__(*args, **kwargs)
         self.failed_takes: dict[str, int] = {}
+        self._logger = logger if logger is not None else rclpy.logging.get_logger('tolerant_executor')
 
     def _take_subscription(self, sub):
         try:
@@ -53,7 +55,7 @@ class TolerantExecutor(SingleThreadedExecutor):
         except RuntimeError as exc:
             topic = getattr(sub, 'topic_name', '?')
             self.failed_takes[topic] = self.failed_takes.get(topic, 0) + 1
-            rclpy.logging.get_logger('tolerant_executor').warning(
+            self._logger.warning(
                 f'lost a message on {topic}: rclpy could not take it ({exc}); '
                 f'{self.failed_takes[topic]} lost on this topic so far', throttle_duration_sec=self.THROTTLE_S)
             return None
@@ -61,7 +63,7 @@ class TolerantExecutor(SingleThreadedExecutor):
 
 def spin_tolerant(node) -> None:
     """``rclpy.spin(node)`` in a :class:`TolerantExecutor` (until the context shuts down)."""
-    executor = TolerantExecutor(context=node.context)
+    executor = TolerantExecutor(context=node.context, logger=node.get_logger())
     try:
         rclpy.spin(node, executor)
     finally:
