@@ -52,8 +52,10 @@ class TolerantExecutor(SingleThreadedExecutor):
     def _take_subscription(self, sub):
         try:
             return super()._take_subscription(sub)
-        except RuntimeError as exc:
-            topic = getattr(sub, 'topic_name', '?')
+        except RuntimeError as exc:                 # RCLError is one too
+            if not self._context.ok():
+                return None                         # shutting down: nothing is lost that anyone waits for
+            topic = sub.topic_name
             self.failed_takes[topic] = self.failed_takes.get(topic, 0) + 1
             self._logger.warning(
                 f'lost a message on {topic}: rclpy could not take it ({exc}); '
