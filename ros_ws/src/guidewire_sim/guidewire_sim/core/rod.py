@@ -30,8 +30,6 @@ class SolverConfig:
     friction_coefficient: float = 0.1   # Coulomb, wire on vessel wall
     slip_regularization_mm: float = 1e-3  # Huber smoothing of |slip| per step
     wall_smoothing_mm: float = 0.005     # smooth-min blend of consecutive capsules (rounds centerline kinks)
-    #: experiment (2026-12-23): friction as one Coulomb cone over the contact point's combined slip
-    friction_cone: bool = False
 
     def __post_init__(self) -> None:
         if self.max_iterations < 1:
@@ -134,7 +132,6 @@ class Rod:
         prm[rs.P_TTIP] = tip_torque_nmm
         prm[rs.P_CONTACT] = 1.0 if grid is not None else 0.0
         prm[rs.P_TAU] = s.wall_smoothing_mm
-        prm[rs.P_CONE] = 1.0 if s.friction_cone else 0.0
         g = grid if grid is not None else _empty_grid()
         if wall_disp is None:
             wall_disp = np.zeros((self.n + 1, 3))

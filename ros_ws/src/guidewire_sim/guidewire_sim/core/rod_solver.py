@@ -28,8 +28,8 @@ from .rod_kernels import (
 )
 
 # indices of the float parameter vector ``prm`` passed to the kernels
-P_DRAG_X, P_DRAG_TH, P_KC, P_MU, P_EPS, P_RW, P_FX, P_FY, P_FZ, P_TTIP, P_CONTACT, P_TAU, P_CONE = range(13)
-N_PRM = 13
+P_DRAG_X, P_DRAG_TH, P_KC, P_MU, P_EPS, P_RW, P_FX, P_FY, P_FZ, P_TTIP, P_CONTACT, P_TAU = range(12)
+N_PRM = 12
 #: integrated curvature mismatch below which the exact bending Hessian terms are skipped
 EXACT_HESSIAN_MIN_STRAIN = 1e-4
 #: a contact point's candidate segments (those within CAND_WINDOW_MM of its nearest capsule) stay valid until
@@ -90,71 +90,6 @@ def _point_distance(p, idx, cand, ccount, cpos, seg_a, seg_b, seg_r, cell_start,
                 return _scan_capsules(p, seg_a, seg_b, seg_r, cand[idx], 0, m, True, tau)
     ccount[idx] = -1
     return lumen_distance(p, seg_a, seg_b, seg_r, cell_start, cell_items, grid_origin, grid_h, grid_dims, tau)
-
-
-@njit(cache=True)
-def _cone_friction(i, n, g0, x, x0, theta, theta0, t_old, normal0, wall_disp, muN, eps_s, rw, want_grad, grad,
-                   band, H):
-    """Experiment (2026-12-23): one Coulomb cone over the combined slip of node i's contact point
-    (``SolverConfig.friction_cone``): U = P_t (dx - w) + r_w dth (t x n), the translation slip in the wall's
-    tangent plane plus the surface's slip from the wire's spin about its (lagged) tangent t, against the lagged
-    contact normal n; potential mu N f(|U|) with the Huber f of the separate terms. Local DOFs
-    (th_{i-1}, x_i, th_i) are global 4i-1 .. 4i+3. Adds gradient and exact Hessian (``H``: scratch); returns
-    (applied, energy), (False, 0) where the wire meets the wall end-on (t within ~6 degrees of n)."""
-    nv = v3(normal0, i)
-    if i < n:
-        t = (t_old[i - 1, 0] + t_old[i, 0], t_old[i - 1, 1] + t_old[i, 1], t_old[i - 1, 2] + t_old[i, 2])
-    else:
-        t = v3(t_old, n - 1)
-    tn = dot(t, nv)
-    tp = (t[0] - tn * nv[0], t[1] - tn * nv[1], t[2] - tn * nv[2])
-    tpl = math.sqrt(dot(tp, tp))
-    tl = math.sqrt(dot(t, t))
-    if tpl < 0.1 * tl:
-        return False, 0.0
-    b = ((tp[1] * nv[2] - tp[2] * nv[1]) / tpl, (tp[2] * nv[0] - tp[0] * nv[2]) / tpl,
-         (tp[0] * nv[1] - tp[1] * nv[0]) / tpl)
-    if i < n:
-        dth = 0.5 * ((theta[i - 1] - theta0[i - 1]) + (theta[i] - theta0[i]))
-        wgt = 0.5
-    else:
-        dth = theta[i - 1] - theta0[i - 1]
-        wgt = 1.0
-    r = (x[i, 0] - x0[i, 0] - wall_disp[i, 0], x[i, 1] - x0[i, 1] - wall_disp[i, 1],
-         x[i, 2] - x0[i, 2] - wall_disp[i, 2])
-    rn = dot(r, nv)
-    U = (r[0] - rn * nv[0] + rw * dth * b[0], r[1] - rn * nv[1] + rw * dth * b[1],
-         r[2] - rn * nv[2] + rw * dth * b[2])
-    um = math.sqrt(dot(U, U))
-    sliding = um >= eps_s
-    if sliding:
-        energy = muN * (um - 0.5 * eps_s)
-        fs = muN / um
-    else:
-        energy = muN * um * um / (2.0 * eps_s)
-        fs = muN / eps_s
-    if want_grad:
-        size = 5 if i < n else 4
-        J = np.zeros((3, 5))
-        for a in range(3):
-            J[a, 0] = rw * wgt * b[a]
-            for k in range(3):
-                J[a, 1 + k] = (1.0 if a == k else 0.0) - nv[a] * nv[k]
-            if i < n:
-                J[a, 4] = rw * wgt * b[a]
-        for q in range(size):
-            gq = 4 * i - 1 + q - g0
-            if gq >= 0:
-                grad[gq] += fs * (J[0, q] * U[0] + J[1, q] * U[1] + J[2, q] * U[2])
-        for q in range(size):
-            for p in range(q + 1):
-                h = J[0, q] * J[0, p] + J[1, q] * J[1, p] + J[2, q] * J[2, p]
-                if sliding:
-                    h -= (J[0, q] * U[0] + J[1, q] * U[1] + J[2, q] * U[2]) * \
-                         (J[0, p] * U[0] + J[1, p] * U[1] + J[2, p] * U[2]) / (um * um)
-                H[q, p] = fs * h
-        band_add_block(band, g0, 4 * i - 1, H, size)
-    return True, energy
 
 
 @njit(cache=True)
@@ -271,12 +206,7 @@ def evaluate(x, theta, c, x0, theta0, a1_old, t_old, lbar, vor, EI, GJ, EA, kbar
                         eye = 1.0 if a == b else 0.0
                         band[base + b, a - b] += kc * nv[a] * nv[b] + curv * (eye - nv[a] * nv[b])
         N = normal_force0[i]
-        coned = False
-        if N > 0.0 and mu > 0.0 and prm[P_CONE] > 0.5:
-            coned, e_f = _cone_friction(i, n, g0, x, x0, theta, theta0, t_old, normal0, wall_disp, mu * N, eps_s,
-                                        rw, want_grad, grad, band, H)
-            E += e_f
-        if N > 0.0 and mu > 0.0 and not coned:
+        if N > 0.0 and mu > 0.0:
             # sliding friction against the (moving) wall, tangential slip u = P_t (dx - w)
             r = (dx[0] - wall_disp[i, 0], dx[1] - wall_disp[i, 1], dx[2] - wall_disp[i, 2])
             # tangent plane lagged with the normal force (from the step start): the friction potential

@@ -50,12 +50,6 @@ class DriverConfig:
     #: the bifurcation; inf: off
     retry_short_from_diameters: float = math.inf
     retry_short_back_diameters: float = 0.3
-    #: omega gate (experiment, 2026-12-23; not the paper's): the wire is held still while the tip is within
-    #: ``gate_zone_diameters`` of the next bifurcation (before it) and omega is above ``gate_omega``, for at most
-    #: ``gate_max_s`` per bifurcation, so the policy can turn it before it enters; inf: off
-    gate_omega: float = math.inf
-    gate_zone_diameters: tuple[float, float] = (-0.8, -0.3)
-    gate_max_s: float = 1.0
 
     def __post_init__(self) -> None:
         lo, hi = self.insertion_mm_s_range
@@ -160,7 +154,6 @@ class InsertionDriver:
         self._search_junction = None        # search turn: the bifurcation of the caught-tip retries counted
         self._search_count = 0              # search turn: caught-tip retries there so far
         self._search_sign = 0.0             # search turn: sign of the first turn (drawn at the first one)
-        self._gate_used_s: dict[int, float] = {}   # omega gate: hold time spent per bifurcation
         #: the driver's rotation (rad/s) for the step just commanded, replacing the policy's; None: the policy's
         self.rotation_rad_s: float | None = None
 
@@ -246,20 +239,6 @@ class InsertionDriver:
         back_to = -self.config.retry_back_diameters if self._retry_back_to is None else self._retry_back_to
         return ob.wrong_branch_diameters == 0.0 and not ob.past_junction_diameters > back_to
 
-    def _gated(self, ob) -> bool:
-        """Omega gate: True (and the hold counted) while the wire is to wait before the next bifurcation."""
-        cfg = self.config
-        if not math.isfinite(cfg.gate_omega) or not ob.omega > cfg.gate_omega:
-            return False
-        lo, hi = cfg.gate_zone_diameters
-        if not lo <= ob.past_junction_diameters <= hi:
-            return False
-        used = self._gate_used_s.get(ob.next_junction, 0.0)
-        if used >= cfg.gate_max_s:
-            return False
-        self._gate_used_s[ob.next_junction] = used + self.dt_s
-        return True
-
     def _turn_step(self) -> float:
         """Rotation (rad/s) of this step of the turn on retract; counts the turn down."""
         step = math.copysign(min(self.config.retry_turn_rad_s * self.dt_s, abs(self._turn_left_rad)),
@@ -285,9 +264,6 @@ class InsertionDriver:
             return self._start_retry(ob)
         if self._pulling_back():
             return -self.speed_mm_s
-        if self._gated(ob):
-            self._tips.clear()              # a held wire is not a caught one
-            return 0.0
         if self._stalled(s, lambda a, b: b - a):
             lo, hi = cfg.retry_stall_zone_diameters
             if lo <= ob.past_junction_diameters <= hi:
@@ -297,9 +273,7 @@ class InsertionDriver:
 
 
 #: the insertion drivers by name (``--driver`` of ``gwnav policy train|eval|table``)
-GATE_OMEGA = -0.3
-DRIVERS = ('paper', 'retry', 'retry-turn', 'retry-search', 'retry-search-all', 'retry-search-short',
-           'retry-search-gate')
+DRIVERS = ('paper', 'retry', 'retry-turn', 'retry-search', 'retry-search-all', 'retry-search-short')
 #: the turn of ``retry-turn`` on each retry (degrees, random sign): the first range written down, not tuned
 RETRY_TURN_DEG_RANGE = (90.0, 180.0)
 #: the search step of ``retry-search`` and ``retry-search-all`` (degrees): chosen on the validation trees (static,
@@ -317,13 +291,11 @@ def driver_config(name: str) -> DriverConfig:
         raise ValueError(f'unknown driver {name!r}; choose from {DRIVERS}')
     if name == 'retry-turn':
         return DriverConfig(retry=True, retry_turn_deg_range=RETRY_TURN_DEG_RANGE)
-    if name.startswith('retry-search'):
-        short = name in ('retry-search-short', 'retry-search-gate')
-        short_from = RETRY_SHORT_FROM_DIAMETERS if short else math.inf   # inf: no short retry
+    if name in ('retry-search', 'retry-search-all', 'retry-search-short'):
+        short_from = RETRY_SHORT_FROM_DIAMETERS if name == 'retry-search-short' else math.inf   # inf: no short retry
         return DriverConfig(retry=True, retry_stall_turn_step_deg=RETRY_SEARCH_STEP_DEG,
                             retry_search_every_retry=name != 'retry-search', retry_short_from_diameters=short_from,
-                            retry_short_back_diameters=RETRY_SHORT_BACK_DIAMETERS,
-                            gate_omega=GATE_OMEGA if name == 'retry-search-gate' else math.inf)
+                            retry_short_back_diameters=RETRY_SHORT_BACK_DIAMETERS)
     return DriverConfig(retry=name == 'retry')
 
 
