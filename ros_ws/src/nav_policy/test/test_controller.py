@@ -21,36 +21,28 @@ def _policy(obs):
     return np.array([np.tanh(3.0 * o[-2] + 2.0 * o[0] - 1.5 * o[-3] + 0.3)], np.float32)
 
 
-def _wrong_way_policy(obs):
-    """Turns the tip towards the wrong branch (the sign of omega): retries, and so noise draws, at every try."""
-    return np.array([1.0 if obs[-2] >= 0 else -1.0], np.float32)
-
-
 @pytest.mark.unit
-@pytest.mark.parametrize('driver', ['paper', 'retry-search-short', 'retry-search-sample'])
+@pytest.mark.parametrize('driver', ['paper', 'retry-search-short'])
 def test_controller_reproduces_the_env_step_by_step(driver):
     """Fed the env's wire shapes and centerlines, with the env's driver state, the controller gives the env's
-    observation, insertion speed and rotation at every step of a whole episode (a moving Y); with the sampling
-    driver both draw the policy's noise at the same steps (else the speed draws would part)."""
+    observation, insertion speed and rotation at every step of a whole episode (a moving Y)."""
     tree = ybif_tree(35.0, 4.0)
     cfg = EnvConfig.with_driver(driver)
     env = GuidewireNavEnv(AnatomyScenarios(tree, HEART_WIRE, 'dynamic-update', motion=make_motion(tree, 'sway'),
                                            targets=['T1']), cfg)
     obs, info = env.reset(seed=5)
     sim = env.episode.sim
-    policy = _wrong_way_policy if driver == 'retry-search-sample' else _policy
-    ctl = NavigationController(tree, sim.wire.tip_length_mm, policy,
+    ctl = NavigationController(tree, sim.wire.tip_length_mm, _policy,
                                ControllerConfig(driver=cfg.driver, max_rotation_rad_s=cfg.max_rotation_rad_s,
                                                 dt_s=sim.config.dt_s))
     ctl.start(info['target'], np.random.default_rng(0))
     ctl.driver = copy.deepcopy(env._driver)        # the env's driver as reset (speed and generator state)
-    done, steps, turned, draws = False, 0, 0, 0
+    done, steps, turned = False, 0, 0
     centerlines = sim.centerline_points_now()
     while not done:
         cmd = ctl.step(wire_shape(sim.state), centerlines)
         np.testing.assert_allclose(cmd.observation.vector, obs, rtol=0, atol=1e-6)
         rotation_before = sim.state.rotation_rad
-        draws += env.exploration_noise() is not None           # as run_policy_episode does before each step
         obs, _, term, trunc, info = env.step(np.array([cmd.action], np.float32))
         assert cmd.insertion_mm_s == pytest.approx(info['insertion_mm_s'], abs=1e-12)
         applied = (sim.state.rotation_rad - rotation_before) / sim.config.dt_s
@@ -60,7 +52,6 @@ def test_controller_reproduces_the_env_step_by_step(driver):
         centerlines = sim.centerline_points_now()
         done, steps = term or trunc, steps + 1
     assert steps > 50 and info['outcome'] in ('success', 'failure', 'timeout')
-    assert (draws > 0) == (driver == 'retry-search-sample'), draws
 
 
 @pytest.mark.unit

@@ -1,5 +1,4 @@
 """The gymnasium environment: API checks, determinism, reward terms, the insertion driver, outcomes."""
-import copy
 import math
 
 import numpy as np
@@ -313,34 +312,6 @@ def test_short_retry_of_a_tip_caught_deep_in_the_right_branch_keeps_it_in_the_br
         DriverConfig(retry=True, retry_short_from_diameters=1.2)        # above the stall zone: never used
     with pytest.raises(ValueError, match='retry_short_back_diameters'):
         DriverConfig(retry=True, retry_short_back_diameters=0.0)
-
-
-@pytest.mark.unit
-def test_sampled_re_approaches_draw_noise_only_after_a_retry_at_the_next_bifurcation():
-    """``retry_sample_policy`` (``retry-search-sample``): no noise before any retry, standard normal draws from
-    the driver's generator while it has retried at the tip's next bifurcation, none once the tip is at the next
-    one; the other drivers never draw."""
-    cfg = EnvConfig.with_driver('retry-search-sample').driver
-    assert cfg.retry_sample_policy and cfg.retry_short_from_diameters == RETRY_SHORT_FROM_DIAMETERS
-    d = InsertionDriver(cfg, 0.01)
-    d.reset(np.random.default_rng(4))
-    assert d.exploration_noise(_obs(past=-0.5)) is None
-    _turn_of_caught_retry(d)
-    state = copy.deepcopy(d._rng.bit_generator.state)
-    draws = [d.exploration_noise(_obs(past=-0.2)) for _ in range(400)]
-    expected = np.random.default_rng()
-    expected.bit_generator.state = state
-    np.testing.assert_array_equal(draws, expected.standard_normal(400))
-    assert abs(np.mean(draws)) < 0.2 and 0.85 < np.std(draws) < 1.15
-    assert d.exploration_noise(_obs(past=-4.0, junction=1)) is None     # on to the next bifurcation
-    for name in ('retry-search-short', 'retry-search-all', 'paper'):
-        other = InsertionDriver(EnvConfig.with_driver(name).driver, 0.01)
-        other.reset(np.random.default_rng(4))
-        if name != 'paper':
-            _turn_of_caught_retry(other)
-        assert other.exploration_noise(_obs(past=-0.2)) is None
-    with pytest.raises(ValueError, match='retry_sample_policy'):
-        DriverConfig(retry=True, retry_sample_policy=True)               # no search count to follow
 
 
 @pytest.mark.unit

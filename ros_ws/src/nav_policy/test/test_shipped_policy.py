@@ -54,31 +54,3 @@ def test_shipped_policy_beats_random_actions_in_the_y(policy):
     ours = evaluate(policy, spec)['outcomes']['success']
     rnd = evaluate(RandomPolicy(1), spec)['outcomes']['success']
     assert ours > rnd
-
-
-@pytest.mark.unit
-def test_sampled_action_is_sac_s_squashed_gaussian(policy):
-    """``policy_action(..., noise=z)`` (the sampling driver's re-approaches) is tanh(mean + std z): z = 0 gives
-    SB3's deterministic action, and over many z its pre-squash mean and spread match SB3's own stochastic
-    ``predict`` (torch's sampler, 4000 draws) on the same observations."""
-    import numpy as np
-    import torch
-
-    from nav_policy.core.controller import policy_action
-    rng = np.random.default_rng(1)
-    low, high = policy.observation_space.low, policy.observation_space.high
-    for _ in range(3):
-        obs = rng.uniform(low, high).astype(np.float32)
-        assert policy_action(policy, obs, noise=0.0) == pytest.approx(policy.predict(obs, deterministic=True)[0],
-                                                                       abs=1e-6)
-        ours = np.arctanh(np.clip([policy_action(policy, obs, noise=z)[0] for z in rng.standard_normal(4000)],
-                                  -1 + 1e-6, 1 - 1e-6))
-        torch.manual_seed(0)
-        sb3 = np.arctanh(np.clip([policy.predict(obs, deterministic=False)[0][0] for _ in range(4000)],
-                                 -1 + 1e-6, 1 - 1e-6))
-        spread = float(np.std(sb3))
-        assert np.median(ours) == pytest.approx(np.median(sb3), abs=0.1 * spread + 0.02)
-        assert np.subtract(*np.percentile(ours, [75, 25])) == pytest.approx(
-            np.subtract(*np.percentile(sb3, [75, 25])), rel=0.1)
-    # policies without a Gaussian (the rule, ensembles, callables) keep their action
-    assert policy_action(lambda o: np.array([0.25]), obs, noise=1.5)[0] == 0.25

@@ -59,27 +59,11 @@ class ControlCommand:
     driver_turning: bool            # the rotation is the driver's (rotate on retract), not the policy's
 
 
-def policy_action(policy, obs: np.ndarray, deterministic: bool = True, noise: float | None = None) -> np.ndarray:
-    """The action of ``policy`` (an SB3 model, via ``predict``, or a callable ``obs -> action``) for ``obs``.
-
-    ``noise`` (a standard normal draw, the driver's :meth:`~nav_policy.core.driver.InsertionDriver.exploration_noise`):
-    an SB3 SAC policy's action is then sampled as tanh(mean + std * noise) from its Gaussian, with the caller's
-    seeded noise rather than torch's generator; other policies (the rule, ensembles) keep their action."""
-    if noise is not None and hasattr(policy, 'actor') and hasattr(policy.actor, 'get_action_dist_params'):
-        return _sampled_action(policy, obs, noise)
+def policy_action(policy, obs: np.ndarray, deterministic: bool = True) -> np.ndarray:
+    """The action of ``policy`` (an SB3 model, via ``predict``, or a callable ``obs -> action``) for ``obs``."""
     if hasattr(policy, 'predict'):
         return policy.predict(obs, deterministic=deterministic)[0]
     return policy(obs)
-
-
-def _sampled_action(policy, obs: np.ndarray, noise: float) -> np.ndarray:
-    """SAC's squashed Gaussian action for ``obs`` with the given standard normal ``noise`` (1-D actions)."""
-    import torch
-    with torch.no_grad():
-        tensor, _ = policy.policy.obs_to_tensor(np.asarray(obs, np.float32))
-        mean, log_std, _ = policy.actor.get_action_dist_params(tensor)
-        action = torch.tanh(mean + log_std.exp() * float(noise))
-    return policy.policy.unscale_action(action.cpu().numpy().reshape(-1))
 
 
 class NavigationController:
@@ -125,7 +109,7 @@ class NavigationController:
             raise RuntimeError('call start() before step()')
         shape = np.asarray(shape_mm, float)
         ob = self._builder.update(shape, centerline_points_mm, self._action)
-        act = policy_action(self.policy, ob.vector, noise=self.driver.exploration_noise(ob))
+        act = policy_action(self.policy, ob.vector)
         a = float(np.asarray(act, float).reshape(-1)[0])
         if not math.isfinite(a):
             raise ValueError(f'the policy returned a non-finite action {act!r}')

@@ -50,11 +50,6 @@ class DriverConfig:
     #: the bifurcation; inf: off
     retry_short_from_diameters: float = math.inf
     retry_short_back_diameters: float = 0.3
-    #: sampled re-approaches (not the paper's): while the driver has retried at the tip's next bifurcation, the
-    #: policy's action is drawn from its Gaussian instead of its mean (the noise from the driver's seeded
-    #: generator, :meth:`InsertionDriver.exploration_noise`), so that the re-approaches in a still anatomy are
-    #: not the one that failed again; needs the search turn (its retry count at the bifurcation)
-    retry_sample_policy: bool = False
 
     def __post_init__(self) -> None:
         lo, hi = self.insertion_mm_s_range
@@ -89,9 +84,6 @@ class DriverConfig:
         if not (math.isfinite(self.retry_short_back_diameters) and self.retry_short_back_diameters > 0.0):
             raise ValueError(f'DriverConfig.retry_short_back_diameters must be finite and > 0, got '
                              f'{self.retry_short_back_diameters}')
-        if self.retry_sample_policy and not (self.retry and self.retry_stall_turn_step_deg > 0.0):
-            raise ValueError('DriverConfig.retry_sample_policy needs retry=True and a retry_stall_turn_step_deg > 0 '
-                             '(whose count of retries at a bifurcation it follows)')
         if self.retry_search_every_retry and not (self.retry and self.retry_stall_turn_step_deg > 0.0):
             raise ValueError('DriverConfig.retry_search_every_retry needs retry=True and a '
                              'retry_stall_turn_step_deg > 0 (the search it extends)')
@@ -164,16 +156,6 @@ class InsertionDriver:
         self._search_sign = 0.0             # search turn: sign of the first turn (drawn at the first one)
         #: the driver's rotation (rad/s) for the step just commanded, replacing the policy's; None: the policy's
         self.rotation_rad_s: float | None = None
-
-    def exploration_noise(self, observation) -> float | None:
-        """With ``retry_sample_policy``: a standard normal draw from the driver's generator while the driver has
-        retried at ``observation``'s next bifurcation (the policy then acts with mean + std * noise, squashed:
-        :func:`~nav_policy.core.controller.policy_action`); None otherwise (the policy's mean action). Call it
-        once per step, before :meth:`command`, as the env and the controller do."""
-        if (not self.config.retry_sample_policy or self._search_count == 0
-                or observation.next_junction != self._search_junction):
-            return None
-        return float(self._rng.standard_normal())
 
     def command(self, tip_mm: np.ndarray, observation=None) -> float:
         """Insertion speed (mm/s) for the next step, given the current tip position (mm) and, for ``retry``,
@@ -291,8 +273,7 @@ class InsertionDriver:
 
 
 #: the insertion drivers by name (``--driver`` of ``gwnav policy train|eval|table``)
-DRIVERS = ('paper', 'retry', 'retry-turn', 'retry-search', 'retry-search-all', 'retry-search-short',
-           'retry-search-sample')
+DRIVERS = ('paper', 'retry', 'retry-turn', 'retry-search', 'retry-search-all', 'retry-search-short')
 #: the turn of ``retry-turn`` on each retry (degrees, random sign): the first range written down, not tuned
 RETRY_TURN_DEG_RANGE = (90.0, 180.0)
 #: the search step of ``retry-search`` and ``retry-search-all`` (degrees): chosen on the validation trees (static,
@@ -310,13 +291,11 @@ def driver_config(name: str) -> DriverConfig:
         raise ValueError(f'unknown driver {name!r}; choose from {DRIVERS}')
     if name == 'retry-turn':
         return DriverConfig(retry=True, retry_turn_deg_range=RETRY_TURN_DEG_RANGE)
-    if name in ('retry-search', 'retry-search-all', 'retry-search-short', 'retry-search-sample'):
-        short = name in ('retry-search-short', 'retry-search-sample')
-        short_from = RETRY_SHORT_FROM_DIAMETERS if short else math.inf      # inf: no short retry
+    if name in ('retry-search', 'retry-search-all', 'retry-search-short'):
+        short_from = RETRY_SHORT_FROM_DIAMETERS if name == 'retry-search-short' else math.inf   # inf: no short retry
         return DriverConfig(retry=True, retry_stall_turn_step_deg=RETRY_SEARCH_STEP_DEG,
                             retry_search_every_retry=name != 'retry-search', retry_short_from_diameters=short_from,
-                            retry_short_back_diameters=RETRY_SHORT_BACK_DIAMETERS,
-                            retry_sample_policy=name == 'retry-search-sample')
+                            retry_short_back_diameters=RETRY_SHORT_BACK_DIAMETERS)
     return DriverConfig(retry=name == 'retry')
 
 
@@ -328,10 +307,8 @@ DRIVER_HELP = ("insertion driver: 'paper' (random variable speed, short pull-bac
                "retract), 'retry-search' (the same as 'retry', and the k-th retry of a tip caught at one "
                f"bifurcation turns the wire k x {RETRY_SEARCH_STEP_DEG:g} degrees, alternating: a search of the "
                "rolls around the one that stuck), 'retry-search-all' (the same search on every retry at a "
-               "bifurcation, those out of a wrong branch too), 'retry-search-short' (the same, and a tip caught "
+               "bifurcation, those out of a wrong branch too) or 'retry-search-short' (the same, and a tip caught "
                f"{RETRY_SHORT_FROM_DIAMETERS:g} diameters or more into the right branch is drawn back "
-               f"{RETRY_SHORT_BACK_DIAMETERS:g} diameters, not out of the bifurcation) or 'retry-search-sample' "
-               "(the same, and while it has retried at the next bifurcation the policy's action is sampled from "
-               "its Gaussian, seeded, instead of its mean) "
+               f"{RETRY_SHORT_BACK_DIAMETERS:g} diameters, not out of the bifurcation) "
                "(nav_policy.core.driver.InsertionDriver) "
                "(default: %(default)s)")

@@ -101,12 +101,6 @@ class GuidewireNavEnv(gym.Env):
         self._last = ob
         return ob.vector, self._info(ob, 'running', '')
 
-    def exploration_noise(self) -> float | None:
-        """The driver's noise for the policy's next action (``DriverConfig.retry_sample_policy``; None: act with
-        the mean). Call it once before each :meth:`step`, as :func:`~nav_policy.core.training.run_policy_episode`
-        and :class:`~nav_policy.core.controller.NavigationController` do; it draws from the episode's generator."""
-        return None if self._driver is None else self._driver.exploration_noise(self._last)
-
     def step(self, action):
         ep = self.episode
         if ep is None:

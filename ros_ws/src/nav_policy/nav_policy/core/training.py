@@ -98,7 +98,7 @@ def run_policy_episode(env: GuidewireNavEnv, policy, seed: int | None = None, de
     tips = [info['tip_mm']] if record else None
     done = False
     while not done:
-        action = policy_action(policy, obs, deterministic, env.exploration_noise() if deterministic else None)
+        action = policy_action(policy, obs, deterministic)
         obs, r, term, trunc, info = env.step(action)
         ret += r
         steps += 1
