@@ -10,6 +10,7 @@ from nav_policy.core.driver import (
     RETRY_SEARCH_STEP_DEG,
     RETRY_SHORT_BACK_DIAMETERS,
     RETRY_SHORT_FROM_DIAMETERS,
+    TRANSIT_BEFORE_DIAMETERS,
     DriverConfig,
     InsertionDriver,
 )
@@ -312,6 +313,45 @@ def test_short_retry_of_a_tip_caught_deep_in_the_right_branch_keeps_it_in_the_br
         DriverConfig(retry=True, retry_short_from_diameters=1.2)        # above the stall zone: never used
     with pytest.raises(ValueError, match='retry_short_back_diameters'):
         DriverConfig(retry=True, retry_short_back_diameters=0.0)
+
+
+@pytest.mark.unit
+def test_transit_speed_is_the_ranges_top_away_from_bifurcations_and_random_in_their_regions():
+    """``transit_before_diameters`` (``retry-search-short-transit``): more than that many diameters before the
+    next bifurcation, or past the last one (NaN), an advance goes at the top of the range; entering a region
+    draws a fresh random speed, kept there; retries are unchanged."""
+    cfg = DriverConfig(insertion_mm_s_range=(8.0, 20.0), speed_change_rate_hz=0.0, retry=True,
+                       retry_speed_mm_s=15.0, transit_before_diameters=2.0)
+    d = InsertionDriver(cfg, 0.01)
+    d.reset(np.random.default_rng(5))
+    first = d.speed_mm_s
+    s = 0.0
+    for past in (-6.0, -4.0, -2.01):                    # in transit
+        s += 1.0
+        assert d.command(np.zeros(3), _obs(past=past, s_tip=s)) == 20.0
+    s += 1.0
+    v = d.command(np.zeros(3), _obs(past=-1.99, s_tip=s))   # into the region: a fresh draw
+    assert 8.0 <= v < 20.0 and v != first and v == d.speed_mm_s
+    for past in (-1.5, -0.5, 0.2):
+        s += 1.0
+        assert d.command(np.zeros(3), _obs(past=past, s_tip=s)) == v    # kept while in the region
+    assert d.command(np.zeros(3), _obs(wrong=0.4, past=0.3, s_tip=s)) == -15.0   # a retry: as before
+    assert d.command(np.zeros(3), _obs(past=-1.1, s_tip=s - 5.0)) == v              # back: the region's speed
+    s += 1.0
+    assert d.command(np.zeros(3), _obs(past=math.nan, s_tip=s, junction=1)) == 20.0  # past the last one
+    # without it (the default, and every other named driver): the random speed everywhere
+    plain = InsertionDriver(DriverConfig(insertion_mm_s_range=(8.0, 20.0), speed_change_rate_hz=0.0, retry=True),
+                            0.01)
+    plain.reset(np.random.default_rng(5))
+    assert plain.command(np.zeros(3), _obs(past=-6.0, s_tip=1.0)) == first
+    assert EnvConfig.with_driver('retry-search-short').driver.transit_before_diameters == math.inf
+    transit = EnvConfig.with_driver('retry-search-short-transit').driver
+    assert transit.transit_before_diameters == TRANSIT_BEFORE_DIAMETERS
+    assert transit.retry_short_from_diameters == RETRY_SHORT_FROM_DIAMETERS and transit.retry_search_every_retry
+    with pytest.raises(ValueError, match='transit_before_diameters'):
+        DriverConfig(transit_before_diameters=2.0)                       # the paper's driver: no observation
+    with pytest.raises(ValueError, match='transit_before_diameters'):
+        DriverConfig(retry=True, transit_before_diameters=math.nan)
 
 
 @pytest.mark.unit

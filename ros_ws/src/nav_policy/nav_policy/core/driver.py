@@ -50,6 +50,11 @@ class DriverConfig:
     #: the bifurcation; inf: off
     retry_short_from_diameters: float = math.inf
     retry_short_back_diameters: float = 0.3
+    #: transit speed (not the paper's): where the tip is more than this many diameters (of the next bifurcation)
+    #: before the next bifurcation on the path, or past the last one, the wire advances at the top of
+    #: ``insertion_mm_s_range``; entering a bifurcation's region draws a fresh random speed, so the approaches
+    #: are driven as before; inf: off (needs ``retry``: it reads the observation)
+    transit_before_diameters: float = math.inf
 
     def __post_init__(self) -> None:
         lo, hi = self.insertion_mm_s_range
@@ -84,6 +89,11 @@ class DriverConfig:
         if not (math.isfinite(self.retry_short_back_diameters) and self.retry_short_back_diameters > 0.0):
             raise ValueError(f'DriverConfig.retry_short_back_diameters must be finite and > 0, got '
                              f'{self.retry_short_back_diameters}')
+        if not self.transit_before_diameters >= 0.0:                     # NaN fails too
+            raise ValueError(f'DriverConfig.transit_before_diameters must be >= 0 (inf: off), got '
+                             f'{self.transit_before_diameters}')
+        if math.isfinite(self.transit_before_diameters) and not self.retry:
+            raise ValueError('DriverConfig.transit_before_diameters needs retry=True (it reads the observation)')
         if self.retry_search_every_retry and not (self.retry and self.retry_stall_turn_step_deg > 0.0):
             raise ValueError('DriverConfig.retry_search_every_retry needs retry=True and a '
                              'retry_stall_turn_step_deg > 0 (the search it extends)')
@@ -154,6 +164,7 @@ class InsertionDriver:
         self._search_junction = None        # search turn: the bifurcation of the caught-tip retries counted
         self._search_count = 0              # search turn: caught-tip retries there so far
         self._search_sign = 0.0             # search turn: sign of the first turn (drawn at the first one)
+        self._in_transit = False            # transit speed: the tip was in transit at the last step
         #: the driver's rotation (rad/s) for the step just commanded, replacing the policy's; None: the policy's
         self.rotation_rad_s: float | None = None
 
@@ -249,6 +260,22 @@ class InsertionDriver:
         return step / self.dt_s
 
     def _retry_command(self, ob) -> float:
+        v = self._retry_speed(ob)
+        return v if math.isinf(self.config.transit_before_diameters) else self._transit_speed(ob, v)
+
+    def _transit_speed(self, ob, v: float) -> float:
+        """Transit speed (``transit_before_diameters``): an advance (``v`` > 0, the random speed) in transit goes
+        at the range's top; entering a bifurcation's region draws a fresh random speed."""
+        cfg = self.config
+        transit = not (ob.past_junction_diameters >= -cfg.transit_before_diameters)     # NaN: none left
+        if self._in_transit and not transit:
+            self.speed_mm_s = float(self._rng.uniform(*cfg.insertion_mm_s_range))
+        self._in_transit = transit
+        if v <= 0.0:
+            return v                        # a retry, a pull-back or a hold: as without transit speed
+        return cfg.insertion_mm_s_range[1] if transit else self.speed_mm_s
+
+    def _retry_speed(self, ob) -> float:
         cfg = self.config
         s = ob.s_tip_mm
         if s >= self._progress_mm + cfg.stall_distance_mm:
@@ -273,7 +300,8 @@ class InsertionDriver:
 
 
 #: the insertion drivers by name (``--driver`` of ``gwnav policy train|eval|table``)
-DRIVERS = ('paper', 'retry', 'retry-turn', 'retry-search', 'retry-search-all', 'retry-search-short')
+DRIVERS = ('paper', 'retry', 'retry-turn', 'retry-search', 'retry-search-all', 'retry-search-short',
+           'retry-search-short-transit')
 #: the turn of ``retry-turn`` on each retry (degrees, random sign): the first range written down, not tuned
 RETRY_TURN_DEG_RANGE = (90.0, 180.0)
 #: the search step of ``retry-search`` and ``retry-search-all`` (degrees): chosen on the validation trees (static,
@@ -283,6 +311,10 @@ RETRY_SEARCH_STEP_DEG = 15.0
 #: short, and how far back it draws the tip): chosen on the validation trees (README of nav_policy)
 RETRY_SHORT_FROM_DIAMETERS = 0.5
 RETRY_SHORT_BACK_DIAMETERS = 0.3
+#: the transit speed of ``retry-search-short-transit`` (diameters before the next bifurcation from which the wire
+#: is in transit): the first value written down, screened and validated on the validation trees (README of
+#: nav_policy, 2026-12-24)
+TRANSIT_BEFORE_DIAMETERS = 2.0
 
 
 def driver_config(name: str) -> DriverConfig:
@@ -291,11 +323,14 @@ def driver_config(name: str) -> DriverConfig:
         raise ValueError(f'unknown driver {name!r}; choose from {DRIVERS}')
     if name == 'retry-turn':
         return DriverConfig(retry=True, retry_turn_deg_range=RETRY_TURN_DEG_RANGE)
-    if name in ('retry-search', 'retry-search-all', 'retry-search-short'):
-        short_from = RETRY_SHORT_FROM_DIAMETERS if name == 'retry-search-short' else math.inf   # inf: no short retry
+    if name.startswith('retry-search'):
+        short = name.startswith('retry-search-short')
         return DriverConfig(retry=True, retry_stall_turn_step_deg=RETRY_SEARCH_STEP_DEG,
-                            retry_search_every_retry=name != 'retry-search', retry_short_from_diameters=short_from,
-                            retry_short_back_diameters=RETRY_SHORT_BACK_DIAMETERS)
+                            retry_search_every_retry=name != 'retry-search',
+                            retry_short_from_diameters=RETRY_SHORT_FROM_DIAMETERS if short else math.inf,
+                            retry_short_back_diameters=RETRY_SHORT_BACK_DIAMETERS,
+                            transit_before_diameters=TRANSIT_BEFORE_DIAMETERS if name.endswith('-transit')
+                            else math.inf)
     return DriverConfig(retry=name == 'retry')
 
 
@@ -307,8 +342,11 @@ DRIVER_HELP = ("insertion driver: 'paper' (random variable speed, short pull-bac
                "retract), 'retry-search' (the same as 'retry', and the k-th retry of a tip caught at one "
                f"bifurcation turns the wire k x {RETRY_SEARCH_STEP_DEG:g} degrees, alternating: a search of the "
                "rolls around the one that stuck), 'retry-search-all' (the same search on every retry at a "
-               "bifurcation, those out of a wrong branch too) or 'retry-search-short' (the same, and a tip caught "
+               "bifurcation, those out of a wrong branch too), 'retry-search-short' (the same, and a tip caught "
                f"{RETRY_SHORT_FROM_DIAMETERS:g} diameters or more into the right branch is drawn back "
-               f"{RETRY_SHORT_BACK_DIAMETERS:g} diameters, not out of the bifurcation) "
+               f"{RETRY_SHORT_BACK_DIAMETERS:g} diameters, not out of the bifurcation) or "
+               "'retry-search-short-transit' (the same, and the wire advances at the top of the speed range "
+               f"where the tip is more than {TRANSIT_BEFORE_DIAMETERS:g} diameters before the next bifurcation "
+               "or past the last one: transit speed) "
                "(nav_policy.core.driver.InsertionDriver) "
                "(default: %(default)s)")
