@@ -22,7 +22,7 @@ def _policy(obs):
 
 
 @pytest.mark.unit
-@pytest.mark.parametrize('driver', ['paper', 'retry-search-short'])
+@pytest.mark.parametrize('driver', ['paper', 'retry-search-short-transit'])
 def test_controller_reproduces_the_env_step_by_step(driver):
     """Fed the env's wire shapes and centerlines, with the env's driver state, the controller gives the env's
     observation, insertion speed and rotation at every step of a whole episode (a moving Y)."""
@@ -121,4 +121,4 @@ def test_identify_target_at_rest_and_moved():
 
 @pytest.mark.unit
 def test_default_driver_is_the_main_jobs():
-    assert ControllerConfig().driver == driver_config('retry-search-short')
+    assert ControllerConfig().driver == driver_config('retry-search-short-transit')

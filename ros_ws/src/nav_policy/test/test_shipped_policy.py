@@ -14,12 +14,15 @@ MODELS = DEFAULT_POLICY.parent
 #: liver 7. Uniformly random actions on the same episodes: Y 5, heart 1, liver 0 with the paper's driver, heart 1,
 #: liver 3 with the retrying one. The policy shipped before it (trained with the paper's driver) reached Y 7,
 #: heart 7, liver 3 with the paper's driver. With the main job's driver (``retry-search-short``, measured
-#: 2026-12-22): Y 8, heart 7, liver 8; random actions Y 5, heart 4, liver 3. The thresholds leave a margin for
-#: numerics on other CPUs and fail for random actions in the heart and the liver (and, for the main job's
-#: driver, in the Y). The retrying driver's thresholds (Y 6, heart 5, liver 5) were checked until 2026-12-22.
+#: 2026-12-22): Y 8, heart 7, liver 8; random actions Y 5, heart 4, liver 3. With the main job's driver since
+#: 2026-12-24 (``retry-search-short-transit``, measured then): Y 8, heart 8, liver 8; random actions
+#: (``RandomPolicy(0)``) Y 6, heart 6, liver 3. The thresholds leave a margin for numerics on other CPUs and fail
+#: for random actions in the heart and the liver (and, for the main job's driver, in the Y). The retrying
+#: driver's thresholds (Y 6, heart 5, liver 5) were checked until 2026-12-22, ``retry-search-short``'s (Y 7,
+#: heart 6, liver 6) until 2026-12-24.
 EPISODES = 8
 MIN_SUCCESSES = {'paper': {'ybif': 6, 'heart': 3, 'liver': 4},
-                 'retry-search-short': {'ybif': 7, 'heart': 6, 'liver': 6}}
+                 'retry-search-short-transit': {'ybif': 7, 'heart': 7, 'liver': 6}}
 
 
 @pytest.fixture(scope='module')
@@ -41,7 +44,7 @@ def test_policy_ships_with_its_command_seed_config_and_curve():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize('driver', ['paper', 'retry-search-short'])
+@pytest.mark.parametrize('driver', ['paper', 'retry-search-short-transit'])
 @pytest.mark.parametrize('anatomy', ['ybif', 'heart', 'liver'])
 def test_shipped_policy_success_does_not_regress(policy, anatomy, driver):
     res = evaluate(policy, EvalSpec(anatomy, 'static', EPISODES, seed=0), EnvConfig.with_driver(driver))

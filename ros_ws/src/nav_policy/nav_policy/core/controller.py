@@ -28,7 +28,7 @@ from .path_geometry import PathPolyline, wire_arc
 from .shape_sources import SENSED_LENGTH_MM, distal_part
 
 #: the insertion driver a controller runs by default: the one of the main job and Table I
-DEFAULT_DRIVER = 'retry-search-short'
+DEFAULT_DRIVER = 'retry-search-short-transit'
 
 
 @dataclass(frozen=True)

@@ -24,7 +24,8 @@ name               default                 meaning
                                            the curved tip length the observation uses
 ``policy``         the shipped policy      SB3 ``.zip``, or ``rule[:THRESHOLD[,ZETA[,ZETA_RATE]]]``, or
                                            ``A+B+...`` of those (the mean of their actions)
-``driver``         ``retry-search-short``  insertion driver (``gwnav policy eval --driver``)
+``driver``         the main job's          insertion driver (``gwnav policy eval --driver``), by default
+                                           ``retry-search-short-transit`` (``controller.DEFAULT_DRIVER``)
 ``dt``             0.01                    control period (s) the observation history and the driver count in
 ``max_rotation``   2 pi                    rad/s of action 1 (the training's)
 ``seed``           0                       seeds the driver's random insertion speeds (per episode: seed + k)
@@ -50,7 +51,13 @@ from rclpy.node import Node
 from guidewire_sim.ros import conversions as sim_conv
 from guidewire_sim.ros import qos
 from guidewire_sim.ros.node_util import descriptor, run_node
-from nav_policy.core.controller import ControllerConfig, NavigationController, identify_target, sensed_shape
+from nav_policy.core.controller import (
+    DEFAULT_DRIVER,
+    ControllerConfig,
+    NavigationController,
+    identify_target,
+    sensed_shape,
+)
 from nav_policy.core.driver import DRIVERS, driver_config
 from nav_policy.ros import conversions as conv
 
@@ -78,7 +85,7 @@ class NavPolicyNode(Node):
         self.declare_parameter('policy', str(DEFAULT_POLICY), descriptor(
             'SB3 policy .zip, rule[:THRESHOLD[,ZETA[,ZETA_RATE]]] for the fixed omega rule, or A+B+... of those '
             'for the mean of their actions', S))
-        self.declare_parameter('driver', 'retry-search-short', descriptor('insertion driver', S, choices=DRIVERS))
+        self.declare_parameter('driver', DEFAULT_DRIVER, descriptor('insertion driver', S, choices=DRIVERS))
         self.declare_parameter('dt', 0.01, descriptor('control period (s)', D, fp_range=(1e-4, 0.1)))
         self.declare_parameter('max_rotation', 2.0 * math.pi, descriptor('rotation of action 1 (rad/s)', D,
                                                                           fp_range=(0.01, 100.0)))
