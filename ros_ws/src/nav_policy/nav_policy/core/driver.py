@@ -140,6 +140,10 @@ class InsertionDriver:
       branch's own bend; it is drawn back ``retry_short_back_diameters`` (still in the branch) and not out of the
       bifurcation, which brought it to the same catch again 1.7 to 2.2 s later (measured: liver T5
       timeouts of ``retry-search-all``, four to seven catches each, most 0.7 to 1 diameter into the right branch);
+    * **transit speed** (``transit_before_diameters``): away from bifurcations (more than that many diameters
+      before the next one on the path, or past the last one) the wire advances at the top of the speed range,
+      and each bifurcation's region starts with a fresh random speed (measured: timeouts of beating validation
+      hearts still retrying when the time limit ran out, 72-83 % of it spent advancing at the random speed);
     * **a pull-back elsewhere** draws back the whole length inserted since the tip last made
       ``stall_distance_mm`` of progress (at least ``retract_s``), where the paper's driver leaves a quarter of
       every stalled push in the shaft.
