@@ -320,6 +320,10 @@ RETRY_SHORT_BACK_DIAMETERS = 0.3
 #: nav_policy, 2026-12-24)
 TRANSIT_BEFORE_DIAMETERS = 2.0
 
+#: the search drivers: (search on every retry, short retry, transit speed)
+_SEARCH_DRIVERS = {'retry-search': (False, False, False), 'retry-search-all': (True, False, False),
+                   'retry-search-short': (True, True, False), 'retry-search-short-transit': (True, True, True)}
+
 
 def driver_config(name: str) -> DriverConfig:
     """:class:`DriverConfig` of a driver named in :data:`DRIVERS`; ValueError otherwise."""
@@ -327,14 +331,13 @@ def driver_config(name: str) -> DriverConfig:
         raise ValueError(f'unknown driver {name!r}; choose from {DRIVERS}')
     if name == 'retry-turn':
         return DriverConfig(retry=True, retry_turn_deg_range=RETRY_TURN_DEG_RANGE)
-    if name.startswith('retry-search'):
-        short = name.startswith('retry-search-short')
+    if name in _SEARCH_DRIVERS:
+        every, short, transit = _SEARCH_DRIVERS[name]
         return DriverConfig(retry=True, retry_stall_turn_step_deg=RETRY_SEARCH_STEP_DEG,
-                            retry_search_every_retry=name != 'retry-search',
+                            retry_search_every_retry=every,
                             retry_short_from_diameters=RETRY_SHORT_FROM_DIAMETERS if short else math.inf,
                             retry_short_back_diameters=RETRY_SHORT_BACK_DIAMETERS,
-                            transit_before_diameters=TRANSIT_BEFORE_DIAMETERS if name.endswith('-transit')
-                            else math.inf)
+                            transit_before_diameters=TRANSIT_BEFORE_DIAMETERS if transit else math.inf)
     return DriverConfig(retry=name == 'retry')
 
 
