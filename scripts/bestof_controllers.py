@@ -9,7 +9,7 @@ rotations and insertion-speed draws), and for each controller it prints the succ
 success matrix (one character per episode, ``x`` success) with the number of episodes that *any* of them solved.
 Controllers: an SB3 policy file, ``rule[:THRESHOLD]`` (the fixed Omega rule), ``const:A`` (constant action A),
 ``random:SEED`` (uniform random actions) and ``oracle:GAIN,LOOK_AHEAD_MM`` -- the simple oracle of
-``guidewire_sim.core.oracle``, which sees the true tree and turns the tip towards the next branch on the path
+``guidewire_sim.core.harness.oracle``, which sees the true tree and turns the tip towards the next branch on the path
 (rotation rate GAIN per radian of heading error, aiming LOOK_AHEAD_MM into the branch), here with the
 environment's random insertion driver instead of its own constant speed.
 """
@@ -20,7 +20,7 @@ import time
 
 import numpy as np
 
-from guidewire_sim.core.oracle import OracleConfig, oracle_command
+from guidewire_sim.core.harness.oracle import OracleConfig, oracle_command
 from nav_policy.core.env import EnvConfig, GuidewireNavEnv
 from nav_policy.core.evaluation import EvalSpec, RandomPolicy, build_scenarios, episode_seeds
 from nav_policy.core.training import run_policy_episode

@@ -29,7 +29,7 @@ import sys
 import numpy as np
 from bestof_controllers import make_controller  # scripts/: policy files, rule[:T], const:A, random:S, oracle:G,L
 
-from guidewire_sim.core.anatomy import Branch, Insertion, Target, VesselTree
+from guidewire_sim.core.anatomy.tree import Branch, Insertion, Target, VesselTree
 from nav_policy.core.driver import DriverConfig
 from nav_policy.core.env import EnvConfig, GuidewireNavEnv
 from nav_policy.core.evaluation import EvalSpec, build_scenarios

@@ -13,7 +13,7 @@ import numpy as np
 import torch
 
 from fluoro_motion.core.dataset import DatasetConfig, field_generator, field_grid, roi_grid
-from guidewire_sim.core.drr import ct_attenuation
+from guidewire_sim.core.imaging.drr import ct_attenuation
 from guidewire_sim.core.scenes import build_tree
 
 

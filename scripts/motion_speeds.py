@@ -16,7 +16,7 @@ import sys
 
 import numpy as np
 
-from guidewire_sim.core.procedural import ShapeVariation, ShapeVariationConfig
+from guidewire_sim.core.anatomy.procedural import ShapeVariation, ShapeVariationConfig
 from guidewire_sim.core.scenes import SCENE_MOTION, build_tree, make_motion
 from nav_policy.core.scenarios import ProceduralScenarios
 

@@ -21,7 +21,7 @@ def _rot(axis, angle):
 
 
 def _ybif():
-    from guidewire_sim.core.ct_anatomy import build_anatomy
+    from guidewire_sim.core.anatomy.ct_trees import build_anatomy
     return build_anatomy('ybif')
 
 

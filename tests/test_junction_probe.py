@@ -10,7 +10,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'scripts'))
 
 from junction_probe import daughter_angles, main, subtree  # noqa: E402  (scripts/ on the path above)
 
-from guidewire_sim.core.anatomy import Branch, Insertion, Target, VesselTree  # noqa: E402
+from guidewire_sim.core.anatomy.tree import Branch, Insertion, Target, VesselTree  # noqa: E402
 
 
 def _line(start, direction, length_mm: float, step_mm: float = 1.0) -> np.ndarray:

@@ -44,7 +44,7 @@ def test_motion_speeds_rejects_bad_arguments(argv):
 
 @pytest.mark.numerical
 def test_training_y_speeds_scale_as_one_over_the_period():
-    from guidewire_sim.core.procedural import ShapeVariation, ShapeVariationConfig
+    from guidewire_sim.core.anatomy.procedural import ShapeVariation, ShapeVariationConfig
     from nav_policy.core.scenarios import ProceduralScenarios
     subset = ProceduralScenarios().shapes.sample_subset(np.random.default_rng(5))
     fast, slow = (point_speeds_mm_s(ShapeVariation(subset, ShapeVariationConfig(period_s=p, seed=11)), p, p / 100)

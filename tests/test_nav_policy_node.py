@@ -14,7 +14,7 @@ REMAPS = ['-r', 'guidewire/tip_shape:=guidewire/shape_truth', '-r', 'vessels/cen
 
 
 def _ybif():
-    from guidewire_sim.core.ct_anatomy import build_anatomy
+    from guidewire_sim.core.anatomy.ct_trees import build_anatomy
     return build_anatomy('ybif')
 
 

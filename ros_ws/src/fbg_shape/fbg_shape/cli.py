@@ -103,7 +103,7 @@ def cmd_eval(args) -> int:
     from .core.evaluation import bar_check, collect_samples, evaluate_designs, evaluate_floor
     from .core.plots import plot_error_profiles
     t0 = time.perf_counter()
-    from guidewire_sim.core.anatomy import AnatomyError
+    from guidewire_sim.core.anatomy.tree import AnatomyError
     try:
         with tqdm(desc='simulating runs', unit='step', file=sys.stderr, disable=args.no_progress) as bar:
             samples = collect_samples(run_cfg, progress=bar)

@@ -14,7 +14,7 @@ from fbg_shape.core.reconstruct import (
     reconstruct_shape,
 )
 from fbg_shape.core.so3 import angle_between, exp_map, log_map
-from guidewire_sim.core.fbg_sensor import FibreLayout, bragg_shift_pm, core_strain
+from guidewire_sim.core.sensors.fbg import FibreLayout, bragg_shift_pm, core_strain
 
 TOL = {
     'exact_mm': 1e-8,          # constant curvature / constant Darboux vector: exact up to round-off

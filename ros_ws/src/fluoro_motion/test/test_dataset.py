@@ -20,8 +20,8 @@ from fluoro_motion.core.dataset import (
     truncate_polyline,
     wire_paths,
 )
-from guidewire_sim.core.carm import CArm
-from guidewire_sim.core.drr import DRRConfig
+from guidewire_sim.core.imaging.carm import CArm
+from guidewire_sim.core.imaging.drr import DRRConfig
 
 torch.set_num_threads(1)
 

@@ -18,7 +18,7 @@ def _model_with_trained_statistics(seed=0) -> MotionNet:
     """A tiny network whose batch norms hold non-trivial statistics and affine terms (as after training)."""
     torch.manual_seed(seed)
     from fluoro_motion.core.dataset import MOTION_VIEW, roi_grid
-    from guidewire_sim.core.carm import CArm
+    from guidewire_sim.core.imaging.carm import CArm
     model = MotionNet(TINY_NET, CArm(MOTION_VIEW.binned(4)).P, VoxelGrid.from_dict(roi_grid().to_dict()))
     for mod in model.modules():
         if isinstance(mod, torch.nn.modules.batchnorm._BatchNorm):

@@ -11,9 +11,9 @@ from fluoro_motion.core.live_update import FrameRenderer, PredictedCenterlines, 
 from fluoro_motion.core.model_io import MotionPredictor
 from fluoro_motion.core.network import MotionNet, MotionNetConfig
 from fluoro_motion.core.testseq import BreathingSequenceConfig, build_test_sequence, load_test_sequence
-from guidewire_sim.core.carm import CArm
-from guidewire_sim.core.drr import DRRConfig
-from guidewire_sim.core.motion_models import BreathingField
+from guidewire_sim.core.anatomy.motion_models import BreathingField
+from guidewire_sim.core.imaging.carm import CArm
+from guidewire_sim.core.imaging.drr import DRRConfig
 from guidewire_sim.core.scenes import build_tree
 
 CARM = CArm(MOTION_VIEW.binned(4))
@@ -78,7 +78,7 @@ def test_provider_updates_at_its_frame_rate(field):
 
 @pytest.mark.unit
 def test_provider_rejects_a_renderer_of_another_pose(field):
-    from guidewire_sim.core.carm import CArmConfig
+    from guidewire_sim.core.imaging.carm import CArmConfig
     renderer = FrameRenderer(CArm(CArmConfig().binned(4)), field, DRRConfig(oversample=1))
     with pytest.raises(ValueError, match='differs'):
         PredictedCenterlines(_predictor(), build_tree('liver'), renderer)

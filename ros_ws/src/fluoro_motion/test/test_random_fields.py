@@ -19,7 +19,7 @@ from fluoro_motion.core.random_fields import (
     random_rotation,
     sample_kernel_parameters,
 )
-from guidewire_sim.core.drr import GridSpec
+from guidewire_sim.core.imaging.drr import GridSpec
 
 # ---- tolerances
 LINEAR_REL = 2e-3      #: scaling and squaring (7 squarings) vs expm for a linear field, relative to max |u|

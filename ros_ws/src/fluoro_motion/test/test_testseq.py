@@ -9,8 +9,8 @@ import torch
 
 from fluoro_motion.core.dataset import roi_grid
 from fluoro_motion.core.testseq import BreathingSequenceConfig, build_test_sequence, load_test_sequence
-from guidewire_sim.core.carm import CArm
-from guidewire_sim.core.drr import DRRConfig
+from guidewire_sim.core.imaging.carm import CArm
+from guidewire_sim.core.imaging.drr import DRRConfig
 
 torch.set_num_threads(1)
 
@@ -26,8 +26,8 @@ def sequence(tmp_path_factory):
 
 @pytest.mark.numerical
 def test_sequence_ground_truth_is_the_breathing_model(sequence):
-    from guidewire_sim.core.anatomy import VesselTree
-    from guidewire_sim.core.motion_models import BreathingField
+    from guidewire_sim.core.anatomy.motion_models import BreathingField
+    from guidewire_sim.core.anatomy.tree import VesselTree
     manifest, a = load_test_sequence(sequence)
     f, period = 3, manifest['period_s']
     assert manifest['frames'] == f and a['images'].shape == (f, 64, 64) and a['images_clean'].shape == (f, 64, 64)

@@ -98,7 +98,7 @@ def test_train_rejects_mismatched_network(tiny_dataset, tmp_path):
 def _tiny_model(seed=0) -> MotionNet:
     torch.manual_seed(seed)
     from fluoro_motion.core.dataset import MOTION_VIEW, roi_grid
-    from guidewire_sim.core.carm import CArm
+    from guidewire_sim.core.imaging.carm import CArm
     grid = VoxelGrid.from_dict(roi_grid().to_dict())
     return MotionNet(TINY_NET, CArm(MOTION_VIEW.binned(4)).P, grid).eval()
 
@@ -196,7 +196,7 @@ def test_evaluation_with_a_zero_field_equals_the_displacement(tiny_sequence):
 @pytest.mark.unit
 def test_evaluation_rejects_another_carm_pose(tmp_path):
     seq = tmp_path / 'frontal'
-    from guidewire_sim.core.carm import CArmConfig
+    from guidewire_sim.core.imaging.carm import CArmConfig
     build_test_sequence(seq, BreathingSequenceConfig(frames=1, image_binning=4, carm=CArmConfig()), progress=False)
     with pytest.raises(ValueError, match='another C-arm pose'):
         evaluate_sequence(MotionPredictor(_tiny_model()), seq, timing_repeats=0)

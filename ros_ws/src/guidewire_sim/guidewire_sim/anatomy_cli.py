@@ -11,8 +11,8 @@ import sys
 import time
 from pathlib import Path
 
-from .core.anatomy import AnatomyError, VesselTree
-from .core.ct_anatomy import ANATOMY_NAMES
+from guidewire_sim.core.anatomy.ct_trees import ANATOMY_NAMES
+from guidewire_sim.core.anatomy.tree import AnatomyError, VesselTree
 
 ORGANS = ('liver', 'heart', 'none')
 
@@ -28,7 +28,7 @@ def _summary(tree: VesselTree) -> list[dict]:
 
 
 def cmd_build(args: argparse.Namespace) -> int:
-    from .core.ct_anatomy import build_anatomy
+    from guidewire_sim.core.anatomy.ct_trees import build_anatomy
     if args.name not in ANATOMY_NAMES:
         return _fail(f'unknown anatomy {args.name!r} (choose from {", ".join(ANATOMY_NAMES)})')
     t0 = time.perf_counter()
@@ -57,7 +57,7 @@ def cmd_build(args: argparse.Namespace) -> int:
 
 
 def cmd_show(args: argparse.Namespace) -> int:
-    from .core.anatomy_render import render_tree_png
+    from guidewire_sim.core.anatomy.render import render_tree_png
     try:
         tree = VesselTree.load(args.file)
     except AnatomyError as exc:

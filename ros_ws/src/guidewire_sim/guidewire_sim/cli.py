@@ -30,7 +30,7 @@ def _to_jsonable(obj):
 
 
 def cmd_verify(args) -> int:
-    from .core.verify import TOLERANCES, run_all
+    from guidewire_sim.core.harness.verify import TOLERANCES, run_all
     t0 = time.perf_counter()
     res = run_all()
     res['seconds'] = time.perf_counter() - t0
@@ -45,7 +45,7 @@ def cmd_verify(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    from .core.bench import run_bench
+    from guidewire_sim.core.harness.bench import run_bench
     scenes = args.scenes.split(',')
     bad = [s for s in scenes if s not in ('ybif', 'heart', 'liver')]
     if bad:
@@ -66,11 +66,11 @@ def cmd_bench(args) -> int:
 def cmd_run(args) -> int:
     import numpy as np
 
-    from .core.anatomy import AnatomyError, VesselTree
-    from .core.oracle import run_episode
-    from .core.render import render_run_png
-    from .core.scenes import build_scene
-    from .core.simulator import Simulator
+    from guidewire_sim.core.anatomy.tree import AnatomyError, VesselTree
+    from guidewire_sim.core.harness.oracle import run_episode
+    from guidewire_sim.core.harness.render import render_run_png
+    from guidewire_sim.core.physics.simulator import Simulator
+    from guidewire_sim.core.scenes import build_scene
     try:
         if args.anatomy in ('ybif', 'heart', 'liver'):
             scene = build_scene(args.anatomy, moving=args.moving, seed=args.seed)

@@ -27,7 +27,7 @@ def _check_common(args) -> str | None:
 
 def _liver_dome_mm():
     """Top of the CT's liver (mean of the liver voxels within 2 mm of its highest one), patient mm."""
-    from guidewire_sim.core.ct import load_ct
+    from guidewire_sim.core.imaging.ct import load_ct
     ct = load_ct()
     import numpy as np
     pts = ct.voxel_to_patient(np.argwhere(ct.mask('liver')))
@@ -47,9 +47,16 @@ def cmd_render(args) -> int:
     import numpy as np
     import torch
 
-    from .core.carm import CArm, CArmConfig
-    from .core.drr import DRRConfig, SeparableFieldOnGrid, SlabProjector, ct_attenuation, ct_field_grid
-    from .core.fluoro_image import (
+    from guidewire_sim.core.anatomy.motion_models import BreathingField
+    from guidewire_sim.core.imaging.carm import CArm, CArmConfig
+    from guidewire_sim.core.imaging.drr import (
+        DRRConfig,
+        SeparableFieldOnGrid,
+        SlabProjector,
+        ct_attenuation,
+        ct_field_grid,
+    )
+    from guidewire_sim.core.imaging.fluoro_image import (
         contact_sheet_png,
         display_window,
         photons_per_pixel,
@@ -58,7 +65,6 @@ def cmd_render(args) -> int:
         to_uint8,
         wire_line_integral,
     )
-    from .core.motion_models import BreathingField
     torch.set_num_threads(args.threads)
     import matplotlib
     matplotlib.use('Agg')
@@ -148,8 +154,9 @@ def cmd_bench(args) -> int:
     import numpy as np
     import torch
 
-    from .core.carm import CArm, CArmConfig
-    from .core.drr import (
+    from guidewire_sim.core.anatomy.motion_models import BreathingField
+    from guidewire_sim.core.imaging.carm import CArm, CArmConfig
+    from guidewire_sim.core.imaging.drr import (
         DRRConfig,
         SeparableFieldOnGrid,
         SlabProjector,
@@ -159,8 +166,7 @@ def cmd_bench(args) -> int:
         render_diffdrr,
         render_reference,
     )
-    from .core.fluoro_image import photons_per_pixel, quantum_noise, wire_line_integral
-    from .core.motion_models import BreathingField
+    from guidewire_sim.core.imaging.fluoro_image import photons_per_pixel, quantum_noise, wire_line_integral
     torch.set_num_threads(args.threads)
     cfg = DRRConfig(contrast=args.mode == 'contrast')
     vol = ct_attenuation(cfg)

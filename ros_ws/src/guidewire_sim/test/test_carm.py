@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from guidewire_sim.core.carm import CArm, CArmConfig
+from guidewire_sim.core.imaging.carm import CArm, CArmConfig
 
 #: pixel agreement between two exact computations (float64 round-off only)
 EXACT_PX = 1e-7

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from guidewire_sim import anatomy_cli
-from guidewire_sim.core.anatomy import AnatomyError, VesselTree
-from guidewire_sim.core.anatomy_growth import (
+from guidewire_sim.core.anatomy.ct_trees import build_anatomy, build_heart, build_liver, fallback_ybif
+from guidewire_sim.core.anatomy.growth import (
     GrowthParams,
     approach_turns,
     bifurcation_angles,
@@ -21,15 +21,15 @@ from guidewire_sim.core.anatomy_growth import (
     tube_clearance,
     turning_deg,
 )
-from guidewire_sim.core.ct_anatomy import build_anatomy, build_heart, build_liver, fallback_ybif
-from guidewire_sim.core.heart_anatomy import (
+from guidewire_sim.core.anatomy.heart import (
     HeartConfig,
     heart_fields,
     heart_surface_normal,
     surface_offset_error,
     validate_heart,
 )
-from guidewire_sim.core.liver_anatomy import LiverConfig, liver_fields, liver_margin_ok, validate_liver
+from guidewire_sim.core.anatomy.liver import LiverConfig, liver_fields, liver_margin_ok, validate_liver
+from guidewire_sim.core.anatomy.tree import AnatomyError, VesselTree
 
 
 @pytest.fixture(scope='module')

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 import torch
 
-from guidewire_sim.core.carm import CArm, CArmConfig
-from guidewire_sim.core.drr import (
+from guidewire_sim.core.imaging.carm import CArm, CArmConfig
+from guidewire_sim.core.imaging.drr import (
     VESSEL_STRUCTURES,
     AttenuationVolume,
     DisplacementGrid,
@@ -24,7 +24,7 @@ from guidewire_sim.core.drr import (
     render_diffdrr,
     render_reference,
 )
-from guidewire_sim.core.fluoro_image import WireImageConfig, quantum_noise, wire_line_integral
+from guidewire_sim.core.imaging.fluoro_image import WireImageConfig, quantum_noise, wire_line_integral
 
 # ---- tolerances (fractions of the reference image's dynamic range unless stated)
 DIFFDRR_MAD = 0.01          #: issue bar: mean absolute difference < 1 % of the dynamic range
@@ -83,7 +83,7 @@ def test_static_drr_matches_diffdrr_oblique(volume):
 
 @pytest.mark.numerical
 def test_deformed_fast_matches_reference(small, volume, projector, field_grid):
-    from guidewire_sim.core.motion_models import BreathingField
+    from guidewire_sim.core.anatomy.motion_models import BreathingField
     breathing = SeparableFieldOnGrid(BreathingField.from_ct(), field_grid)
     fields = {'exhale': breathing.at(2.0), 'inhale': breathing.at(0.0),
               'gaussian': gaussian_field(field_grid, (30, 10, -240), 30.0, (12.0, 8.0, -18.0))}
@@ -143,7 +143,7 @@ def test_markers_appear_at_their_projection(volume):
 
 @pytest.mark.unit
 def test_non_contrast_mode(volume):
-    from guidewire_sim.core.ct import load_ct
+    from guidewire_sim.core.imaging.ct import load_ct
     ct = load_ct()
     hu = non_contrast_hu(ct, 40.0)
     ids = [ct.structures[n] for n in VESSEL_STRUCTURES if n in ct.structures]

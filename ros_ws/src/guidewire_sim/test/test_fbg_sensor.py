@@ -7,7 +7,11 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from guidewire_sim.core.fbg_sensor import (
+from guidewire_sim.core.anatomy.procedural import ybif_tree
+from guidewire_sim.core.harness.oracle import OracleController
+from guidewire_sim.core.physics.simulator import Simulator
+from guidewire_sim.core.physics.wire import HEART_WIRE, LIVER_WIRE
+from guidewire_sim.core.sensors.fbg import (
     FbgSensor,
     FibreLayout,
     SensorConfig,
@@ -15,10 +19,6 @@ from guidewire_sim.core.fbg_sensor import (
     core_strain,
     fibre_shape,
 )
-from guidewire_sim.core.oracle import OracleController
-from guidewire_sim.core.procedural import ybif_tree
-from guidewire_sim.core.simulator import Simulator
-from guidewire_sim.core.wire import HEART_WIRE, LIVER_WIRE
 
 TOL = {
     'core_length_strain': 1.5e-5,   # linear strain model vs exact core length (second-order terms ~8e-6 here)
@@ -52,7 +52,7 @@ def twisted_state():
     twisted at 0.02 rad/mm relative to parallel transport, from node 40 on (a stand-in for the free part)."""
     from types import SimpleNamespace
 
-    from guidewire_sim.core.rod import Rod
+    from guidewire_sim.core.physics.rod import Rod
     rod = Rod(HEART_WIRE)
     s = rod.disc.s
     a, b = 10.0, 6.0

@@ -7,7 +7,7 @@ import time
 import numpy as np
 import pytest
 
-from guidewire_sim.core.motion import (
+from guidewire_sim.core.anatomy.motion import (
     FieldMotion,
     StaticMotion,
     TreeMotion,
@@ -18,7 +18,7 @@ from guidewire_sim.core.motion import (
     jacobian_determinant,
     mask_surface_mesh,
 )
-from guidewire_sim.core.motion_models import (
+from guidewire_sim.core.anatomy.motion_models import (
     STATIC_STRUCTURES,
     BeatingHeartField,
     BreathingConfig,
@@ -26,7 +26,7 @@ from guidewire_sim.core.motion_models import (
     HeartMotionConfig,
     heart_volume_change,
 )
-from guidewire_sim.core.procedural import (
+from guidewire_sim.core.anatomy.procedural import (
     BifurcationGeometry,
     BifurcationParams,
     bifurcation_tree,
@@ -39,7 +39,7 @@ log = logging.getLogger(__name__)
 
 @pytest.fixture(scope='module')
 def ct():
-    from guidewire_sim.core.ct import CTDataError, load_ct
+    from guidewire_sim.core.imaging.ct import CTDataError, load_ct
     try:
         return load_ct()
     except CTDataError as exc:

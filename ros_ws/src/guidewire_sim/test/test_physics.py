@@ -9,13 +9,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from guidewire_sim.core import verify
-from guidewire_sim.core.contact import LumenGrid
-from guidewire_sim.core.oracle import branch_entry_rate
-from guidewire_sim.core.procedural import ybif_tree
+from guidewire_sim.core.anatomy.procedural import ybif_tree
+from guidewire_sim.core.harness import verify
+from guidewire_sim.core.harness.oracle import branch_entry_rate
+from guidewire_sim.core.physics.contact import LumenGrid
+from guidewire_sim.core.physics.simulator import SimConfig, Simulator
+from guidewire_sim.core.physics.wire import HEART_WIRE, LIVER_WIRE, GuidewireConfig
 from guidewire_sim.core.scenes import build_scene
-from guidewire_sim.core.simulator import SimConfig, Simulator
-from guidewire_sim.core.wire import HEART_WIRE, LIVER_WIRE, GuidewireConfig
 
 TOL = verify.TOLERANCES
 
@@ -184,7 +184,7 @@ def test_cli_verify_and_run(tmp_path):
 
 @pytest.mark.numerical
 def test_lumen_distance_gradient_matches_finite_differences_on_tapered_tree():
-    from guidewire_sim.core.rod_kernels import lumen_distance
+    from guidewire_sim.core.physics.rod_kernels import lumen_distance
     from guidewire_sim.core.scenes import build_tree
     tree = build_tree('liver')              # tapering branches: the radius slope enters the gradient
     grid = LumenGrid.build(tree, 0.18)
@@ -225,7 +225,7 @@ def test_warm_start_does_not_change_the_solution():
 @pytest.mark.unit
 def test_candidate_lists_equal_the_grid_search():
     """Newton evaluates contact on short per-point candidate lists; they must give what the full grid gives."""
-    from guidewire_sim.core.rod_kernels import lumen_distance
+    from guidewire_sim.core.physics.rod_kernels import lumen_distance
     sim = Simulator(build_scene('ybif', moving=True).motion, HEART_WIRE)
     sim.reset(initial_rotation_rad=0.3)
     checked = 0
@@ -265,7 +265,7 @@ def test_numba_cache_is_keyed_by_every_kernel_source():
 
 @pytest.mark.unit
 def test_pushing_into_a_dead_end_stalls_the_driver_and_stays_in_the_vessel():
-    from guidewire_sim.core.anatomy import Branch, Insertion, Target, VesselTree
+    from guidewire_sim.core.anatomy.tree import Branch, Insertion, Target, VesselTree
     pts = np.stack([np.zeros(21), np.zeros(21), np.linspace(0.0, 20.0, 21)], axis=1)
     tree = VesselTree('dead-end', Insertion([0, 0, 2], [0, 0, 1]), (Branch(0, None, pts, 2.0),),
                       (Target('T1', 0, [0, 0, 15]),))
@@ -287,7 +287,7 @@ def test_pushing_into_a_dead_end_stalls_the_driver_and_stays_in_the_vessel():
 def test_a_failed_plain_step_is_retried_over_damped_before_the_driver_stalls():
     """The order of the fallbacks: one plain solve, then the same command over-damped (with substeps); the
     driver only stalls (insertion, then rotation) when that fails too."""
-    from guidewire_sim.core import simulator as simmod
+    from guidewire_sim.core.physics import simulator as simmod
     sim = Simulator(ybif_tree(), HEART_WIRE)
     sim.reset(0.0)
     calls, budgets, fail_first = [], [], {'n': 2}
@@ -324,7 +324,7 @@ def test_a_wire_caught_at_a_junction_snaps_free_instead_of_freezing():
     driver pulls back. From it no step converged with 80 iterations, a hold included (each Newton iteration
     stops at a new wall contact along a snap-through), and the wire froze until the timeout. The over-damped
     retry's budget (SimConfig.retry_max_iterations) lets it snap free."""
-    from guidewire_sim.core.anatomy import VesselTree
+    from guidewire_sim.core.anatomy.tree import VesselTree
     data = Path(__file__).parent / 'data'
     tree = VesselTree.load(data / 'heart_junction_tree.json')
     saved = np.load(data / 'heart_junction_state.npz')
@@ -351,8 +351,8 @@ def test_a_wire_caught_at_a_junction_snaps_free_instead_of_freezing():
 @pytest.mark.numerical
 def test_reference_rebase_preserves_material_frames_and_twist():
     """Re-basing the reference directors (space-parallel transport) leaves m1/m2 and every twist unchanged."""
-    from guidewire_sim.core.rod import Rod
-    from guidewire_sim.core.step_kernels import rebase_reference
+    from guidewire_sim.core.physics.rod import Rod
+    from guidewire_sim.core.physics.step_kernels import rebase_reference
     rod = Rod(HEART_WIRE)
     rng = np.random.default_rng(3)
     n = rod.n
@@ -377,7 +377,7 @@ def test_reference_rebase_preserves_material_frames_and_twist():
     assert np.abs(rod.m1 - m1_before).max() < 1e-12 and np.abs(rod.m2 - m2_before).max() < 1e-12
     assert np.abs(tw_after - tw_before).max() < 1e-10
     # reference twist is now ~0 along the re-based edges: a1_j is the transport of a1_{j-1}
-    from guidewire_sim.core.rod_kernels import transport
+    from guidewire_sim.core.physics.rod_kernels import transport
     for j in range(c + 1, n):
         moved = np.array(transport(tuple(rod.a1_ref[j - 1]), tuple(rod.tang[j - 1]), tuple(rod.tang[j])))
         assert np.abs(moved - rod.a1_ref[j]).max() < 1e-9

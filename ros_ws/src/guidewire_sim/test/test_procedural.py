@@ -8,9 +8,8 @@ import time
 import numpy as np
 import pytest
 
-from guidewire_sim.core.anatomy import VesselTree
-from guidewire_sim.core.motion import TreeMotion
-from guidewire_sim.core.procedural import (
+from guidewire_sim.core.anatomy.motion import TreeMotion
+from guidewire_sim.core.anatomy.procedural import (
     BifurcationGeometry,
     BifurcationParams,
     BifurcationSet,
@@ -23,6 +22,7 @@ from guidewire_sim.core.procedural import (
     rigid_transform,
     ybif_tree,
 )
+from guidewire_sim.core.anatomy.tree import VesselTree
 
 log = logging.getLogger(__name__)
 

@@ -6,8 +6,13 @@ import math
 import numpy as np
 import pytest
 
-from guidewire_sim.core.procedural import BifurcationGeometry, BifurcationSet, ShapeVariation, ShapeVariationConfig
-from guidewire_sim.core.procedural_chain import ChainedVariation
+from guidewire_sim.core.anatomy.procedural import (
+    BifurcationGeometry,
+    BifurcationSet,
+    ShapeVariation,
+    ShapeVariationConfig,
+)
+from guidewire_sim.core.anatomy.procedural_chain import ChainedVariation
 
 pytestmark = pytest.mark.unit
 

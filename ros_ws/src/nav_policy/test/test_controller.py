@@ -4,9 +4,9 @@ import copy
 import numpy as np
 import pytest
 
-from guidewire_sim.core.procedural import ybif_tree
+from guidewire_sim.core.anatomy.procedural import ybif_tree
+from guidewire_sim.core.physics.wire import HEART_WIRE
 from guidewire_sim.core.scenes import make_motion
-from guidewire_sim.core.wire import HEART_WIRE
 from nav_policy.core.controller import ControllerConfig, NavigationController, identify_target, sensed_shape
 from nav_policy.core.driver import driver_config
 from nav_policy.core.env import EnvConfig, GuidewireNavEnv

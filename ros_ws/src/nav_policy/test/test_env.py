@@ -4,8 +4,8 @@ import math
 import numpy as np
 import pytest
 
-from guidewire_sim.core.procedural import ybif_tree
-from guidewire_sim.core.wire import HEART_WIRE
+from guidewire_sim.core.anatomy.procedural import ybif_tree
+from guidewire_sim.core.physics.wire import HEART_WIRE
 from nav_policy.core.driver import (
     RETRY_SEARCH_STEP_DEG,
     RETRY_SHORT_BACK_DIAMETERS,
@@ -492,7 +492,7 @@ def test_training_motion_period_is_drawn_in_the_configured_range():
 
 @pytest.mark.unit
 def test_training_y_geometry_and_curvature_are_configurable():
-    from guidewire_sim.core.procedural import BifurcationGeometry, ShapeSetConfig
+    from guidewire_sim.core.anatomy.procedural import BifurcationGeometry, ShapeSetConfig
     from nav_policy.core.scenarios import ProceduralConfig
 
     def chord_lengths(tree):

@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from guidewire_sim.core.procedural import ybif_tree
+from guidewire_sim.core.anatomy.procedural import ybif_tree
 from nav_policy.core.observation import ObservationBuilder, ObservationConfig, reward_terms
 from nav_policy.core.path_geometry import PathPolyline
 

@@ -9,7 +9,7 @@ from fluoro_motion.core.dataset import MOTION_VIEW, DatasetConfig, roi_grid
 from fluoro_motion.core.field_sampling import VoxelGrid
 from fluoro_motion.core.model_io import save_model
 from fluoro_motion.core.network import MotionNet, MotionNetConfig
-from guidewire_sim.core.carm import CArm
+from guidewire_sim.core.imaging.carm import CArm
 from nav_policy.core.env import GuidewireNavEnv
 from nav_policy.core.evaluation import EvalSpec, build_scenarios
 

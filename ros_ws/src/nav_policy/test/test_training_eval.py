@@ -50,7 +50,7 @@ def test_evaluation_counts_and_random_baseline_on_the_y():
 
 @pytest.mark.unit
 def test_summary_breaks_down_targets():
-    from guidewire_sim.core.procedural import ybif_tree
+    from guidewire_sim.core.anatomy.procedural import ybif_tree
     tree = ybif_tree()
     results = [{'outcome': 'success', 'target': 'T1', 'time_s': 4.0, 'reason': ''},
                {'outcome': 'failure', 'target': 'T2', 'time_s': 3.0, 'reason': 'tip 5 mm into branch 1 (off the path'},

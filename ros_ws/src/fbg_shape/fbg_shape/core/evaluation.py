@@ -3,7 +3,7 @@
 Runs: the oracle controller of ``guidewire_sim`` pushes and turns the wire towards every target of the heart and
 liver trees (moving by default) from seeded random initial rotations; every ``sample_every`` converged steps the
 wire state is kept. For each fibre design (grating layout, noise, mounting) the simulated sensor
-(``guidewire_sim.core.fbg_sensor``) measures each kept state and the reconstruction runs from the known proximal
+(``guidewire_sim.core.sensors.fbg``) measures each kept state and the reconstruction runs from the known proximal
 pose (the last wire edge in the introducer) to the tip.
 
 Truth and metrics (mm, degrees): the simulator's node polyline from the first free node to the tip.
@@ -78,13 +78,13 @@ class FibreDesign:
     interpolation: str = 'linear'
 
     def layout(self):
-        from guidewire_sim.core.fbg_sensor import FibreLayout
+        from guidewire_sim.core.sensors.fbg import FibreLayout
         return FibreLayout.graded(self.distal_spacing_mm, self.proximal_spacing_mm, self.distal_length_mm,
                                   self.sensed_length_mm, self.first_mm, core_offset_um=self.core_offset_um,
                                   grating_length_mm=self.grating_length_mm, spin_rad_per_mm=self.spin_rad_per_mm)
 
     def sensor_config(self, seed: int):
-        from guidewire_sim.core.fbg_sensor import SensorConfig
+        from guidewire_sim.core.sensors.fbg import SensorConfig
         return SensorConfig(noise_pm=self.noise_pm, twist_coupling=self.twist_coupling, seed=seed)
 
     def reconstruction_config(self) -> ReconstructionConfig:
@@ -111,9 +111,9 @@ def collect_samples(cfg: RunConfig = RunConfig(), progress=None) -> list[WireSam
     """Oracle navigation runs (every target, ``episodes_per_target`` each); converged states every
     ``sample_every`` steps. ``progress``: an object with ``update(n)`` (one per simulated step)."""
     from guidewire_sim.core.episode import EpisodeJudge
-    from guidewire_sim.core.oracle import OracleController
+    from guidewire_sim.core.harness.oracle import OracleController
+    from guidewire_sim.core.physics.simulator import Simulator
     from guidewire_sim.core.scenes import build_scene
-    from guidewire_sim.core.simulator import Simulator
     samples: list[WireSample] = []
     episode = 0
     for name in cfg.scenes:
@@ -229,7 +229,7 @@ def evaluate_sample(sample: WireSample, sensor, design: FibreDesign) -> dict:
 
 def reconstruct_sample(sample: WireSample, design: FibreDesign, seed: int = 0):
     """The :class:`ShapeEstimate` of one state measured with a fresh sensor of ``design``."""
-    from guidewire_sim.core.fbg_sensor import FbgSensor
+    from guidewire_sim.core.sensors.fbg import FbgSensor
     sensor = FbgSensor(design.layout(), sample.wire, design.sensor_config(seed))
     meas = sensor.measure(sample.state)
     ref = ReferencePose(meas.reference_arc_length_mm, meas.reference_position_mm, meas.reference_frame)
@@ -284,7 +284,7 @@ def error_profile(rows: list[dict], bin_mm: float = 5.0) -> dict:
 def evaluate_designs(samples: list[WireSample], designs: list[FibreDesign], seed: int = 0, progress=None,
                      keep_rows: bool = False) -> list[dict]:
     """Per design: label, summaries per scene and overall, error profile (and the raw rows if asked)."""
-    from guidewire_sim.core.fbg_sensor import FbgSensor
+    from guidewire_sim.core.sensors.fbg import FbgSensor
     scenes = sorted({s.scene for s in samples})
     results = []
     for k, design in enumerate(designs):
@@ -320,7 +320,7 @@ def evaluate_designs(samples: list[WireSample], designs: list[FibreDesign], seed
 def evaluate_floor(samples: list[WireSample], twist_coupling: float = 0.0) -> dict:
     """Summaries of the ideal-sensor errors (the comparison's discretisation floor), and of the largest turn of
     the wire at a single node per state (``max_node_turn_deg``: how well the simulator resolves the shape)."""
-    from guidewire_sim.core.fbg_sensor import FbgSensor, FibreLayout
+    from guidewire_sim.core.sensors.fbg import FbgSensor, FibreLayout
     layout = FibreLayout((0.0, 1.0))
     rows = []
     sensors: dict = {}

@@ -1,6 +1,6 @@
 """The fibre's calibration and the per-grating inversion: Bragg shifts -> strain -> curvature (and twist).
 
-Strain model (the one ``guidewire_sim.core.fbg_sensor`` simulates; see its docstring for the frames)::
+Strain model (the one ``guidewire_sim.core.sensors.fbg`` simulates; see its docstring for the frames)::
 
     eps_k = c - r (kappa1 cos theta_k + kappa2 sin theta_k) + r^2 spin omega3     outer core k
     eps_0 = c                                                                   centre core (if any)
@@ -55,7 +55,7 @@ class FibreCalibration:
 
     @classmethod
     def from_layout(cls, layout) -> FibreCalibration:
-        """From a ``guidewire_sim.core.fbg_sensor.FibreLayout`` (or anything with the same attributes)."""
+        """From a ``guidewire_sim.core.sensors.fbg.FibreLayout`` (or anything with the same attributes)."""
         return cls(tuple(float(v) for v in np.radians(layout.core_angles_deg)), float(layout.core_offset_mm),
                    bool(layout.centre_core), float(layout.spin_rad_per_mm), float(layout.strain_to_pm),
                    float(layout.grating_length_mm))

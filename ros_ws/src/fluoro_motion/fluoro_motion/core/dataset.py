@@ -2,7 +2,7 @@
 
 Every sample: a random diffeomorphic field (:mod:`fluoro_motion.core.random_fields`) on the *field grid* (8 mm,
 covering the CT and the ROI), the non-contrast CT deformed by it and rendered for the fixed C-arm pose
-(:data:`MOTION_VIEW`, lateral by default; :class:`guidewire_sim.core.drr.SlabProjector`), optionally a
+(:data:`MOTION_VIEW`, lateral by default; :class:`guidewire_sim.core.imaging.drr.SlabProjector`), optionally a
 guidewire along a random hepatic-vein path moved with the tissue, optionally quantum noise at a random dose;
 the target is the field on the *ROI grid* (a sub-block of the field grid, so its values are exactly those the
 renderer used).
@@ -39,9 +39,14 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from guidewire_sim.core.carm import CArm, CArmConfig
-from guidewire_sim.core.drr import DRRConfig, GridSpec, SlabProjector, ct_attenuation
-from guidewire_sim.core.fluoro_image import WireImageConfig, photons_per_pixel, quantum_noise, wire_line_integral
+from guidewire_sim.core.imaging.carm import CArm, CArmConfig
+from guidewire_sim.core.imaging.drr import DRRConfig, GridSpec, SlabProjector, ct_attenuation
+from guidewire_sim.core.imaging.fluoro_image import (
+    WireImageConfig,
+    photons_per_pixel,
+    quantum_noise,
+    wire_line_integral,
+)
 
 from .random_fields import RandomFieldConfig, RandomFieldGenerator
 
@@ -87,7 +92,7 @@ class DatasetConfig:
     wire_min_length_mm: float = 20.0            #: inserted length beyond the insertion point, uniform up to a leaf
     wire_proximal_mm: float = 200.0             #: wire drawn back along the insertion direction (IVC, heart)
     focus_box_mm: tuple | None = FOCUS_BOX_MM   #: control points and normalisation box (None: the whole ROI)
-    #: multiply the random velocity by the sliding weight map of the CT (guidewire_sim.core.motion_models:
+    #: multiply the random velocity by the sliding weight map of the CT (guidewire_sim.core.anatomy.motion_models:
     #: 0 at the bones and under the skin, 1 deep in the body): the skeleton and body wall do not deform
     static_bones: bool = True
 
@@ -176,8 +181,8 @@ def field_generator(config: DatasetConfig, fgrid: GridSpec, roi: GridSpec) -> Ra
     hi = lo + (np.array(roi.shape_xyz) - 1) * ROI_SPACING_MM
     weight = None
     if config.static_bones:
-        from guidewire_sim.core.ct import load_ct
-        from guidewire_sim.core.motion_models import sliding_weight_map
+        from guidewire_sim.core.anatomy.motion_models import sliding_weight_map
+        from guidewire_sim.core.imaging.ct import load_ct
         wmap = sliding_weight_map(load_ct())
         weight = np.clip(wmap(fgrid.points_mm().reshape(-1, 3)), 0.0, 1.0).reshape(fgrid.shape_zyx)
     region_lo, region_hi = lo, hi

@@ -16,9 +16,9 @@ import math
 import numpy as np
 import torch
 
-from guidewire_sim.core.carm import CArm
-from guidewire_sim.core.drr import DisplacementGrid, DRRConfig, SlabProjector, ct_attenuation
-from guidewire_sim.core.fluoro_image import (
+from guidewire_sim.core.imaging.carm import CArm
+from guidewire_sim.core.imaging.drr import DisplacementGrid, DRRConfig, SlabProjector, ct_attenuation
+from guidewire_sim.core.imaging.fluoro_image import (
     DEFAULT_DOSE_PER_MM2,
     WireImageConfig,
     photons_per_pixel,

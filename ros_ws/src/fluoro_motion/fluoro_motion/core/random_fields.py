@@ -16,7 +16,7 @@ Each field is checked: the minimum over the grid of ``det(I + grad u)`` (central
 ``min_jacobian`` (> 0); otherwise it is drawn again, and after ``max_attempts`` the last draw is halved until it
 passes. Both events are counted.
 
-Convention (project-wide, see :mod:`guidewire_sim.core.drr`): ``u`` in mm on a :class:`GridSpec` of the
+Convention (project-wide, see :mod:`guidewire_sim.core.imaging.drr`): ``u`` in mm on a :class:`GridSpec` of the
 ``patient`` frame, Lagrangian: the preoperative tissue at ``x`` moves to ``x + u(x)``.
 Randomness only through the ``numpy.random.Generator`` passed in.
 """
@@ -30,7 +30,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from guidewire_sim.core.drr import DisplacementGrid, GridSpec
+from guidewire_sim.core.imaging.drr import DisplacementGrid, GridSpec
 
 log = logging.getLogger(__name__)
 

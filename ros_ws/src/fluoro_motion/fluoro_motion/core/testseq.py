@@ -1,6 +1,6 @@
 """The breathing test sequence for the motion network's evaluation (paper III-B): never used in training.
 
-5 breathing cycles sampled by 50 frames of :class:`guidewire_sim.core.motion_models.BreathingField` (the first
+5 breathing cycles sampled by 50 frames of :class:`guidewire_sim.core.anatomy.motion_models.BreathingField` (the first
 issue's respiratory model, not the random training fields), rendered with the dataset's C-arm and renderer
 (:mod:`fluoro_motion.core.dataset`), with the ground truth: the displacement on the ROI grid, the displaced hepatic
 vein centerlines of the ``liver`` anatomy and its displaced vessel mesh (``VesselTree.to_mesh``).
@@ -27,9 +27,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from guidewire_sim.core.carm import CArm, CArmConfig
-from guidewire_sim.core.drr import DisplacementGrid, DRRConfig, SlabProjector, ct_attenuation
-from guidewire_sim.core.fluoro_image import DEFAULT_DOSE_PER_MM2, photons_per_pixel, quantum_noise
+from guidewire_sim.core.imaging.carm import CArm, CArmConfig
+from guidewire_sim.core.imaging.drr import DisplacementGrid, DRRConfig, SlabProjector, ct_attenuation
+from guidewire_sim.core.imaging.fluoro_image import DEFAULT_DOSE_PER_MM2, photons_per_pixel, quantum_noise
 
 from .dataset import MOTION_VIEW, field_grid, roi_grid, save_npz_atomic, write_json_atomic
 
@@ -73,7 +73,7 @@ def _stats(mags: np.ndarray) -> dict:
 def build_test_sequence(out_dir: str | Path, config: BreathingSequenceConfig = BreathingSequenceConfig(),
                         progress: bool = True) -> dict:
     """Render and write the sequence; returns the manifest."""
-    from guidewire_sim.core.motion_models import BreathingField
+    from guidewire_sim.core.anatomy.motion_models import BreathingField
     from guidewire_sim.core.scenes import build_tree
     t0 = time.perf_counter()
     c = config

@@ -1,7 +1,7 @@
 """ROS-free core of guidewire_sim (numpy/numba only; never imports rclpy or message types).
 
 Numba caches compiled kernels on disk, but it only notices changes to the file a function is defined in, not
-to the kernels it calls from other files: after an edit of ``rod_kernels.py`` the cached ``rod_solver``
+to the kernels it calls from other files: after an edit of ``physics/rod_kernels.py`` the cached ``rod_solver``
 kernels would silently keep the old code. So the cache lives in a folder keyed by a hash of every kernel
 source (under ``$XDG_CACHE_HOME/gwnav``, default ``~/.cache/gwnav``), unless ``NUMBA_CACHE_DIR`` is set.
 """
@@ -11,7 +11,7 @@ import hashlib
 import os
 from pathlib import Path
 
-_KERNEL_SOURCES = ('rod_kernels.py', 'rod_solver.py', 'step_kernels.py')
+_KERNEL_SOURCES = ('physics/rod_kernels.py', 'physics/rod_solver.py', 'physics/step_kernels.py')
 
 
 def _configure_numba_cache() -> None:

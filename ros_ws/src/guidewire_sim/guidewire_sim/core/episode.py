@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .anatomy import _closest_on_polyline as closest_on_polyline
+from guidewire_sim.core.anatomy.tree import _closest_on_polyline as closest_on_polyline
 
 TIMEOUT_S_PER_MM = 0.15
 MIN_TIMEOUT_S = 5.0
@@ -66,7 +66,7 @@ class JamWatch:
 class EpisodeJudge:
     """The episode outcome of ARCHITECTURE.md for one target, evaluated on (possibly moved) centerline points.
 
-    ROS-free: takes the rest :class:`~guidewire_sim.core.anatomy.VesselTree` for topology and radii, and at each
+    ROS-free: takes the rest :class:`~guidewire_sim.core.anatomy.tree.VesselTree` for topology and radii, and at each
     evaluation the current centerline points in ``all_points()`` order (the simulator's moving vessels).
     """
 

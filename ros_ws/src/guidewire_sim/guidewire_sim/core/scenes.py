@@ -11,9 +11,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .anatomy import VesselTree
-from .motion import FieldMotion, SeparableField, StaticMotion
-from .wire import HEART_WIRE, LIVER_WIRE, GuidewireConfig
+from guidewire_sim.core.anatomy.motion import FieldMotion, SeparableField, StaticMotion
+from guidewire_sim.core.anatomy.tree import VesselTree
+from guidewire_sim.core.physics.wire import HEART_WIRE, LIVER_WIRE, GuidewireConfig
 
 SCENES = ('ybif', 'heart', 'liver')
 
@@ -56,10 +56,10 @@ class Scene:
 def build_tree(name: str, seed: int = 0) -> VesselTree:
     """A named anatomy (:data:`SCENES`) or a ``guidewire-anatomy/1`` file path."""
     if name == 'ybif':
-        from .procedural import ybif_tree
+        from guidewire_sim.core.anatomy.procedural import ybif_tree
         return ybif_tree(35.0, 4.0)
     if name in ('heart', 'liver'):
-        from .ct_anatomy import build_anatomy  # loads the CT: import lazily
+        from guidewire_sim.core.anatomy.ct_trees import build_anatomy  # loads the CT: import lazily
         return build_anatomy(name, seed)
     if name.endswith('.json'):
         return VesselTree.load(name)
@@ -80,10 +80,10 @@ def make_motion(tree: VesselTree, kind: str):
         z0 = float(tree.insertion.point[2])
         field = SwayField(z0, float(pts[:, 2].max() - z0))
     elif kind == 'heart':
-        from .motion_models import BeatingHeartField
+        from guidewire_sim.core.anatomy.motion_models import BeatingHeartField
         field = BeatingHeartField.from_ct()
     elif kind == 'breathing':
-        from .motion_models import BreathingField
+        from guidewire_sim.core.anatomy.motion_models import BreathingField
         field = BreathingField.from_ct()
     else:
         raise KeyError(f'unknown motion {kind!r}; choose from {MOTIONS}')

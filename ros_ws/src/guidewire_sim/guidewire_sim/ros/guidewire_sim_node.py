@@ -1,4 +1,5 @@
-"""``guidewire_sim_node``: the guidewire physics (:class:`guidewire_sim.core.simulator.Simulator`) on the ROS graph.
+"""``guidewire_sim_node``: the guidewire physics (:class:`~guidewire_sim.core.physics.simulator.Simulator`)
+on the ROS graph.
 
 The node steps the simulator on a wall (steady) timer of ``dt / rate_factor`` seconds, so ``rate_factor`` 1.0 is
 real time and 4.0 four times faster, and publishes the simulated time on ``/clock``; every header stamp is that
@@ -123,8 +124,8 @@ class GuidewireSimNode(Node):
             raise ValueError(f"wire must be one of {', '.join(WIRES)}, got {p['wire']!r}")
         self.params = p
 
-        from guidewire_sim.core.simulator import SimConfig, Simulator
-        from guidewire_sim.core.wire import HEART_WIRE, LIVER_WIRE
+        from guidewire_sim.core.physics.simulator import SimConfig, Simulator
+        from guidewire_sim.core.physics.wire import HEART_WIRE, LIVER_WIRE
         self.tree = build_tree(p['anatomy'], int(p['seed']))
         wire_name = p['wire'] if p['wire'] != 'auto' else ('liver' if p['anatomy'] == 'liver' else 'heart')
         names = [t.name for t in self.tree.targets]

@@ -13,8 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from guidewire_sim.core.physics.wire import HEART_WIRE, LIVER_WIRE
 from guidewire_sim.core.scenes import SCENE_MOTION, build_tree, make_motion
-from guidewire_sim.core.wire import HEART_WIRE, LIVER_WIRE
 
 from .env import EnvConfig, GuidewireNavEnv
 from .observation import ObservationConfig

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from guidewire_sim.core.anatomy import _closest_on_polyline as closest_on_polyline
+from guidewire_sim.core.anatomy.tree import _closest_on_polyline as closest_on_polyline
 
 
 @dataclass(frozen=True)

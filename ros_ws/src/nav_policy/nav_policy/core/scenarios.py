@@ -14,17 +14,17 @@ from typing import Callable
 
 import numpy as np
 
-from guidewire_sim.core.anatomy import Insertion, VesselTree
-from guidewire_sim.core.procedural import (
+from guidewire_sim.core.anatomy.procedural import (
     BifurcationGeometry,
     BifurcationSet,
     ShapeSetConfig,
     ShapeVariation,
     ShapeVariationConfig,
 )
-from guidewire_sim.core.procedural_chain import ChainedVariation
-from guidewire_sim.core.simulator import SimConfig, Simulator
-from guidewire_sim.core.wire import HEART_WIRE, GuidewireConfig
+from guidewire_sim.core.anatomy.procedural_chain import ChainedVariation
+from guidewire_sim.core.anatomy.tree import Insertion, VesselTree
+from guidewire_sim.core.physics.simulator import SimConfig, Simulator
+from guidewire_sim.core.physics.wire import HEART_WIRE, GuidewireConfig
 
 CONDITIONS = ('static', 'dynamic', 'dynamic-update')
 #: episodes in a moving anatomy start at a random phase in [0, this) seconds (>= one heart beat / breath)
@@ -90,7 +90,7 @@ class ProceduralConfig:
     (period drawn in ``period_range_s``), a random target, a random initial rotation and introducer tilt.
 
     With probability ``chain_probability`` the episode's tree is two Ys in series
-    (:class:`~guidewire_sim.core.procedural_chain.ChainedVariation`): a second subset's Y, with a
+    (:class:`~guidewire_sim.core.anatomy.procedural_chain.ChainedVariation`): a second subset's Y, with a
     ``chain_inlet_mm`` inlet, continues a random outlet of the first, so the policy also meets a bifurcation
     behind a bend (0 = the paper's single Ys only)."""
 

@@ -1,6 +1,6 @@
 """Where the controller's wire shape comes from: the simulator's truth, or the FBG fibre as a real system reads it.
 
-A shape source maps the simulator's :class:`~guidewire_sim.core.simulator.WireState` to the polyline (K, 3),
+A shape source maps the simulator's :class:`~guidewire_sim.core.physics.simulator.WireState` to the polyline (K, 3),
 proximal -> distal, that :class:`~nav_policy.core.observation.ObservationBuilder` consumes. ``FbgShapeSource``
 goes through the whole sensing chain of issue 6: simulated Bragg shifts of a multi-core fibre (noise, drift) ->
 ``fbg_shape`` reconstruction from the fibre's known proximal pose -> positions along the distal wire.
@@ -51,7 +51,7 @@ class FbgShapeSource:
                  step_mm: float = 0.5) -> None:
         from fbg_shape.core.evaluation import FibreDesign
         from fbg_shape.core.fibre import FibreCalibration
-        from guidewire_sim.core.fbg_sensor import FbgSensor
+        from guidewire_sim.core.sensors.fbg import FbgSensor
         self.design = FibreDesign(noise_pm=noise_pm)
         self.wire = wire
         self.sensed_length_mm, self.step_mm = sensed_length_mm, step_mm

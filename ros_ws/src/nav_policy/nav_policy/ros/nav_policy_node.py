@@ -100,8 +100,8 @@ class NavPolicyNode(Node):
             raise ValueError(f"wire must be one of {', '.join(WIRES)}, got {p['wire']!r}")
         self.params = p
 
+        from guidewire_sim.core.physics.wire import HEART_WIRE, LIVER_WIRE
         from guidewire_sim.core.scenes import build_tree
-        from guidewire_sim.core.wire import HEART_WIRE, LIVER_WIRE
         from nav_policy.evaluation_cli import load_policy
         self.tree = build_tree(p['anatomy'], int(p['anatomy_seed']))
         if not self.tree.targets:

@@ -12,7 +12,7 @@ at constant diameter (4 mm as in the paper).
 The set B (:class:`BifurcationSet`) is a smooth path in parameter space from the straight Y towards large
 deformations, discretised into M shapes and split into N contiguous subsets B_k of random length with
 ``union B_k = B``. :class:`ShapeVariation` moves a tree's shape smoothly in time through one B_k during an
-episode (a :class:`~guidewire_sim.core.motion.TreeMotion`, fixed topology and points).
+episode (a :class:`~guidewire_sim.core.anatomy.motion.TreeMotion`, fixed topology and points).
 
 Millimetres, degrees in names ``*_deg``. Local frame: inlet along +z ending at the origin (the bifurcation),
 bifurcation plane x-z, out-of-plane direction +y (use :func:`rigid_transform` to place it elsewhere).
@@ -25,8 +25,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from guidewire_sim.core.anatomy import Branch, Insertion, Target, VesselTree
-from guidewire_sim.core.motion import MotionBase
+from guidewire_sim.core.anatomy.motion import MotionBase
+from guidewire_sim.core.anatomy.tree import Branch, Insertion, Target, VesselTree
 
 log = logging.getLogger(__name__)
 

@@ -21,9 +21,9 @@ import math
 
 import numpy as np
 
-from .anatomy import Branch, Target, VesselTree
-from .motion import MotionBase
-from .procedural import ShapeVariation
+from guidewire_sim.core.anatomy.motion import MotionBase
+from guidewire_sim.core.anatomy.procedural import ShapeVariation
+from guidewire_sim.core.anatomy.tree import Branch, Target, VesselTree
 
 #: time samples per period for the displacement bound, and the margin added to the sampled maximum (mm)
 _BOUND_SAMPLES = 512

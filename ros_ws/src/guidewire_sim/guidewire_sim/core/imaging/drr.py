@@ -2,7 +2,7 @@
 
 Image model (eq. 4): the pixel value is the line integral of the linear attenuation along the ray from the source
 to the pixel, ``p(q) = int mu(x) dl`` (dimensionless; the detector intensity is ``I0 exp(-p)``, see
-:mod:`guidewire_sim.core.fluoro_image` for the quantum noise). Attenuation from HU:
+:mod:`guidewire_sim.core.imaging.fluoro_image` for the quantum noise). Attenuation from HU:
 ``mu = mu_water (1 + HU / 1000)``, clipped at 0 (air), with ``mu_water`` = 0.0206 / mm (water at ~60 keV, NIST).
 
 Contrast modes. The CT is contrast-enhanced (aorta ~400 HU, portal vein ~150 HU, SVC > 1,000 HU). In the
@@ -40,7 +40,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from guidewire_sim.core.carm import CArm
+from guidewire_sim.core.imaging.carm import CArm
 
 log = logging.getLogger(__name__)
 
@@ -165,14 +165,14 @@ class AttenuationVolume:
 
 @functools.lru_cache(maxsize=2)
 def _ct_attenuation(contrast: bool, mu_water_per_mm: float, native_blood_hu: float) -> AttenuationVolume:
-    from guidewire_sim.core.ct import load_ct
+    from guidewire_sim.core.imaging.ct import load_ct
     ct = load_ct()
     hu = ct.hu if contrast else non_contrast_hu(ct, native_blood_hu)
     return AttenuationVolume.from_array(attenuation_from_hu(hu, mu_water_per_mm), ct.affine)
 
 
 def ct_attenuation(config: DRRConfig = DRRConfig(), ct=None) -> AttenuationVolume:
-    """Attenuation volume of the diffdrr CT (``ct``: a :class:`~guidewire_sim.core.ct.CTVolume`, default the
+    """Attenuation volume of the diffdrr CT (``ct``: a :class:`~guidewire_sim.core.imaging.ct.CTVolume`, default the
     cached ``load_ct()``; the two modes of the default CT are cached)."""
     if ct is None:
         return _ct_attenuation(bool(config.contrast), float(config.mu_water_per_mm), float(config.native_blood_hu))
@@ -274,7 +274,7 @@ class DisplacementGrid:
 
 
 class SeparableFieldOnGrid:
-    """A :class:`~guidewire_sim.core.motion.SeparableField` (breathing, beating heart) on a :class:`GridSpec`:
+    """A :class:`~guidewire_sim.core.anatomy.motion.SeparableField` (breathing, beating heart) on a :class:`GridSpec`:
     its spatial modes evaluated once, ``at(t)`` one (K,) x (K, 3 N) product per frame."""
 
     def __init__(self, field, grid: GridSpec) -> None:

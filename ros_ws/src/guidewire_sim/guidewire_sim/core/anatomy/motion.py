@@ -6,11 +6,11 @@ Paper II-A.3 (continuous shape variation during training), III-A (beating heart,
 Two kinds of motion share one interface, :class:`TreeMotion`:
 
 * motions that produce the tree's centerline points directly (:class:`StaticMotion`, and the procedural
-  :class:`guidewire_sim.core.procedural.ShapeVariation`);
+  :class:`guidewire_sim.core.anatomy.procedural.ShapeVariation`);
 * displacement fields ``u(x, t)`` (``x`` (N, 3) mm -> (N, 3) mm, smooth in space and time, applicable to any
   point set: centerlines, mesh vertices, CT voxels), wrapped as a tree motion by :class:`FieldMotion`.
 
-The fields of :mod:`guidewire_sim.core.motion_models` are *separable*: ``u(x, t) = sum_k w_k(t) U_k(x)``
+The fields of :mod:`guidewire_sim.core.anatomy.motion_models` are *separable*: ``u(x, t) = sum_k w_k(t) U_k(x)``
 (:class:`SeparableField`). :class:`FieldMotion` evaluates the spatial modes ``U_k`` once on the rest tree, so
 ``points_at`` is one (K,) x (K, 3P) product (a few microseconds) however costly the spatial part is.
 """
@@ -22,7 +22,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from guidewire_sim.core.anatomy import VesselTree
+from guidewire_sim.core.anatomy.tree import VesselTree
 
 log = logging.getLogger(__name__)
 

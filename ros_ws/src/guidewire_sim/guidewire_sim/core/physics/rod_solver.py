@@ -1,6 +1,6 @@
 """Incremental-potential evaluation and banded Newton solve of one quasi-static rod step (numba).
 
-See :mod:`guidewire_sim.core.rod_kernels` for the DOF layout and the energy terms. The free system
+See :mod:`guidewire_sim.core.physics.rod_kernels` for the DOF layout and the energy terms. The free system
 starts at global DOF ``g0 = 4 c + 3`` (material angle of edge c, the edge leaving the clamp): nodes
 0..c and edges 0..c-1 are prescribed (inside the introducer, or the clamp of a verification case).
 """
@@ -11,7 +11,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .rod_kernels import (
+from guidewire_sim.core.physics.rod_kernels import (
     BW,
     MAX_CANDIDATES,
     _scan_capsules,

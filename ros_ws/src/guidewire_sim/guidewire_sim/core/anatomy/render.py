@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .anatomy import VesselTree
+from guidewire_sim.core.anatomy.tree import VesselTree
 
 log = logging.getLogger(__name__)
 
@@ -24,7 +24,7 @@ _PATH_COLOURS = ('tab:red', 'tab:purple', 'tab:blue', 'tab:brown', 'tab:pink', '
 
 def _organ_outline(organ: str):
     """(patient points of a projection grid per view) of the organ label: list of (X, Y, mask2d)."""
-    from .ct import load_ct
+    from guidewire_sim.core.imaging.ct import load_ct
     ct = load_ct()
     mask = ct.mask(organ)
     out = []

@@ -1,7 +1,8 @@
 """C-arm geometry: a pinhole X-ray camera posed by the clinical angles around an isocenter (paper II-B).
 
 Frames (ARCHITECTURE.md): ``patient`` is the CT's NIfTI world frame (RAS+, mm: +x patient's right, +y anterior,
-+z superior, see :mod:`guidewire_sim.core.ct`); ``fluoro_optical`` is the camera frame of the C-arm: origin at the
++z superior, see :mod:`guidewire_sim.core.imaging.ct`);
+``fluoro_optical`` is the camera frame of the C-arm: origin at the
 X-ray source (focal spot), +z from the source towards the detector, +x image right, +y image down.
 
 Pose by the clinical angles. At LAO = CRA = 0 the beam runs posterior -> anterior (source under the table,

@@ -31,8 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import ndimage as ndi
 
-from .anatomy import AnatomyError, Branch, Insertion, VesselTree
-from .anatomy_growth import (
+from guidewire_sim.core.anatomy.growth import (
     DistanceField,
     GrowthHooks,
     GrowthParams,
@@ -50,7 +49,8 @@ from .anatomy_growth import (
     unit,
     validate_tree,
 )
-from .ct import load_ct
+from guidewire_sim.core.anatomy.tree import AnatomyError, Branch, Insertion, VesselTree
+from guidewire_sim.core.imaging.ct import load_ct
 
 log = logging.getLogger(__name__)
 

@@ -22,13 +22,13 @@ from typing import Protocol
 
 import numpy as np
 
-from .anatomy import VesselTree, _closest_on_polyline
-from .contact import LumenGrid
-from .motion import StaticMotion
-from .rod import Rod, SolverConfig
-from .rod_kernels import all_strains, hard_wall_distance, transport
-from .step_kernels import finish_step, prepare_step, rebase_reference
-from .wire import HEART_WIRE, GuidewireConfig
+from guidewire_sim.core.anatomy.motion import StaticMotion
+from guidewire_sim.core.anatomy.tree import VesselTree, _closest_on_polyline
+from guidewire_sim.core.physics.contact import LumenGrid
+from guidewire_sim.core.physics.rod import Rod, SolverConfig
+from guidewire_sim.core.physics.rod_kernels import all_strains, hard_wall_distance, transport
+from guidewire_sim.core.physics.step_kernels import finish_step, prepare_step, rebase_reference
+from guidewire_sim.core.physics.wire import HEART_WIRE, GuidewireConfig
 
 log = logging.getLogger(__name__)
 

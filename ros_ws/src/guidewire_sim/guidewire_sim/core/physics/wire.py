@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .rod_kernels import node_strains
+from guidewire_sim.core.physics.rod_kernels import node_strains
 
 
 @dataclass(frozen=True)
@@ -150,7 +150,7 @@ def _rest_shape(s: np.ndarray, s_arc: float, kappa: float) -> np.ndarray:
 
 def bishop_frames(x: np.ndarray, a1_first: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Unit tangents (n, 3) and space-parallel-transported reference directors (n, 3) of a polyline."""
-    from .anatomy import parallel_transport
+    from guidewire_sim.core.anatomy.tree import parallel_transport
     e = np.diff(x, axis=0)
     t = e / np.linalg.norm(e, axis=1, keepdims=True)
     a1 = np.empty_like(t)

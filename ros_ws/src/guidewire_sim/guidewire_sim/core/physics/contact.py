@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .anatomy import VesselTree
+from guidewire_sim.core.anatomy.tree import VesselTree
 
 
 @dataclass
@@ -82,7 +82,7 @@ class LumenGrid:
 
     def signed_distance(self, p: np.ndarray, smoothing_mm: float = 0.0) -> tuple[float, np.ndarray, int, float]:
         """Signed distance (mm, > 0 outside) of one point (3,) to the lumen, its gradient, segment, t."""
-        from .rod_kernels import lumen_distance
+        from guidewire_sim.core.physics.rod_kernels import lumen_distance
         sd, nrm, seg, t, _ = lumen_distance(np.asarray(p, float), self.seg_a, self.seg_b, self.seg_r,
                                             self.cell_start, self.cell_items, self.origin, self.h, self.dims,
                                             smoothing_mm)

@@ -1,13 +1,13 @@
 """Numba kernels of the simulator's per-step bookkeeping around the Newton solve (moving walls, the
 introducer's prescribed nodes, the warm start, the lagged contact data), so a control step's Python
-overhead stays small next to the solve. Arrays as in :class:`guidewire_sim.core.rod.Rod`."""
+overhead stays small next to the solve. Arrays as in :class:`guidewire_sim.core.physics.rod.Rod`."""
 from __future__ import annotations
 
 import math
 
 from numba import njit
 
-from .rod_kernels import signed_angle, transport
+from guidewire_sim.core.physics.rod_kernels import signed_angle, transport
 
 
 @njit(cache=True)

@@ -9,8 +9,8 @@ import math
 
 import numpy as np
 
-from .rod import Rod, SolverConfig, circle_fit_curvature
-from .wire import GuidewireConfig
+from guidewire_sim.core.physics.rod import Rod, SolverConfig, circle_fit_curvature
+from guidewire_sim.core.physics.wire import GuidewireConfig
 
 TOLERANCES = {
     'cantilever_rel_err': 0.01,
@@ -135,8 +135,8 @@ def torsion(torque_nmm: float = 0.01, elements: int = 50) -> dict:
 
 def gradient_check(seed: int = 0, h: float = 1e-6) -> dict:
     """Analytic gradient of the elastic energy vs central finite differences (random bent, twisted rod)."""
-    from . import rod_solver as rs
-    from .rod import _empty_grid
+    from guidewire_sim.core.physics import rod_solver as rs
+    from guidewire_sim.core.physics.rod import _empty_grid
     rng = np.random.default_rng(seed)
     rod = clamped_rod(10.0, 10, tip_length_mm=4.0, tip_curvature_per_mm=0.3)
     rod.set_configuration(rod.x + rng.normal(0, 0.2, rod.x.shape), rng.normal(0, 0.5, rod.n),
@@ -176,9 +176,9 @@ def gradient_check(seed: int = 0, h: float = 1e-6) -> dict:
 
 def navigation_penetration(steps: int = 400) -> dict:
     """Max wall penetration while the oracle navigates the moving Y bifurcation."""
-    from .oracle import run_episode
-    from .scenes import build_scene
-    from .simulator import Simulator
+    from guidewire_sim.core.harness.oracle import run_episode
+    from guidewire_sim.core.physics.simulator import Simulator
+    from guidewire_sim.core.scenes import build_scene
     sc = build_scene('ybif', moving=True)
     sim = Simulator(sc.motion, sc.wire)
     pens, bad, failed = [], [], 0

@@ -12,9 +12,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .anatomy import VesselTree
-from .episode import EpisodeJudge
-from .simulator import Simulator
+from guidewire_sim.core.anatomy.tree import VesselTree
+from guidewire_sim.core.episode import EpisodeJudge
+from guidewire_sim.core.physics.simulator import Simulator
 
 
 @dataclass(frozen=True)

@@ -9,9 +9,9 @@ import math
 
 import numpy as np
 
-from .anatomy import AnatomyError, Branch, Insertion, Target, VesselTree
-from .heart_anatomy import HeartConfig, build_heart, validate_heart
-from .liver_anatomy import LiverConfig, build_liver, validate_liver
+from guidewire_sim.core.anatomy.heart import HeartConfig, build_heart, validate_heart
+from guidewire_sim.core.anatomy.liver import LiverConfig, build_liver, validate_liver
+from guidewire_sim.core.anatomy.tree import AnatomyError, Branch, Insertion, Target, VesselTree
 
 __all__ = ['ANATOMY_NAMES', 'HeartConfig', 'LiverConfig', 'build_anatomy', 'build_heart', 'build_liver',
            'fallback_ybif', 'validate_heart', 'validate_liver']
@@ -23,7 +23,7 @@ ANATOMY_NAMES = ('ybif', 'heart', 'liver')
 def fallback_ybif(angle_deg: float = 35.0, diameter_mm: float = 4.0, length_mm: float = 40.0) -> VesselTree:
     """A straight Y: root along -z from (0, 0, 0), two branches at +-``angle_deg`` in the x-z plane.
 
-    Used when :mod:`guidewire_sim.core.procedural` (``ybif_tree``) is not available. Targets T1 and
+    Used when :mod:`guidewire_sim.core.anatomy.procedural` (``ybif_tree``) is not available. Targets T1 and
     T2 lie 5 mm before the ends of branches 1 and 2; points every 1 mm.
     """
     r = diameter_mm / 2.0
@@ -48,7 +48,7 @@ def build_anatomy(name: str, seed: int = 0) -> VesselTree:
         return build_liver(seed)
     if name == 'ybif':
         try:
-            from .procedural import ybif_tree
+            from guidewire_sim.core.anatomy.procedural import ybif_tree
         except ImportError:
             return fallback_ybif()
         return ybif_tree(angle_deg=35.0, diameter_mm=4.0)

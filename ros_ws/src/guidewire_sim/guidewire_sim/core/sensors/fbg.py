@@ -52,7 +52,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .wire import GuidewireConfig
+from guidewire_sim.core.physics.wire import GuidewireConfig
 
 log = logging.getLogger(__name__)
 

@@ -1,7 +1,7 @@
 """Fluoroscopy frames from DRRs: the radio-opaque guidewire, quantum noise, display (paper II-B, eq. 4).
 
 Units: line integrals are dimensionless (``p = int mu dl``, detector intensity ``I0 exp(-p)``), lengths in mm,
-pixels as in :mod:`guidewire_sim.core.carm` (centre of the top-left pixel at (0, 0)).
+pixels as in :mod:`guidewire_sim.core.imaging.carm` (centre of the top-left pixel at (0, 0)).
 
 Guidewire (:class:`WireImageConfig`): a cylinder of radius ``R`` and attenuation ``mu`` (nitinol; a denser
 radio-opaque coil over the distal ``tip_length_mm``) crossed by a ray at distance ``t`` from its axis adds
@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from guidewire_sim.core.carm import CArm
+from guidewire_sim.core.imaging.carm import CArm
 
 
 @dataclass(frozen=True)
@@ -132,11 +132,11 @@ def to_uint8(line_integral: torch.Tensor | np.ndarray, window: tuple[float, floa
 # ============================================================================================ sequences
 def simulated_wire_shapes(times_s: np.ndarray, target: str = 'T1', insert_until_s: float = 3.0) -> list[np.ndarray]:
     """Guidewire shapes (n+1, 3) mm in the breathing liver at the given times (ascending, s): the oracle of
-    :mod:`guidewire_sim.core.oracle` steers the liver wire towards ``target`` until ``insert_until_s``, then the
+    :mod:`guidewire_sim.core.harness.oracle` steers the liver wire towards ``target`` until ``insert_until_s``, then the
     wire is held (no insertion, no rotation) and moves with the breathing vessels."""
-    from guidewire_sim.core.oracle import OracleController
+    from guidewire_sim.core.harness.oracle import OracleController
+    from guidewire_sim.core.physics.simulator import Simulator
     from guidewire_sim.core.scenes import build_scene
-    from guidewire_sim.core.simulator import Simulator
     times = np.asarray(times_s, float)
     if times.ndim != 1 or not len(times) or np.any(np.diff(times) < 0) or times[0] < 0:
         raise ValueError('times_s must be a non-empty ascending array of times >= 0')

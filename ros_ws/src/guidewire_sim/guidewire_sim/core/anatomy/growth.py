@@ -21,8 +21,8 @@ from scipy import ndimage as ndi
 from scipy.interpolate import make_interp_spline
 from scipy.spatial import cKDTree
 
-from .anatomy import VesselTree
-from .ct import CTVolume
+from guidewire_sim.core.anatomy.tree import VesselTree
+from guidewire_sim.core.imaging.ct import CTVolume
 
 
 @dataclass(frozen=True)
@@ -578,7 +578,7 @@ def grow_plan_tree(name: str, insertion, root, plan: tuple, territory: np.ndarra
     other branch; else :class:`GrowthRejected`.
     Targets sit ``target_before_end_mm`` before the end of the 'T' leaves, named T1.. by depth.
     """
-    from .anatomy import Branch, Target
+    from guidewire_sim.core.anatomy.tree import Branch, Target
     branches = [root]
     leaves: list[tuple[int, bool]] = []
     queue = [(0, plan, territory)]

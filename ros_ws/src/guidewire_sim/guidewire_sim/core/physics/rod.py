@@ -10,10 +10,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import rod_solver as rs
-from .contact import LumenGrid
-from .rod_kernels import all_strains, compute_frames, node_strains
-from .wire import GuidewireConfig, RodDiscretization
+from guidewire_sim.core.physics import rod_solver as rs
+from guidewire_sim.core.physics.contact import LumenGrid
+from guidewire_sim.core.physics.rod_kernels import all_strains, compute_frames, node_strains
+from guidewire_sim.core.physics.wire import GuidewireConfig, RodDiscretization
 
 
 @dataclass(frozen=True)
@@ -94,7 +94,7 @@ class Rod:
     # ------------------------------------------------------------------ set-up
     def set_configuration(self, x: np.ndarray, theta: np.ndarray, a1_first: np.ndarray) -> None:
         """Set positions and angles; reference directors by space-parallel transport from ``a1_first``."""
-        from .wire import bishop_frames
+        from guidewire_sim.core.physics.wire import bishop_frames
         self.x[:] = x
         self.theta[:] = theta
         t, a1 = bishop_frames(self.x, a1_first)

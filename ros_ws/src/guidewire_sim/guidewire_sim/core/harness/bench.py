@@ -11,10 +11,10 @@ import time
 
 import numpy as np
 
-from .episode import EpisodeJudge
-from .oracle import OracleConfig, OracleController
-from .scenes import build_scene
-from .simulator import Simulator
+from guidewire_sim.core.episode import EpisodeJudge
+from guidewire_sim.core.harness.oracle import OracleConfig, OracleController
+from guidewire_sim.core.physics.simulator import Simulator
+from guidewire_sim.core.scenes import build_scene
 
 
 def bench_scene(name: str, steps: int = 2000, moving: bool = True, seed: int = 0, warmup: int = 50) -> dict:

@@ -1,8 +1,8 @@
 """Synthetic physiological motion fields: beating heart (paper III-A, Fig. 6) and breathing liver (III-B).
 
-Both are :class:`~guidewire_sim.core.motion.SeparableField`: ``u(x, t) = sum_k w_k(t) U_k(x)`` with smooth
+Both are :class:`~guidewire_sim.core.anatomy.motion.SeparableField`: ``u(x, t) = sum_k w_k(t) U_k(x)`` with smooth
 spatial modes, so they apply to any point set (centerlines, meshes, the CT grid) and, through
-:class:`~guidewire_sim.core.motion.FieldMotion`, cost a few microseconds per physics step.
+:class:`~guidewire_sim.core.anatomy.motion.FieldMotion`, cost a few microseconds per physics step.
 
 Millimetres, seconds, ``patient`` frame (the diffdrr CT's NIfTI world frame, see ``ct.py``).
 """
@@ -14,7 +14,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from guidewire_sim.core.motion import (
+from guidewire_sim.core.anatomy.motion import (
     SeparableField,
     breathing_waveform,
     cardiac_level,
@@ -114,7 +114,7 @@ class BeatingHeartField(SeparableField):
     def from_ct(cls, ct=None, config: HeartMotionConfig = HeartMotionConfig()) -> BeatingHeartField:
         """Geometry from the CT heart mask (``load_ct()`` by default)."""
         if ct is None:
-            from guidewire_sim.core.ct import load_ct
+            from guidewire_sim.core.imaging.ct import load_ct
             ct = load_ct()
         return cls(HeartGeometry.from_mask_points(ct.voxel_to_patient(np.argwhere(ct.mask('heart')))), config)
 
@@ -154,7 +154,7 @@ def heart_volume_change(field: BeatingHeartField, mask: np.ndarray, affine: np.n
     ``mesh``: the volume of the closed voxel-face surface of the mask with its vertices displaced.
     Also returns the phase (s) of minimum volume.
     """
-    from guidewire_sim.core.motion import closed_mesh_volume, jacobian_determinant, mask_surface_mesh
+    from guidewire_sim.core.anatomy.motion import closed_mesh_volume, jacobian_determinant, mask_surface_mesh
     c = field.config
     end_systole = (c.systole_fraction * c.period_s - c.phase_s) % c.period_s
     times = np.unique(np.append(np.linspace(0.0, c.period_s, n_phases), end_systole))
@@ -347,7 +347,7 @@ class BreathingField(SeparableField):
     def from_ct(cls, ct=None, config: BreathingConfig = BreathingConfig()) -> BreathingField:
         """Weight map from the CT, dome and inferior tip from the liver mask (``load_ct()`` by default)."""
         if ct is None:
-            from guidewire_sim.core.ct import load_ct
+            from guidewire_sim.core.imaging.ct import load_ct
             ct = load_ct()
         z = ct.voxel_to_patient(np.argwhere(ct.mask('liver')))[:, 2]
         return cls(sliding_weight_map(ct, config), float(np.percentile(z, 99.5)), float(np.percentile(z, 0.5)),

@@ -1,0 +1,2 @@
+"""Harnesses around the simulator: the scripted oracle controller, physics verification against analytic results,
+benchmarks and run pictures."""
