@@ -96,9 +96,9 @@ def main(argv=None) -> int:
     from diagnostic_msgs.msg import DiagnosticArray
     from tqdm import tqdm
 
+    from guidewire_bringup.ros import qos
+    from guidewire_bringup.ros.conversions import episode_fields
     from guidewire_sim.core.scenes import build_tree
-    from guidewire_sim.ros import qos
-    from guidewire_sim.ros.conversions import episode_fields
     from nav_policy.core.evaluation import EvalSpec, summarize
     from nav_policy.evaluation_cli import plot_targets
 

@@ -1,1 +1,2 @@
-"""Thin rclpy nodes and message conversions of guidewire_bringup."""
+"""The ROS layer every node shares: QoS per stream (qos), node start-up and parameter helpers (node_util), and message
+conversions of the common topics (conversions). Nodes of every package import these; nothing here imports a core."""

@@ -27,7 +27,7 @@ name                    default    meaning
                                    (``wire jammed``: the wire cannot move) [1, 100000]
 ======================  =========  ==========================================================================
 
-Topics (QoS in :mod:`guidewire_sim.ros.qos`; SI units; geometry in frame ``patient``):
+Topics (QoS in :mod:`guidewire_bringup.ros.qos`; SI units; geometry in frame ``patient``):
 
 - subscribes ``guidewire_controller/commands`` (``std_msgs/Float64MultiArray`` ``[insertion m/s, rotation
   rad/s]``, reliable keep-last 10): anything but two finite numbers gets a throttled warning and is ignored; the
@@ -69,11 +69,11 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray
 
+from guidewire_bringup.ros import conversions as conv
+from guidewire_bringup.ros import qos
+from guidewire_bringup.ros.node_util import descriptor, run_node
 from guidewire_sim.core.episode import MAX_JAMMED_STEPS, EpisodeJudge, JamWatch, Verdict
 from guidewire_sim.core.scenes import MOTIONS, build_tree, make_motion
-from guidewire_sim.ros import conversions as conv
-from guidewire_sim.ros import qos
-from guidewire_sim.ros.node_util import descriptor, run_node
 
 ANATOMY_NAMES = ('ybif', 'heart', 'liver')
 WIRES = ('auto', 'heart', 'liver')

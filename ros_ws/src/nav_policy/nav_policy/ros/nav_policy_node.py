@@ -32,7 +32,7 @@ name               default                 meaning
 ``reset_jump``     5.0                     mm back in one message that mean a new episode
 =================  ======================  ===================================================================
 
-Topics (QoS of :mod:`guidewire_sim.ros.qos`, so it matches the simulator and the bag tools): subscribes
+Topics (QoS of :mod:`guidewire_bringup.ros.qos`, so it matches the simulator and the bag tools): subscribes
 ``guidewire/tip_shape`` (``nav_msgs/Path``, best effort), ``vessels/centerlines`` (``MarkerArray``, latched),
 ``navigation/target`` (``PointStamped``, latched), ``/joint_states``; publishes ``guidewire_controller/commands``
 (reliable keep-last 10). In simulation remap the first two to ``guidewire/shape_truth`` and
@@ -48,9 +48,9 @@ import numpy as np
 from rcl_interfaces.msg import ParameterType
 from rclpy.node import Node
 
-from guidewire_sim.ros import conversions as sim_conv
-from guidewire_sim.ros import qos
-from guidewire_sim.ros.node_util import descriptor, run_node
+from guidewire_bringup.ros import conversions as sim_conv
+from guidewire_bringup.ros import qos
+from guidewire_bringup.ros.node_util import descriptor, run_node
 from nav_policy.core.controller import (
     DEFAULT_DRIVER,
     ControllerConfig,
