@@ -70,17 +70,23 @@ def cmd_run(args) -> int:
     from guidewire_sim.core.harness.oracle import run_episode
     from guidewire_sim.core.harness.render import render_run_png
     from guidewire_sim.core.physics.simulator import Simulator
-    from guidewire_sim.core.scenes import build_scene
+    from guidewire_sim.core.scenes import SCENES, build_scene, choose_wire
     try:
-        if args.anatomy in ('ybif', 'heart', 'liver'):
-            scene = build_scene(args.anatomy, moving=args.moving, seed=args.seed)
+        if args.anatomy in SCENES:
+            scene = build_scene(args.anatomy, moving=args.moving, seed=args.seed, wire=args.wire)
+            label = args.anatomy
         else:
-            tree = VesselTree.load(args.anatomy)
             if args.moving:
                 return _error('--moving needs a named scene (ybif, heart, liver)')
-            scene = build_scene('ybif', moving=False, tree=tree)
-    except (AnatomyError, KeyError) as exc:
+            tree = VesselTree.load(args.anatomy)
+            scene = build_scene(args.anatomy, moving=False, tree=tree, wire=args.wire)
+            label = Path(args.anatomy).name
+        _, wire_why = choose_wire(args.anatomy, scene.tree, args.wire)
+    except (AnatomyError, KeyError, OSError) as exc:
         return _error(str(exc))
+    out = Path(args.out)
+    if args.anatomy not in SCENES and out.with_suffix('.json').resolve() == Path(args.anatomy).resolve():
+        return _error(f'--out {out} would write its JSON over the anatomy file {args.anatomy}')
     targets = [t.name for t in scene.tree.targets]
     if not targets:
         return _error('anatomy has no targets')
@@ -93,11 +99,11 @@ def cmd_run(args) -> int:
     t0 = time.perf_counter()
     res = run_episode(sim, target, rot, record=True)
     wall = time.perf_counter() - t0
-    out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    render_run_png(sim, res['tip_path_mm'], out, title=f'{scene.name} -> {target}: {res["outcome"]} '
-                   f'in {res["time_s"]:.2f} s (oracle)')
-    summary = {'anatomy': scene.name, 'moving': scene.moving, 'target': target, 'initial_rotation_rad': rot,
+    render_run_png(sim, res['tip_path_mm'], out, title=f'{label} -> {target}: {res["outcome"]} '
+                   f'in {res["time_s"]:.2f} s (oracle, {scene.wire_name} wire)')
+    summary = {'anatomy': args.anatomy, 'anatomy_name': scene.tree.name, 'moving': scene.moving,
+               'wire': scene.wire_name, 'wire_reason': wire_why, 'target': target, 'initial_rotation_rad': rot,
                'outcome': res['outcome'], 'time_s': res['time_s'], 'steps': res['steps'],
                'max_penetration_mm': res['max_penetration_mm'], 'non_converged_steps': res['failed_steps'],
                'wall_s': wall, 'png': str(out)}
@@ -105,8 +111,9 @@ def cmd_run(args) -> int:
     if args.json:
         print(json.dumps(summary))
     else:
-        print(f'{summary["outcome"]} after {summary["time_s"]:.2f} s simulated ({summary["steps"]} steps, '
-              f'{wall:.1f} s wall); max penetration {summary["max_penetration_mm"]:.2e} mm; wrote {out}')
+        print(f'{label} -> {target} with the {scene.wire_name} wire ({wire_why}): {summary["outcome"]} after '
+              f'{summary["time_s"]:.2f} s simulated ({summary["steps"]} steps, {wall:.1f} s wall); '
+              f'max penetration {summary["max_penetration_mm"]:.2e} mm; wrote {out}')
     return 0
 
 
@@ -131,6 +138,9 @@ def register_sim(subparsers) -> None:
     r.add_argument('--anatomy', default='ybif', help='ybif, heart, liver or a guidewire-anatomy/1 JSON file')
     r.add_argument('--target', default=None, help='target name (default: the first)')
     r.add_argument('--moving', action='store_true', help='anatomy moves (Y sway, beating heart, breathing liver)')
+    r.add_argument('--wire', choices=('auto', 'heart', 'liver'), default='auto',
+                   help="guidewire (default auto: the scene's own; for a file, by the root vessel's diameter: "
+                        'the liver wire above 4.3 mm, its tip\'s reach)')
     r.add_argument('--rotation', type=float, default=None, help='initial rotation rad (default: random)')
     r.add_argument('--seed', type=int, default=0, help='seed of the CT tree and the initial rotation (default 0)')
     r.add_argument('--out', default='out/sim_run.png', help='PNG path (JSON written beside it)')

@@ -3,6 +3,8 @@
 ``ybif``: the 4 mm Y bifurcation with +-35 degree branches; moving: a smooth sway and bend (a few mm, 1 s).
 ``heart``: the CT coronary tree; moving: the beating-heart field (1 s, ~12 % volume change).
 ``liver``: the CT hepatic venous tree; moving: the breathing field (4 s, ~8.7 mm mean displacement).
+
+:func:`choose_wire` is the one place that picks a scene's guidewire (sim, policy evaluation and the nodes).
 """
 from __future__ import annotations
 
@@ -51,6 +53,54 @@ class Scene:
     motion: object
     wire: GuidewireConfig
     moving: bool
+    wire_name: str = 'heart'   # key of :data:`WIRES`
+
+
+#: the paper's two wires (section III), by name
+WIRES = {'heart': HEART_WIRE, 'liver': LIVER_WIRE}
+#: the wire of each named scene (the Y has the heart wire's 4 mm training vessels)
+SCENE_WIRE = {'ybif': 'heart', 'heart': 'heart', 'liver': 'liver'}
+
+
+def tip_reach_mm(wire: GuidewireConfig) -> float:
+    """How far the end of the unloaded pre-curved tip stands off the shaft's axis: (1 - cos(k L)) / k for a
+    tip of length L and curvature k (heart wire 3.00 mm, liver wire 4.30 mm)."""
+    k, length = wire.tip_curvature_per_mm, wire.tip_length_mm
+    if k == 0.0:
+        return 0.0
+    return (1.0 - math.cos(k * length)) / k
+
+
+def root_diameter_mm(tree: VesselTree) -> float:
+    """The vessel diameter at the insertion point (in the root branch)."""
+    root = next(b.id for b in tree.branches if b.parent is None)
+    return 2.0 * tree.closest(np.asarray(tree.insertion.point, float), [root]).radius_mm
+
+
+def wire_for_diameter(diameter_mm: float) -> str:
+    """The wire with the largest tip reach (:func:`tip_reach_mm`) that still fits across a vessel of
+    ``diameter_mm`` (as a clinician takes the larger J for the larger vein); the smallest if none fits.
+    With the two wires: the heart wire up to 4.30 mm (the liver tip's reach), the liver wire above."""
+    by_reach = sorted(WIRES, key=lambda n: tip_reach_mm(WIRES[n]))
+    fitting = [n for n in by_reach if tip_reach_mm(WIRES[n]) <= diameter_mm]
+    return fitting[-1] if fitting else by_reach[0]
+
+
+def choose_wire(anatomy: str, tree: VesselTree | None = None, wire: str | None = None) -> tuple[str, str]:
+    """``(wire name, why)`` for a scene: ``wire`` when given (``heart`` | ``liver``; ``None``/``'auto'``:
+    choose); a named scene its own (:data:`SCENE_WIRE`); any other anatomy (a ``guidewire-anatomy/1`` file,
+    ``tree`` needed) by its root diameter (:func:`wire_for_diameter`). ``WIRES[name]`` is the config."""
+    if wire not in (None, '', 'auto'):
+        if wire not in WIRES:
+            raise KeyError(f'unknown wire {wire!r}; choose from {sorted(WIRES)} or auto')
+        return wire, 'chosen'
+    if anatomy in SCENE_WIRE:
+        return SCENE_WIRE[anatomy], f'the {anatomy} scene\'s wire'
+    if tree is None:
+        raise ValueError(f'choose_wire needs the tree of anatomy {anatomy!r} to choose by its root diameter')
+    d = root_diameter_mm(tree)
+    name = wire_for_diameter(d)
+    return name, f'root diameter {d:.2f} mm'
 
 
 def build_tree(name: str, seed: int = 0) -> VesselTree:
@@ -90,11 +140,13 @@ def make_motion(tree: VesselTree, kind: str):
     return FieldMotion(tree, field)
 
 
-def build_scene(name: str, moving: bool = True, seed: int = 0, tree: VesselTree | None = None) -> Scene:
-    """The named scene, static or moving with its own motion model."""
+def build_scene(name: str, moving: bool = True, seed: int = 0, tree: VesselTree | None = None,
+                wire: str | None = None) -> Scene:
+    """The named scene (or a ``guidewire-anatomy/1`` file, static), static or moving with its own motion
+    model, with its wire (:func:`choose_wire`; ``wire`` overrides)."""
     tree = tree or build_tree(name, seed)
-    wire = LIVER_WIRE if name == 'liver' else HEART_WIRE
+    wire_name, _ = choose_wire(name, tree, wire)
     kind = SCENE_MOTION.get(name, 'none') if moving else 'none'
     if moving and kind == 'none':
         raise KeyError(f'no motion model for scene {name!r}')
-    return Scene(name, tree, make_motion(tree, kind), wire, moving)
+    return Scene(name, tree, make_motion(tree, kind), WIRES[wire_name], moving, wire_name)
