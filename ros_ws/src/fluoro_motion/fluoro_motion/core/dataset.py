@@ -47,15 +47,13 @@ from guidewire_sim.core.imaging.fluoro_image import (
     quantum_noise,
     wire_line_integral,
 )
+from guidewire_sim.core.imaging.frames import ROI_SPACING_MM, field_grid, roi_grid
 
 from .random_fields import RandomFieldConfig, RandomFieldGenerator
 
 log = logging.getLogger(__name__)
 
 FORMAT = 'fluoro-motion-dataset/1'
-#: ROI of the network's displacement grid: 32^3 nodes, 8 mm, centred on the isocenter (see the module docstring)
-ROI_SPACING_MM = 8.0
-ROI_SHAPE_ZYX = (32, 32, 32)
 #: C-arm pose of the motion network: lateral (LAO 90 deg, the beam along the patient's left-right axis). A single
 #: frame cannot see motion along its rays; breathing moves the liver mostly inferior-superior and antero-posterior
 #: (the test sequence: mean |IS| 9.8 mm, |AP| 4.3 mm, |LR| 1.0 mm), so a frontal (AP) view would leave 4.3 mm of
@@ -66,13 +64,6 @@ MOTION_VIEW = CArmConfig(lao_deg=90.0)
 #: Normalising over the whole 248 mm ROI instead left the veins with a mean |u| of ~1.8 mm per axis (p90 ~4.5 mm,
 #: 1 % of samples above 8 mm IS), far below the breathing test motion (9.8 mm IS on average).
 FOCUS_BOX_MM = ((-40.0, -60.0, -305.0), (120.0, 80.0, -165.0))
-
-
-def roi_grid(isocenter_mm=CArmConfig().isocenter_mm) -> GridSpec:
-    """The network's displacement grid for a C-arm isocenter (default: (-84, -104, -359) mm origin)."""
-    half = (np.array(ROI_SHAPE_ZYX[::-1]) - 1) / 2.0 * ROI_SPACING_MM
-    return GridSpec(tuple(float(v) for v in np.asarray(isocenter_mm, float) - half), (ROI_SPACING_MM,) * 3,
-                    ROI_SHAPE_ZYX)
 
 
 @dataclass(frozen=True)
@@ -248,13 +239,6 @@ class SampleMaker:
         out = {k: np.stack([r[k] for r in rows]) for k in rows[0]}
         out['index'] = np.arange(first, first + count, dtype=np.int64)
         return out
-
-
-def field_grid(ct_corners_mm: np.ndarray, roi: GridSpec) -> GridSpec:
-    """8 mm grid on the ROI's lattice covering the CT and the ROI (where the random fields live)."""
-    lo = np.minimum(ct_corners_mm.min(0), roi.origin_mm)
-    hi = np.maximum(ct_corners_mm.max(0), np.asarray(roi.origin_mm) + (np.array(roi.shape_xyz) - 1) * roi.spacing_mm)
-    return GridSpec.around(lo, hi, roi.spacing_mm[0], anchor_mm=roi.origin_mm)
 
 
 def save_npz_atomic(path: Path, arrays: dict[str, np.ndarray]) -> None:

@@ -14,19 +14,10 @@ import logging
 import math
 
 import numpy as np
-import torch
 
 from guidewire_sim.core.imaging.carm import CArm
-from guidewire_sim.core.imaging.drr import DisplacementGrid, DRRConfig, SlabProjector, ct_attenuation
-from guidewire_sim.core.imaging.fluoro_image import (
-    DEFAULT_DOSE_PER_MM2,
-    WireImageConfig,
-    photons_per_pixel,
-    quantum_noise,
-    wire_line_integral,
-)
+from guidewire_sim.core.imaging.frames import FrameRenderer
 
-from .dataset import field_grid, roi_grid
 from .model_io import MotionPredictor, same_projection, training_data_config
 
 log = logging.getLogger(__name__)
@@ -36,42 +27,6 @@ def carm_of_model(provenance: dict) -> CArm:
     """The (binned) C-arm a model was trained for, from its provenance's dataset configuration."""
     cfg = training_data_config(provenance)
     return CArm(cfg.carm.binned(cfg.image_binning))
-
-
-class FrameRenderer:
-    """Non-contrast frames of the CT deformed by a ``SeparableField`` (``modes`` / ``weights``) at time t."""
-
-    def __init__(self, carm: CArm, field, drr: DRRConfig = DRRConfig(oversample=2),
-                 dose_per_mm2: float = DEFAULT_DOSE_PER_MM2, wire: WireImageConfig | None = WireImageConfig(),
-                 seed: int = 0) -> None:
-        if not (hasattr(field, 'modes') and hasattr(field, 'weights')):
-            raise ValueError('FrameRenderer needs a separable motion field (modes and weights)')
-        if not (math.isfinite(dose_per_mm2) and dose_per_mm2 > 0):
-            raise ValueError('dose_per_mm2 must be > 0')
-        self.carm, self.field, self.wire = carm, field, wire
-        vol = ct_attenuation(drr)
-        self.projector = SlabProjector(carm, vol, drr)
-        self.grid = field_grid(vol.corners_mm(), roi_grid(carm.config.isocenter_mm))
-        self._modes = field.modes(self.grid.points_mm().reshape(-1, 3))            # (K, N, 3)
-        self._photons = photons_per_pixel(carm, dose_per_mm2)
-        self._gen = torch.Generator()
-        self.reseed(seed)
-
-    def reseed(self, seed: int) -> None:
-        """Restart the quantum-noise stream from ``seed``."""
-        self._gen.manual_seed(int(seed))
-
-    def render(self, t_s: float, wire_points_mm: np.ndarray | None = None, noise: bool = True) -> np.ndarray:
-        """(H, W) float32 line integrals of the frame at ``t_s`` (mm polyline of the wire drawn in if given)."""
-        u = np.einsum('k,knj->nj', self.field.weights(float(t_s)), self._modes).astype(np.float32)
-        u = u.reshape(*self.grid.shape_zyx, 3)
-        dvf = DisplacementGrid(torch.from_numpy(np.ascontiguousarray(np.moveaxis(u, -1, 0))), self.grid)
-        img = self.projector.render(dvf)
-        if wire_points_mm is not None and self.wire is not None:
-            img = img + wire_line_integral(self.carm, np.asarray(wire_points_mm, float), self.wire)
-        if noise:
-            img = quantum_noise(img, self._photons, self._gen)
-        return img.numpy().astype(np.float32)
 
 
 class PredictedCenterlines:
