@@ -12,10 +12,17 @@ setup(
         ('share/' + package_name, ['package.xml']),
     ],
     include_package_data=True,
+    # config/ holds data files only (scenario parameter YAML, the Foxglove layout): shipped with the package
+    package_data={package_name: ['config/*.yaml', 'config/*.json']},
     install_requires=['setuptools'],
     zip_safe=False,
     python_requires='>=3.10',
     entry_points={
         'console_scripts': ['gwnav = guidewire_bringup.cli:main'],
+        'gwnav.groups': [
+            'bag = guidewire_bringup.bag_cli:register_bag',
+            'topic = guidewire_bringup.topic_cli:register_topic',
+            'viz = guidewire_bringup.viz_cli:register_viz',
+        ],
     },
 )

@@ -1,0 +1,186 @@
+"""``gwnav bag play``: publish a bag's serialized messages with the recorded QoS at the recorded timing.
+
+Message *k* is published at ``start + (t_k - t_0) / rate`` (wall clock, ``time.monotonic``), its bytes unchanged
+(``publish(bytes)``: no decode). With ``clock`` the player also publishes ``/clock`` (``rosgraph_msgs/Clock``) at
+``clock_hz`` with the bag time of the moment (``t_0 + elapsed * rate``), so nodes with ``use_sim_time`` follow the
+bag; a bag that has its own ``/clock`` plays that one instead (never two clocks). ``wait_for_subscribers`` holds the
+start until every played topic has a subscriber (or fails after ``wait_timeout_s``).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import rclpy
+from builtin_interfaces.msg import Time
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+
+from ..core.bag_read import Bag, open_bag
+from ..core.bag_write import BagError
+from .bag_qos import message_class, publisher_qos
+from .qos import CLOCK
+
+CLOCK_TOPIC = '/clock'
+MAX_SLEEP_S = 0.05          # the loop wakes at least this often (signals, clock ticks)
+
+
+@dataclass(frozen=True)
+class PlayConfig:
+    bag: Path
+    rate: float = 1.0
+    topics: tuple[str, ...] | None = None
+    clock: bool = False
+    clock_hz: float = 100.0
+    loop: bool = False
+    wait_for_subscribers: bool = False
+    wait_timeout_s: float = 10.0
+    delay_s: float = 0.0
+    recover: bool = False
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.rate <= 1e6:
+            raise ValueError(f'--rate must be in (0, 1e6], got {self.rate}')
+        if not 0.0 < self.clock_hz <= 10_000:
+            raise ValueError(f'--clock-hz must be in (0, 10000], got {self.clock_hz}')
+        if not self.wait_timeout_s > 0:
+            raise ValueError(f'wait timeout must be > 0, got {self.wait_timeout_s}')
+        if not self.delay_s >= 0:
+            raise ValueError(f'--delay must be >= 0, got {self.delay_s}')
+
+
+@dataclass
+class PlayResult:
+    messages: int
+    payload_bytes: int
+    elapsed_s: float
+    loops: int
+    clock_messages: int
+    clock_source: str       # 'bag', 'generated' or 'none'
+    interrupted: bool
+
+
+def open_for_play(config: PlayConfig) -> tuple[Bag, list[str]]:
+    """The bag and the played topics; a truncated bag only with ``recover`` (``BagError`` otherwise)."""
+    bag = open_bag(config.bag)
+    if bag.truncated and not config.recover:
+        bag.close()
+        raise BagError(f'bag {config.bag} is truncated (its recorder was killed?): play it with --recover, '
+                       f'or rewrite it with `gwnav bag repair`')
+    try:
+        topics = bag.resolve_topics(config.topics)
+    except BagError:
+        bag.close()
+        raise
+    return bag, topics
+
+
+class BagPlayer(Node):
+    def __init__(self, config: PlayConfig, bag: Bag, topics: list[str], **node_kwargs) -> None:
+        super().__init__('gwnav_bag_player', **node_kwargs)
+        self.config, self.bag, self.topics = config, bag, topics
+        self.publishers_by_topic = {}
+        for name in topics:
+            info = bag.topics[name]
+            try:
+                cls = message_class(info.msgtype)
+            except ValueError as exc:
+                raise BagError(f'cannot play {name}: {exc}') from None
+            self.publishers_by_topic[name] = self.create_publisher(cls, name, publisher_qos(info.qos_profiles))
+        self.clock_source = 'none'
+        self.clock_pub = None
+        if config.clock:
+            if CLOCK_TOPIC in topics:
+                self.clock_source = 'bag'
+            else:
+                self.clock_source = 'generated'
+                self.clock_pub = self.create_publisher(Clock, CLOCK_TOPIC, CLOCK)
+        self.clock_messages = 0
+
+    def wait_for_subscribers(self) -> None:
+        deadline = time.monotonic() + self.config.wait_timeout_s
+        while True:
+            missing = [t for t, p in self.publishers_by_topic.items() if p.get_subscription_count() == 0]
+            if not missing:
+                return
+            if time.monotonic() >= deadline:
+                raise TimeoutError(f'no subscriber on {", ".join(missing)} within {self.config.wait_timeout_s:g} s')
+            if not self.context.ok():
+                raise ExternalShutdownException()
+            time.sleep(0.02)
+
+    def _publish_clock(self, bag_ns: int) -> None:
+        self.clock_pub.publish(Clock(clock=Time(sec=bag_ns // 1_000_000_000, nanosec=bag_ns % 1_000_000_000)))
+        self.clock_messages += 1
+
+    def play_once(self, counters: list[int]) -> bool:
+        """One pass over the bag; False if interrupted. ``counters``: [messages, bytes], updated in place."""
+        rate = self.config.rate
+        clock_period = 1.0 / self.config.clock_hz
+        t0_bag = None
+        t0 = time.monotonic()
+        next_clock = t0
+        for topic, stamp_ns, data in self.bag.messages(self.topics):
+            if t0_bag is None:
+                t0_bag = stamp_ns
+                if self.clock_pub is not None:
+                    self._publish_clock(t0_bag)
+                    next_clock = t0 + clock_period
+            target = t0 + (stamp_ns - t0_bag) * 1e-9 / rate
+            while True:
+                now = time.monotonic()
+                if self.clock_pub is not None and now >= next_clock:
+                    # the bag time of this moment, never past the next message's stamp
+                    self._publish_clock(t0_bag + int(min(now - t0, target - t0) * rate * 1e9))
+                    while next_clock <= now:
+                        next_clock += clock_period
+                if now >= target:
+                    break
+                if not self.context.ok():
+                    return False
+                wake = min(target, next_clock) if self.clock_pub is not None else target
+                time.sleep(min(max(wake - now, 0.0), MAX_SLEEP_S))
+            self.publishers_by_topic[topic].publish(data)
+            counters[0] += 1
+            counters[1] += len(data)
+        return self.context.ok()
+
+
+def play(config: PlayConfig, args=None) -> PlayResult:
+    """Play the bag (until it ends, or forever with ``loop``); SIGINT/SIGTERM stop it. Errors: ``BagError``
+    (bad bag or topic) and ``TimeoutError`` (``wait_for_subscribers``)."""
+    bag, topics = open_for_play(config)
+    rclpy.init(args=args)
+    node = None
+    counters = [0, 0]
+    loops = 0
+    interrupted = False
+    t_start = time.monotonic()
+    try:
+        node = BagPlayer(config, bag, topics)
+        if config.wait_for_subscribers:
+            node.wait_for_subscribers()
+        if config.delay_s:
+            time.sleep(config.delay_s)
+        t_start = time.monotonic()
+        while True:
+            finished = node.play_once(counters)
+            loops += 1
+            if not finished:
+                interrupted = True
+                break
+            if not config.loop:
+                break
+    except (KeyboardInterrupt, ExternalShutdownException):
+        interrupted = True
+    finally:
+        elapsed = time.monotonic() - t_start
+        bag.close()
+        result = PlayResult(counters[0], counters[1], elapsed, loops, node.clock_messages if node else 0,
+                            node.clock_source if node else 'none', interrupted)
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return result
