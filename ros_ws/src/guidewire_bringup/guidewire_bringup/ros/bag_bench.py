@@ -107,6 +107,7 @@ def publish_main(argv=None) -> int:
     p.add_argument('--burst', action='store_true', help='images only, as fast as possible (reliable)')
     p.add_argument('--wait-subscribers', type=float, default=0.0, metavar='S',
                    help='wait up to S s for a subscriber on every topic before publishing')
+    p.add_argument('--min-subscribers', type=int, default=1, help='subscribers per topic to wait for (default 1)')
     p.add_argument('--topics', nargs='+', default=[s.topic for s in STREAMS])
     a = p.parse_args(argv)
     rclpy.init()
@@ -117,7 +118,7 @@ def publish_main(argv=None) -> int:
     try:
         deadline = time.monotonic() + a.wait_subscribers
         while a.wait_subscribers and time.monotonic() < deadline and \
-                any(pub.get_subscription_count() == 0 for pub in pubs.values()):
+                any(pub.get_subscription_count() < a.min_subscribers for pub in pubs.values()):
             time.sleep(0.02)
         print('publishing', flush=True)
         t0 = time.monotonic()
