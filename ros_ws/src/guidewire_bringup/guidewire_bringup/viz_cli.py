@@ -45,7 +45,7 @@ def run_viz(args: argparse.Namespace) -> int:
     node = None
     try:
         node = VizBridge()
-        print(f'gwnav viz: Foxglove WebSocket server on ws://{config.host}:{server.port()} '
+        print(f'gwnav viz: Foxglove WebSocket server on ws://{config.host}:{server.port} '
               f'(layout: {layout_path()})', file=sys.stderr, flush=True)
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):

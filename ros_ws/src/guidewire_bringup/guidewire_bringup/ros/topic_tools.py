@@ -90,13 +90,20 @@ def message_to_data(msg, max_items: int = 16):
     return msg
 
 
+def _inline(v) -> bool:
+    """A list of numbers/strings/bools: printed on one line as ``[a, b, c]``."""
+    return isinstance(v, list) and all(not isinstance(x, (dict, list)) for x in v)
+
+
 def to_yaml_lines(data, indent: int = 0) -> list[str]:
-    """A YAML-ish rendering (``key: value``, nested blocks indented by two spaces)."""
+    """A YAML-ish rendering (``key: value``, nested blocks indented by two spaces, flat lists inline)."""
     pad = '  ' * indent
     lines = []
     if isinstance(data, dict):
         for k, v in data.items():
-            if isinstance(v, (dict, list)) and v:
+            if _inline(v):
+                lines.append(f'{pad}{k}: [{", ".join(_scalar(x) for x in v)}]')
+            elif isinstance(v, (dict, list)) and v:
                 lines.append(f'{pad}{k}:')
                 lines.extend(to_yaml_lines(v, indent + 1))
             else:
