@@ -17,6 +17,7 @@
   <exec_depend>guidewire_sim</exec_depend>
   <exec_depend>fluoro_motion</exec_depend>
   <exec_depend>guidewire_bringup</exec_depend>
+  <exec_depend>fbg_shape</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
 
   <test_depend>python3-pytest</test_depend>

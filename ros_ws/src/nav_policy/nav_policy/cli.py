@@ -3,55 +3,32 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import functools
 import json
 import shlex
 import sys
 from pathlib import Path
 
-from .core.bench import MATMUL_PRECISIONS, SAC_UPDATES
-from .core.driver import DRIVER_HELP, DRIVERS
-
-PACKAGE_DIR = Path(__file__).resolve().parent
-#: the shipped policy (trained by the command in its training.json)
-DEFAULT_POLICY = PACKAGE_DIR / 'models' / 'sac_policy.zip'
-
-
-def cli_errors(func):
-    """Bad input (a ValueError, KeyError or missing file anywhere below) -> one line on stderr, exit 2."""
-    @functools.wraps(func)
-    def wrapper(args) -> int:
-        try:
-            return func(args)
-        except (ValueError, KeyError, FileNotFoundError) as exc:
-            msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else str(exc)
-            print(f'gwnav: error: {str(msg).strip().splitlines()[0] if str(msg).strip() else type(exc).__name__}',
-                  file=sys.stderr)
-            return 2
-    return wrapper
-
-
-def _positive_int(text: str) -> int:
-    v = int(text)
-    if v < 1:
-        raise argparse.ArgumentTypeError(f'must be >= 1, got {v}')
-    return v
+from .arguments import cli_errors, positive_int
+from .core.driver import DEFAULT_DRIVER, DRIVER_HELP, DRIVERS
+from .core.policies import DEFAULT_POLICY  # noqa: F401  (re-exported: the node and tests take it from here)
+from .core.precision import MATMUL_PRECISIONS, SAC_UPDATES
+from .evaluation_cli import add_eval_commands
 
 
 def register_policy(subparsers) -> None:
-    p = subparsers.add_parser('policy', help='navigation policy: SAC training, evaluation, Table I',
+    p = subparsers.add_parser('policy', help='navigation policy: SAC training, evaluation, Table I, validation trees',
                               description='SAC navigation controller of the paper (section II-A).')
-    sub = p.add_subparsers(dest='policy_command', metavar='{train,eval,table,bench}', required=True)
+    sub = p.add_subparsers(dest='policy_command', metavar='{train,eval,table,validate,heldout,bench}', required=True)
 
     t = sub.add_parser('train', help='train SAC on the procedural bifurcations (paper settings)',
                        description='Train the SAC policy on procedural Y bifurcations with continuous shape '
                                    'variation; writes policy.zip, logs, training.json and learning_curve.png.')
     t.add_argument('--out', default='out/policy_train', help='output folder (default: %(default)s)')
-    t.add_argument('--steps', type=_positive_int, default=175_000, help='environment steps (default: %(default)s)')
+    t.add_argument('--steps', type=positive_int, default=175_000, help='environment steps (default: %(default)s)')
     t.add_argument('--seed', type=int, default=0, help='seed (default: %(default)s)')
-    t.add_argument('--threads', type=_positive_int, default=1,
+    t.add_argument('--threads', type=positive_int, default=1,
                    help='torch threads of the learner (default: %(default)s; 2 only on an otherwise idle machine)')
-    t.add_argument('--eval-every', type=_positive_int, default=12_500,
+    t.add_argument('--eval-every', type=positive_int, default=12_500,
                    help='steps between held-out evaluations (default: %(default)s)')
     t.add_argument('--eval-episodes', type=int, default=10, help='episodes per held-out evaluation')
     t.add_argument('--learning-starts', type=int, default=1_000, help='random steps before learning')
@@ -72,7 +49,7 @@ def register_policy(subparsers) -> None:
     t.add_argument('--warm-start', action='store_true',
                    help='start SAC from the fixed omega rule: rule demonstrations in the replay buffer, behaviour '
                         'cloning of the actor, critic-only first steps (core/warm_start.py; not the paper\'s method)')
-    t.add_argument('--demo-steps', type=_positive_int, default=10_000,
+    t.add_argument('--demo-steps', type=positive_int, default=10_000,
                    help='with --warm-start: rule steps in the replay buffer, counted in --steps (default %(default)s)')
     t.add_argument('--critic-only-steps', type=int, default=10_000,
                    help='with --warm-start: first SAC steps with the actor held still (default %(default)s)')
@@ -94,7 +71,7 @@ def register_policy(subparsers) -> None:
     t.add_argument('--update', choices=SAC_UPDATES, default='fused',
                    help="how the SAC gradient step is computed: fused (core/sac_update.py, the same update as "
                         "SB3's without autograd; the default) or sb3 (SAC.train); see gwnav policy bench")
-    t.add_argument('--driver', choices=DRIVERS, default='paper', help=DRIVER_HELP)
+    t.add_argument('--driver', choices=DRIVERS, default=DEFAULT_DRIVER, help=DRIVER_HELP)
     t.add_argument('--json', action='store_true', help='print the summary as JSON')
     t.set_defaults(func=cli_errors(_train))
 
@@ -102,7 +79,7 @@ def register_policy(subparsers) -> None:
                        description='Time the training environment step (simulator + observation) and one SAC '
                                    'update with the paper\'s settings, and project the wall time of the '
                                    '175,000-step run against the 60 min bar. Prints JSON with --json.')
-    b.add_argument('--threads', type=_positive_int, default=1, help='torch threads (default: %(default)s)')
+    b.add_argument('--threads', type=positive_int, default=1, help='torch threads (default: %(default)s)')
     b.add_argument('--matmul-precision', choices=MATMUL_PRECISIONS, default='auto',
                    help='fp32 matmul mode (default: %(default)s, bf16 where native)')
     b.add_argument('--fused-adam', action=argparse.BooleanOptionalAction, default=True,
@@ -110,12 +87,11 @@ def register_policy(subparsers) -> None:
     b.add_argument('--update', choices=SAC_UPDATES, default='fused',
                    help='the SAC gradient step timed: fused (core/sac_update.py; the default) or sb3 (SAC.train)')
     b.add_argument('--env-steps', type=int, default=2_000, help='environment steps timed (default: %(default)s)')
-    b.add_argument('--updates', type=_positive_int, default=300, help='SAC updates timed (default: %(default)s)')
+    b.add_argument('--updates', type=positive_int, default=300, help='SAC updates timed (default: %(default)s)')
     b.add_argument('--seed', type=int, default=0, help='seed (default: %(default)s)')
     b.add_argument('--json', action='store_true', help='print the result as JSON')
     b.set_defaults(func=cli_errors(_bench))
 
-    from .evaluation_cli import add_eval_commands
     add_eval_commands(sub)
 
 

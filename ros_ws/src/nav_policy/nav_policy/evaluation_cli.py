@@ -1,10 +1,13 @@
-"""``gwnav policy eval`` and ``gwnav policy table`` (the paper's Table I)."""
+"""``gwnav policy eval``, ``gwnav policy table`` (the paper's Table I), and ``gwnav policy validate|heldout`` (the
+figures that choose what ships, on other episodes than Table I's: :mod:`.core.validation`)."""
 from __future__ import annotations
 
 import json
 from pathlib import Path
 
-from .core.driver import DRIVER_HELP, DRIVERS
+from .arguments import cli_errors, nonneg_int, positive_int
+from .core.driver import DEFAULT_DRIVER, DRIVER_HELP, DRIVERS
+from .core.policies import DEFAULT_POLICY, load_policy
 
 ANATOMY_HELP = 'heart, liver, or a guidewire-anatomy/1 JSON file'
 POLICY_HELP = ('policy .zip (default: the shipped one), or rule[:THRESHOLD[,ZETA[,ZETA_RATE]]] for the fixed '
@@ -13,15 +16,7 @@ POLICY_HELP = ('policy .zip (default: the shipped one), or rule[:THRESHOLD[,ZETA
                'actions')
 
 
-def _nonneg_int(text: str) -> int:
-    v = int(text)
-    if v < 0:
-        raise ValueError(f'must be >= 0, got {v}')
-    return v
-
-
 def add_eval_commands(sub) -> None:
-    from .cli import DEFAULT_POLICY, _positive_int, cli_errors
     from .core.scenarios import CONDITIONS
 
     e = sub.add_parser('eval', help='evaluate a policy on an anatomy under a condition',
@@ -31,7 +26,7 @@ def add_eval_commands(sub) -> None:
     e.add_argument('--anatomy', required=True, help=ANATOMY_HELP)
     e.add_argument('--condition', choices=CONDITIONS, default='static',
                    help='static, dynamic (preoperative centerlines) or dynamic-update (default: %(default)s)')
-    e.add_argument('--episodes', type=_positive_int, default=100, help='episodes (default: %(default)s)')
+    e.add_argument('--episodes', type=positive_int, default=100, help='episodes (default: %(default)s)')
     e.add_argument('--seed', type=int, default=0,
                    help='seed of the targets, initial rotations and motion phases (default: %(default)s)')
     e.add_argument('--anatomy-seed', type=int, default=0, help='seed of the grown CT trees (default 0)')
@@ -45,9 +40,9 @@ def add_eval_commands(sub) -> None:
                         'the simulated fluoroscopy frame (default truth)')
     e.add_argument('--motion-model', help='motion-network file for --centerlines predicted (default: the shipped one)')
     e.add_argument('--update-hz', type=float, default=10.0, help='frame rate of the predicted update (default 10)')
-    e.add_argument('--random-episodes', type=_nonneg_int, default=0,
+    e.add_argument('--random-episodes', type=nonneg_int, default=0,
                    help='also measure the random-action baseline with this many episodes')
-    e.add_argument('--driver', choices=DRIVERS, default='paper', help=DRIVER_HELP)
+    e.add_argument('--driver', choices=DRIVERS, default=DEFAULT_DRIVER, help=DRIVER_HELP)
     e.add_argument('--out', help='folder for eval.json and eval.png')
     e.add_argument('--json', action='store_true', help='print one JSON object')
     e.set_defaults(func=cli_errors(_eval))
@@ -56,39 +51,68 @@ def add_eval_commands(sub) -> None:
                        description="Run Table I (heart, liver x static, dynamic, dynamic-update) and write "
                                    "table1.md, table1.json and table1.png beside the paper's numbers.")
     t.add_argument('--policy', default=str(DEFAULT_POLICY), help=POLICY_HELP)
-    t.add_argument('--episodes', type=_positive_int, default=100, help='episodes per cell (default: %(default)s)')
+    t.add_argument('--episodes', type=positive_int, default=100, help='episodes per cell (default: %(default)s)')
     t.add_argument('--seed', type=int, default=0, help='seed of every cell (default: %(default)s)')
-    t.add_argument('--random-episodes', type=_nonneg_int, default=100,
+    t.add_argument('--random-episodes', type=nonneg_int, default=100,
                    help='episodes of the measured random baseline per anatomy (static)')
     t.add_argument('--anatomies', default='heart,liver', help='comma-separated (default: %(default)s)')
-    t.add_argument('--jobs', type=_positive_int, default=1, help='cells evaluated in parallel (processes)')
+    t.add_argument('--jobs', type=positive_int, default=1, help='cells evaluated in parallel (processes)')
     t.add_argument('--liver-update', choices=('truth', 'predicted'), default='predicted',
                    help="liver dynamic-update centerlines: the motion network's prediction from fluoroscopy "
                         '(default, as the paper) or the truth')
-    t.add_argument('--driver', choices=DRIVERS, default='paper', help=DRIVER_HELP)
+    t.add_argument('--driver', choices=DRIVERS, default=DEFAULT_DRIVER, help=DRIVER_HELP)
     t.add_argument('--out', default='out/table1',
                    help='folder for table1.md, table1.json and table1.png (default: %(default)s)')
     t.add_argument('--json', action='store_true', help='print the table as one JSON object')
     t.set_defaults(func=cli_errors(_table))
 
+    from .core.validation import VALIDATION_CELLS, VALIDATION_CONDITIONS
+    v = sub.add_parser('validate', help="policies and drivers on the validation trees (not Table I's)",
+                       description='Success of policies on the validation anatomies: CT trees grown with other '
+                                   "seeds than Table I's (seed 0), same vessels, sizes and wire; one JSON line per "
+                                   'policy with successes, failures and timeouts per tree and in all.')
+    v.add_argument('policies', nargs='+', help=POLICY_HELP)
+    v.add_argument('--episodes', type=positive_int, default=20, help='episodes per tree (default %(default)s)')
+    v.add_argument('--condition', choices=VALIDATION_CONDITIONS, default='static',
+                   help='static, or dynamic-update with the true current centerlines (default %(default)s)')
+    v.add_argument('--driver', choices=DRIVERS, default=DEFAULT_DRIVER, help=DRIVER_HELP)
+    v.add_argument('--cells', default=VALIDATION_CELLS,
+                   help='ANATOMY:GROWTH_SEED trees, comma-separated (default %(default)s)')
+    v.set_defaults(func=cli_errors(_validate))
 
-def load_policy(path: str):
-    """An SB3 policy file, ``rule[:THRESHOLD[,ZETA[,ZETA_RATE]]]`` for the fixed baseline (``OmegaRule``), or
-    ``A+B+...`` of those for the mean of their actions (``PolicyEnsemble``; a file whose name has a '+' is
-    that file)."""
-    from .core.ensemble import PolicyEnsemble, is_ensemble_spec, split_ensemble_spec
-    from .core.evaluation import is_rule_spec, rule_from_spec
-    if is_ensemble_spec(path) and not Path(path).is_file():
-        return PolicyEnsemble([load_policy(m) for m in split_ensemble_spec(path)])
-    if is_rule_spec(path):
-        return rule_from_spec(path)
-    import torch
-    from stable_baselines3 import SAC
-    torch.set_num_threads(1)
-    p = Path(path)
-    if not p.is_file():
-        raise FileNotFoundError(f'policy file not found: {p}')
-    return SAC.load(str(p), device='cpu')
+    h = sub.add_parser('heldout', help="policies on the training run's held-out Ys",
+                       description="Success of policies on the training run's held-out bifurcations (the "
+                                   'procedural Ys of shape seed 1, episode seeds 10,000 + i, deterministic '
+                                   'actions); one JSON line per policy.')
+    h.add_argument('policies', nargs='+', help=POLICY_HELP)
+    h.add_argument('--episodes', type=positive_int, default=20, help='episodes per policy (default %(default)s)')
+    h.add_argument('--driver', choices=DRIVERS, default=DEFAULT_DRIVER, help=DRIVER_HELP)
+    h.set_defaults(func=cli_errors(_heldout))
+
+
+def _validate(args) -> int:
+    from .core.env import EnvConfig
+    from .core.validation import parse_cells, validate
+    cells = parse_cells(args.cells)
+    policies = [(name, load_policy(name)) for name in args.policies]       # every name checked before any run
+    env_config = EnvConfig.with_driver(args.driver)
+    for name, policy in policies:
+        line = {'policy': name, 'driver': args.driver, 'condition': args.condition, 'episodes': args.episodes}
+        line.update(validate(policy, cells, args.episodes, args.condition, env_config))
+        print(json.dumps(line), flush=True)
+    return 0
+
+
+def _heldout(args) -> int:
+    from .core.env import EnvConfig
+    from .core.validation import heldout
+    policies = [(name, load_policy(name)) for name in args.policies]
+    env_config = EnvConfig.with_driver(args.driver)
+    for name, policy in policies:
+        line = {'policy': name, 'driver': args.driver, 'episodes': args.episodes}
+        line.update(heldout(policy, args.episodes, env_config))
+        print(json.dumps(line), flush=True)
+    return 0
 
 
 def _progress(total: int, desc: str):

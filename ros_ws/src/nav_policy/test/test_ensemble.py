@@ -5,9 +5,10 @@ import numpy as np
 import pytest
 
 from nav_policy.cli import DEFAULT_POLICY
-from nav_policy.core.ensemble import PolicyEnsemble, split_ensemble_spec
+from nav_policy.core.ensemble import PolicyEnsemble
 from nav_policy.core.evaluation import OmegaRule
 from nav_policy.core.observation import ObservationConfig
+from nav_policy.core.policies import split_ensemble_spec
 from nav_policy.evaluation_cli import load_policy
 
 

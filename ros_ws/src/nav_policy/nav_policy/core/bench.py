@@ -18,57 +18,22 @@ blocks; the fastest block is reported too (a second job on the machine shows as 
 """
 from __future__ import annotations
 
-import contextlib
 import time
 from dataclasses import dataclass
 
 import numpy as np
 
-#: fp32 matmul modes of torch's oneDNN CPU backend: 'ieee' (float32) or 'bf16' (bfloat16 products, float32
-#: accumulation; native on CPUs with AVX512-BF16 / AMX); 'auto' is 'bf16' where it is native, 'ieee' elsewhere
-MATMUL_PRECISIONS = ('auto', 'ieee', 'bf16')
-#: how the learner computes SAC's gradient step (SacConfig.update): core/sac_update.py, or SB3's SAC.train
-SAC_UPDATES = ('fused', 'sb3')
+from .precision import (  # noqa: F401  (MATMUL_PRECISIONS, SAC_UPDATES, check_matmul_precision re-exported)
+    MATMUL_PRECISIONS,
+    SAC_UPDATES,
+    check_matmul_precision,
+    matmul_precision,
+    native_bf16,
+    resolve_matmul_precision,
+)
+
 PAPER_STEPS = 175_000
 BAR_MINUTES = 60.0
-
-
-def check_matmul_precision(mode: str, what: str = 'matmul precision') -> None:
-    """A ``ValueError`` naming ``what`` unless ``mode`` is one of :data:`MATMUL_PRECISIONS`."""
-    if mode not in MATMUL_PRECISIONS:
-        raise ValueError(f'{what} must be one of {MATMUL_PRECISIONS}, got {mode!r}')
-
-
-def resolve_matmul_precision(mode: str) -> str:
-    """The matmul mode ``mode`` runs at: 'auto' becomes 'bf16' on a CPU with native bfloat16, 'ieee' elsewhere."""
-    check_matmul_precision(mode)
-    if mode == 'auto':
-        return 'bf16' if native_bf16() else 'ieee'
-    return mode
-
-
-@contextlib.contextmanager
-def matmul_precision(mode: str):
-    """Run the block with torch's CPU fp32 matmuls (``Linear`` layers) at ``mode`` (resolved by
-    :func:`resolve_matmul_precision`); restores the previous mode."""
-    import torch
-    mode = resolve_matmul_precision(mode)
-    if mode == 'bf16' and not native_bf16():
-        raise ValueError("matmul precision 'bf16' needs a CPU with native bfloat16 (AVX512-BF16 or AMX); "
-                         "this one has none: use 'ieee'")
-    backend = torch.backends.mkldnn.matmul
-    before = backend.fp32_precision
-    backend.fp32_precision = mode
-    try:
-        yield
-    finally:
-        backend.fp32_precision = before
-
-
-def native_bf16() -> bool:
-    """Whether oneDNN runs bfloat16 natively on this CPU (the motion network's inference asks the same)."""
-    from fluoro_motion.core.inference import native_bf16 as motion_native_bf16
-    return motion_native_bf16()
 
 
 @dataclass(frozen=True)
@@ -99,7 +64,7 @@ def bench_training_step(cfg: PolicyBenchConfig = PolicyBenchConfig(), progress=N
     from stable_baselines3.common.logger import Logger
 
     from .env import EnvConfig, GuidewireNavEnv
-    from .evaluation import OmegaRule
+    from .policies import OmegaRule
     from .scenarios import ProceduralConfig, ProceduralScenarios
     from .training import SacConfig, make_sac
     from .warm_start import collect_demonstrations

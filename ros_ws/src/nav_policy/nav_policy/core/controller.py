@@ -22,13 +22,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .driver import DriverConfig, InsertionDriver, driver_config
+from .driver import DEFAULT_DRIVER, DriverConfig, InsertionDriver, driver_config
 from .observation import Observation, ObservationBuilder, ObservationConfig
 from .path_geometry import PathPolyline, wire_arc
 from .shape_sources import SENSED_LENGTH_MM, distal_part
-
-#: the insertion driver a controller runs by default: the one of the main job and Table I
-DEFAULT_DRIVER = 'retry-search-short-transit'
 
 
 @dataclass(frozen=True)

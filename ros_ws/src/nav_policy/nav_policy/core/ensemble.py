@@ -1,30 +1,15 @@
 """Several policies as one controller: the mean of their actions.
 
 Seeds of one training recipe differ tree by tree (nav_policy README, "Seeds of the shipped recipe"); averaging
-their deterministic actions is the plain way to use several of them at once. Named in ``load_policy`` (and so
-in ``gwnav policy eval|table --policy`` and the node's ``policy`` parameter) as ``A.zip+B.zip+...``; a member
-may be anything ``load_policy`` takes but another ensemble.
+their deterministic actions is the plain way to use several of them at once. Named ``A.zip+B.zip+...`` in a policy
+name (:mod:`.policies`: ``gwnav policy eval|table --policy``, the node's ``policy`` parameter); a member may be
+anything a policy name names but another ensemble.
 """
 from __future__ import annotations
 
 import numpy as np
 
 from .controller import policy_action
-
-#: joins the members' specs in one policy spec: ``A.zip+B.zip+rule:-0.15``
-ENSEMBLE_SEPARATOR = '+'
-
-
-def is_ensemble_spec(text: str) -> bool:
-    return ENSEMBLE_SEPARATOR in text
-
-
-def split_ensemble_spec(text: str) -> list[str]:
-    """``'a.zip+b.zip'`` -> ``['a.zip', 'b.zip']``; ValueError on an empty member or fewer than two."""
-    members = [m.strip() for m in text.split(ENSEMBLE_SEPARATOR)]
-    if len(members) < 2 or any(not m for m in members):
-        raise ValueError(f"an ensemble is two or more policies joined by '{ENSEMBLE_SEPARATOR}', got {text!r}")
-    return members
 
 
 class PolicyEnsemble:

@@ -2,12 +2,13 @@
 
 Action: one number in [-1, 1], the proximal rotation rate as a fraction of ``max_rotation_rad_s`` (2 pi rad/s,
 one turn per second, by default). Insertion is not the policy's: :class:`InsertionDriver` advances the wire at a
-speed drawn uniformly in ``insertion_mm_s_range`` and redrawn at random instants (a Poisson process of rate
+speed drawn uniformly in ``Advance.speed_mm_s`` and redrawn at random instants (a Poisson process of rate
 ``speed_change_rate_hz``), and pulls back for ``retract_s`` when the tip is caught (moved less than 1 mm in
-0.4 s), as a clinician or a robot's insertion routine does; ``DriverConfig.retry`` (not the paper's) also draws
-the wire back out of a wrong branch, or from a tip caught at a bifurcation, and advances again, and with
-``retry_turn_deg_range`` turns the wire on each retry (rotate on retract; the driver's rotation replaces the
-policy's action while it turns, the action stays the one in the observation and the reward).
+0.4 s), as a clinician or a robot's insertion routine does (:class:`~nav_policy.core.driver.Advance`); the
+driver's other behaviours (:mod:`.driver`, not the paper's) retry out of a wrong branch, turn the wire on a retry
+(the driver's rotation replaces the policy's action while it turns, the action stays the one in the observation
+and the reward), and so on. By default the environment runs the driver
+:data:`~nav_policy.core.driver.DEFAULT_DRIVER`.
 
 Observation and reward: :mod:`observation` (the paper's Omega and r); the three reward terms are in ``info``.
 Episode outcome: the judge of ``guidewire_sim.core.episode`` (ARCHITECTURE.md), on the *true* current vessels;
@@ -25,7 +26,7 @@ import numpy as np
 
 from guidewire_sim.core.episode import MAX_JAMMED_STEPS, EpisodeJudge, JamWatch
 
-from .driver import DriverConfig, InsertionDriver, driver_config
+from .driver import DEFAULT_DRIVER, DriverConfig, InsertionDriver, driver_config
 from .observation import ObservationBuilder, ObservationConfig, reward_terms
 from .scenarios import Episode, ProceduralScenarios
 from .shape_sources import SENSED_LENGTH_MM, TrueShapeSource
@@ -34,7 +35,7 @@ from .shape_sources import SENSED_LENGTH_MM, TrueShapeSource
 @dataclass(frozen=True)
 class EnvConfig:
     max_rotation_rad_s: float = 2.0 * math.pi
-    driver: DriverConfig = field(default_factory=DriverConfig)
+    driver: DriverConfig = field(default_factory=lambda: driver_config(DEFAULT_DRIVER))
     observation: ObservationConfig = field(default_factory=ObservationConfig)
     sensed_length_mm: float = SENSED_LENGTH_MM
     #: this many non-converged simulator steps in a row end the episode early as a timeout (a jammed wire:

@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 from collections import Counter
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -17,9 +18,16 @@ from guidewire_sim.core.physics.wire import HEART_WIRE, LIVER_WIRE
 from guidewire_sim.core.scenes import SCENE_MOTION, build_tree, make_motion
 
 from .env import EnvConfig, GuidewireNavEnv
-from .observation import ObservationConfig
+from .policies import (  # noqa: F401  (re-exported: their home before core.policies)
+    OMEGA_RULE_THRESHOLD,
+    RULE_PREFIX,
+    OmegaRule,
+    is_rule_spec,
+    parse_rule,
+    rule_from_spec,
+)
+from .rollout import run_policy_episode
 from .scenarios import CONDITIONS, AnatomyScenarios
-from .training import run_policy_episode
 
 #: the paper's Table I (success rate %, "our method" column) and its random baselines
 PAPER_TABLE = {
@@ -93,14 +101,20 @@ def build_scenarios(spec: EvalSpec, centerlines=None) -> AnatomyScenarios:
     return AnatomyScenarios(tree, wire, spec.condition, motion, centerlines)
 
 
+def shipped_motion_model() -> Path:
+    """The motion network fluoro_motion ships (its ``gwnav motion`` commands' default model)."""
+    import fluoro_motion
+    return Path(fluoro_motion.__file__).resolve().parent / 'models' / 'motion_net.pt'
+
+
 def predicted_provider(spec: EvalSpec, tree, motion):
     """The motion network's centerline update for ``tree`` moving with ``motion`` (frames rendered from the CT)."""
-    from fluoro_motion.cli import DEFAULT_MODEL
     from fluoro_motion.core.live_update import predicted_centerlines
     field = getattr(motion, 'field', None)
     if field is None or not hasattr(field, 'modes'):
         raise ValueError('predicted centerlines need a motion field the fluoroscopy renderer can deform the CT with')
-    provider = predicted_centerlines(spec.motion_model or DEFAULT_MODEL, tree, field, spec.update_hz, spec.seed)
+    model = spec.motion_model or shipped_motion_model()
+    provider = predicted_centerlines(model, tree, field, spec.update_hz, spec.seed)
     inside = provider.predictor.grid.contains(tree.all_points())
     if not inside.all():
         raise ValueError(f'{int((~inside).sum())} of {inside.size} centerline points of {tree.name!r} lie outside '
@@ -116,97 +130,6 @@ class RandomPolicy:
 
     def __call__(self, obs) -> np.ndarray:
         return self.rng.uniform(-1.0, 1.0, size=1).astype(np.float32)
-
-
-#: default omega threshold of :class:`OmegaRule` (below it the tip already bends away from the wrong branch)
-OMEGA_RULE_THRESHOLD = -0.15
-
-
-class OmegaRule:
-    """A fixed baseline controller on the paper's Omega: turn at full speed (``rate`` of the action range) while
-    ``omega > threshold`` (the tip does not yet bend away from the wrong branch), hold still otherwise.
-
-    It uses only omega, so it shows what the rest of Omega (zeta, lambda, d_v) and learning add; on the CT
-    trees it is also a check that the observation carries what a controller needs.
-
-    ``zeta_threshold`` (None: off) adds a second reason to turn, at ``zeta_rate`` (default ``rate``):
-    ``zeta_t[0] < zeta_threshold``, the distal tip tangent not yet along the path's centerline one diameter
-    ahead. Within a diameter of a bifurcation that centerline lies in the branch towards the target, so the
-    gated rule keeps turning until the tip points into that branch, not only away from the wrong one (omega
-    says nothing about the right branch where the two daughters are not opposite around the parent; nav_policy
-    README, "Junction by junction")."""
-
-    def __init__(self, threshold: float = OMEGA_RULE_THRESHOLD, rate: float = 1.0,
-                 observation: ObservationConfig = ObservationConfig(), zeta_threshold: float | None = None,
-                 zeta_rate: float | None = None) -> None:
-        if not (math.isfinite(threshold) and -1.0 <= threshold <= 1.0):
-            raise ValueError(f'rule threshold must be in [-1, 1], got {threshold}')
-        if not (math.isfinite(rate) and -1.0 <= rate <= 1.0 and rate != 0.0):
-            raise ValueError(f'rule rate must be in [-1, 1] and not 0, got {rate}')
-        if zeta_threshold is not None and not (math.isfinite(zeta_threshold) and -1.0 <= zeta_threshold <= 1.0):
-            raise ValueError(f'rule zeta threshold must be in [-1, 1], got {zeta_threshold}')
-        if zeta_rate is not None and not (math.isfinite(zeta_rate) and -1.0 <= zeta_rate <= 1.0 and zeta_rate != 0.0):
-            raise ValueError(f'rule zeta rate must be in [-1, 1] and not 0, got {zeta_rate}')
-        self.threshold, self.rate = float(threshold), float(rate)
-        self.zeta_threshold = None if zeta_threshold is None else float(zeta_threshold)
-        self.zeta_rate = self.rate if zeta_rate is None else float(zeta_rate)
-        names = observation.names()
-        self.omega_index, self.zeta_index = names.index('omega'), names.index('zeta_t[0]')
-
-    def __call__(self, obs) -> np.ndarray:
-        o = np.asarray(obs, float).reshape(1, -1)
-        return self.batch_actions(o)[0].astype(np.float32)
-
-    def batch_actions(self, obs):
-        """The rule's actions (B, 1) for observations (B, n): a numpy array or a torch tensor, same kind and
-        dtype out (the warm start's regularisation evaluates it on replay batches)."""
-        towards_wrong = (obs[:, self.omega_index] > self.threshold)[:, None]
-        action = towards_wrong * self.rate
-        if self.zeta_threshold is not None:
-            off_path = (obs[:, self.zeta_index] < self.zeta_threshold)[:, None]
-            action = action + (off_path & ~towards_wrong) * self.zeta_rate
-        if isinstance(obs, np.ndarray):
-            return action.astype(obs.dtype)
-        return action.to(obs.dtype)    # a torch tensor
-
-    def spec(self) -> str:
-        """The ``rule:THRESHOLD[,ZETA[,ZETA_RATE]]`` text that builds this rule (``load_policy``,
-        ``--warm-start-rule``); those build rules turning at full speed (``rate`` 1)."""
-        text = f'rule:{self.threshold:g}'
-        if self.zeta_threshold is not None:
-            text += f',{self.zeta_threshold:g}' + ('' if self.zeta_rate == self.rate else f',{self.zeta_rate:g}')
-        return text
-
-
-#: the text that names an :class:`OmegaRule` instead of a policy file: ``rule[:THRESHOLD[,ZETA[,ZETA_RATE]]]``
-RULE_PREFIX = 'rule'
-
-
-def is_rule_spec(text: str) -> bool:
-    return text == RULE_PREFIX or text.startswith(RULE_PREFIX + ':')
-
-
-def rule_from_spec(spec: str) -> OmegaRule:
-    """``rule[:THRESHOLD[,ZETA[,ZETA_RATE]]]`` -> :class:`OmegaRule` (``gwnav policy eval --policy``, the warm
-    start's teacher); ValueError otherwise."""
-    if not is_rule_spec(spec):
-        raise ValueError(f'a rule is rule[:THRESHOLD[,ZETA[,ZETA_RATE]]], got {spec!r}')
-    return parse_rule(spec[len(RULE_PREFIX) + 1:])
-
-
-def parse_rule(text: str) -> OmegaRule:
-    """``THRESHOLD``, ``THRESHOLD,ZETA`` or ``THRESHOLD,ZETA,ZETA_RATE`` (or empty: the defaults) ->
-    :class:`OmegaRule`; ValueError otherwise."""
-    parts = text.split(',') if text else []
-    try:
-        values = [float(p) for p in parts]
-    except ValueError:
-        raise ValueError(f'a rule is rule[:THRESHOLD[,ZETA[,ZETA_RATE]]] with numbers, got {text!r}') from None
-    if len(values) > 3:
-        raise ValueError(f'a rule is rule[:THRESHOLD[,ZETA[,ZETA_RATE]]], got {len(values)} numbers in {text!r}')
-    threshold = values[0] if values else OMEGA_RULE_THRESHOLD
-    return OmegaRule(threshold, zeta_threshold=values[1] if len(values) >= 2 else None,
-                     zeta_rate=values[2] if len(values) == 3 else None)
 
 
 def episode_seeds(spec: EvalSpec) -> np.ndarray:

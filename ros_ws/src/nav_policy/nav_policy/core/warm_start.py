@@ -1,7 +1,7 @@
 """Warm start of SAC from the fixed Omega rule (an option of ``gwnav policy train``, not the paper's method).
 
 The paper trains SAC from scratch. On the CT trees the policy trained that way reaches far fewer targets than the
-fixed rule on the same observation (:class:`~nav_policy.core.evaluation.OmegaRule`, README "Measured"): it learns
+fixed rule on the same observation (:class:`~nav_policy.core.policies.OmegaRule`, README "Measured"): it learns
 to rotate slowly, which the long training Ys allow and the heart's short, curved branches do not. The warm start
 gives SAC the rule's behaviour as its starting point and lets it improve on it with the paper's reward and
 settings:
@@ -27,7 +27,7 @@ settings:
    stays symmetric.
 
 The teacher (``rule``) is the plain Omega rule by default (the shipped policy's);
-``rule:THRESHOLD,ZETA[,ZETA_RATE]`` gates it on zeta as well (:class:`~nav_policy.core.evaluation.OmegaRule`:
+``rule:THRESHOLD,ZETA[,ZETA_RATE]`` gates it on zeta as well (:class:`~nav_policy.core.policies.OmegaRule`:
 keep turning while the distal tip is not yet along the centerline one diameter ahead, which near a bifurcation
 lies in the branch towards the target).
 
@@ -59,7 +59,7 @@ class WarmStartConfig:
     bc_weight: float = 6.0       # the shipped policy's; 2.0 for the one shipped before it (nav_policy README)
     bc_hold_weight: float | None = None   # weight where the rule holds still (None: bc_weight)
     demo_seed_offset: int = 7_777
-    #: the teacher: ``rule:THRESHOLD[,ZETA[,ZETA_RATE]]`` (:func:`~nav_policy.core.evaluation.rule_from_spec`);
+    #: the teacher: ``rule:THRESHOLD[,ZETA[,ZETA_RATE]]`` (:func:`~nav_policy.core.policies.rule_from_spec`);
     #: the shipped policy's is the plain Omega rule
     rule: str = 'rule:-0.15'
 
@@ -77,8 +77,8 @@ class WarmStartConfig:
         self.teacher()      # a malformed rule fails here, before any training
 
     def teacher(self):
-        """The :class:`~nav_policy.core.evaluation.OmegaRule` that ``rule`` names."""
-        from .evaluation import rule_from_spec  # (evaluation imports this module)
+        """The :class:`~nav_policy.core.policies.OmegaRule` that ``rule`` names."""
+        from .policies import rule_from_spec
         return rule_from_spec(self.rule)
 
     @property
