@@ -3,6 +3,7 @@ and process teardown."""
 import os
 import signal
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -70,6 +71,22 @@ def expected_pixels():
     return (np.arange(256 * 256, dtype=np.uint32) * 7 % 65536).astype('<u2').reshape(256, 256)
 
 
+#: how long a graph count must stay at its expected value: a second participant started with the first is
+#: discovered well within it on localhost
+SETTLE_S = 1.0
+
+
+def assert_count_stays(count, expected: int, node) -> None:
+    """``count()`` (a publisher or subscription count) is ``expected`` at every spin for SETTLE_S."""
+    seen, end = set(), time.monotonic() + SETTLE_S
+
+    def settled():
+        seen.add(count())
+        return time.monotonic() >= end
+    spin_until(settled, SETTLE_S + 5.0, node=node, what='the graph count to settle')
+    assert seen == {expected}, f'counts seen {sorted(seen)}, expected only {expected}'
+
+
 @pytest.mark.ros
 def test_environment_is_isolated(ros_domain_id):
     assert os.environ['ROS_DOMAIN_ID'] == str(ros_domain_id) and 1 <= ros_domain_id <= 101
@@ -83,13 +100,16 @@ def test_string_from_subprocess_publisher(start_process, ros_node):
     pub = start_process(['python', '-c', PUBLISHER, 'string', 'gwnav_smoke/chatter'], name='string_pub')
     pub.wait_for_output('publisher ready', timeout_s=20)
     sub = ros_node.create_subscription(String, 'gwnav_smoke/chatter', lambda msg: None, 10)
-    assert wait_for_publisher_count(sub, 1, timeout_s=10) >= 1
+    # exactly the subprocess's publisher: the test domain holds nothing else (a stray one would be a leak)
+    assert wait_for_publisher_count(sub, 1, timeout_s=10) == 1
     msgs = wait_for_messages(ros_node, 'gwnav_smoke/chatter', String, 3, timeout_s=10)
     assert all(m.data.startswith('hello ') for m in msgs)
     numbers = [int(m.data.split()[1]) for m in msgs]
     assert numbers == sorted(numbers)
+    assert_count_stays(sub.get_publisher_count, 1, ros_node)
     assert pub.stop() == 0, pub.output()   # SIGINT -> clean rclpy shutdown
     assert 'published ' in pub.output()
+    spin_until(lambda: sub.get_publisher_count() == 0, 10.0, node=ros_node, what='the stopped publisher to leave')
 
 
 @pytest.mark.ros
@@ -97,12 +117,13 @@ def test_mono16_image_from_subprocess_publisher(start_process, ros_node):
     from sensor_msgs.msg import Image
 
     start_process(['python', '-c', PUBLISHER, 'image', 'fluoro/image'], name='image_pub')
-    assert wait_for_publisher_count(ros_node, 1, timeout_s=20, topic='fluoro/image') >= 1
+    assert wait_for_publisher_count(ros_node, 1, timeout_s=20, topic='fluoro/image') == 1
     msg = wait_for_message(ros_node, 'fluoro/image', Image, timeout_s=10)
     assert (msg.height, msg.width, msg.encoding, msg.step) == (256, 256, 'mono16', 512)
     assert msg.header.frame_id == 'fluoro_optical'
     pixels = np.frombuffer(msg.data, dtype='<u2').reshape(msg.height, msg.width)
     np.testing.assert_array_equal(pixels, expected_pixels())
+    assert_count_stays(lambda: ros_node.count_publishers('fluoro/image'), 1, ros_node)
 
 
 @pytest.mark.ros
@@ -118,12 +139,13 @@ def test_subscription_count_from_publisher_side(ros_node, start_process):
          'n.create_subscription(String, "gwnav_smoke/reverse", lambda m: print("got", m.data, flush=True), 10)\n'
          'try:\n  rclpy.spin(n)\nexcept (KeyboardInterrupt, ExternalShutdownException):\n  pass\n'],
         name='listener')
-    assert wait_for_subscription_count(pub, 1, timeout_s=20) >= 1
+    assert wait_for_subscription_count(pub, 1, timeout_s=20) == 1
 
     def published_and_heard():
         pub.publish(String(data='ping'))
         return 'got ping' in listener.output()
     spin_until(published_and_heard, timeout_s=10, node=ros_node, what='the listener to print the message')
+    assert_count_stays(pub.get_subscription_count, 1, ros_node)
 
 
 @pytest.mark.ros

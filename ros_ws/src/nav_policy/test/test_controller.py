@@ -51,7 +51,13 @@ def test_controller_reproduces_the_env_step_by_step(driver):
         turned += cmd.driver_turning
         centerlines = sim.centerline_points_now()
         done, steps = term or trunc, steps + 1
-    assert steps > 50 and info['outcome'] in ('success', 'failure', 'timeout')
+    # the policy steers away from the wrong branch (omega) and reaches T1 (every seed 0-7 tried, both drivers); the
+    # env's verdict is the judge's on the final state of the moving vessels
+    assert steps > 50 and info['outcome'] == 'success' and term and not trunc, info['reason']
+    from guidewire_sim.core.episode import EpisodeJudge
+    st = sim.state
+    assert EpisodeJudge(tree, 'T1').evaluate(st.tip_mm, st.out_of_vessel, info['elapsed_s'],
+                                             sim.centerline_points_now()).outcome == 'success'
 
 
 @pytest.mark.unit

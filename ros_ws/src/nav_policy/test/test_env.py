@@ -105,17 +105,40 @@ def test_retrying_driver_turns_a_wrong_branch_entry_into_another_try():
     assert retry['outcome'] == 'success' and retry['retries'] >= 1
 
 
+class _TipTowardsOutlet1:
+    """The static Y's episodes with the J tip turned towards outlet 1 (+x: initial rotation 0) and one target."""
+
+    def __init__(self, target: str) -> None:
+        self.inner = AnatomyScenarios(ybif_tree(), HEART_WIRE, 'static', targets=[target])
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+    def sample(self, rng):
+        from dataclasses import replace
+        return replace(self.inner.sample(rng), initial_rotation_rad=0.0)
+
+
 @pytest.mark.unit
-def test_static_y_episode_reaches_an_outcome_and_reports_it():
-    env = GuidewireNavEnv(AnatomyScenarios(ybif_tree(), HEART_WIRE, 'static'))
+@pytest.mark.parametrize('target,driver,outcome,reason', [
+    ('T1', None, 'success', 'tip within 2.00 mm of target T1'),
+    ('T2', 'paper', 'failure', 'into branch 1 (off the path to T2; limit 4.0 mm)'),
+    ('T2', None, 'timeout', 'no outcome within'),
+], ids=['towards-target', 'away-paper-driver', 'away-retrying-driver'])
+def test_static_y_episode_reaches_an_outcome_and_reports_it(target, driver, outcome, reason):
+    """A policy that never turns, the J tip towards outlet 1: the wire enters outlet 1 whatever the seed (it only
+    draws the insertion speeds). So T1 is reached; for T2 the paper's driver pushes the tip one diameter into the
+    wrong branch (failure), the retrying driver draws it back and tries again, the same way, until the time limit."""
+    env = GuidewireNavEnv(_TipTowardsOutlet1(target), EnvConfig.with_driver(driver) if driver else EnvConfig())
     obs, info = env.reset(seed=0)
     done, n = False, 0
     while not done:
         obs, r, term, trunc, info = env.step(np.array([0.0], np.float32))
         done = term or trunc
         n += 1
-    assert info['outcome'] in ('success', 'failure', 'timeout')
-    assert (info['outcome'] == 'timeout') == trunc
+    assert info['outcome'] == outcome and reason in info['reason'], info['reason']
+    assert (info['outcome'] == 'timeout') == trunc and term == (outcome != 'timeout')
+    assert (info['retries'] > 0) == (outcome == 'timeout')
     assert n < 3000
 
 
