@@ -23,6 +23,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from .fibre import FibreCalibration
+from .mechanics import WireMechanics
 from .reconstruct import ReconstructionConfig, ReferencePose, integrate_darboux, reconstruct_shape
 from .so3 import angle_between
 
@@ -60,12 +61,21 @@ class RunConfig:
             raise ValueError('RunConfig: episodes_per_target, max_steps and sample_every must be >= 1')
 
 
+#: ``FibreDesign.sensor``: 'graded' (the explicit graded layout of the design's own fields, as first
+#: evaluated) or a preset of ``guidewire_sim.core.sensors.models`` ('fbg-array', 'ofdr', 'legacy-dense')
+DESIGN_SENSORS = ('graded', 'fbg-array', 'ofdr', 'legacy-dense')
+
+
 @dataclass(frozen=True)
 class FibreDesign:
-    """One evaluated variant: graded grating layout, interrogator noise, mounting and reconstruction."""
+    """One evaluated variant: sensor, its spacing and noise, mounting and reconstruction.
+
+    ``sensor`` 'graded': the layout of the fields below. A preset ('fbg-array', 'ofdr', 'legacy-dense'): its
+    datasheet values, with ``distal_spacing_mm`` as the array's grating spacing or the OFDR gauge pitch
+    (None: the preset's) and ``noise_pm`` (FBG) or ``noise_ue`` (OFDR) as its noise."""
 
     noise_pm: float = 1.0
-    distal_spacing_mm: float = 1.0      # dense gratings over the distal part ...
+    distal_spacing_mm: float | None = 1.0   # dense gratings over the distal part ...
     proximal_spacing_mm: float = 10.0   # ... sparse beyond it
     distal_length_mm: float = 150.0
     sensed_length_mm: float = 250.0
@@ -76,25 +86,83 @@ class FibreDesign:
     spin_rad_per_mm: float = 0.0     # helical outer cores (twist sensing needs > 0 and fit_twist)
     fit_twist: bool = False
     interpolation: str = 'linear'
+    sensor: str = 'graded'
+    reconstruction: str = 'interpolation'   # reconstruct.METHODS
+    noise_ue: float = 2.0            # OFDR strain noise per gauge and core
+
+    def __post_init__(self) -> None:
+        if self.sensor not in DESIGN_SENSORS:
+            raise ValueError(f'unknown sensor {self.sensor!r}; choose from {DESIGN_SENSORS}')
+
+    def sensor_model(self):
+        """The ``guidewire_sim.core.sensors.models`` config of a preset sensor (None for 'graded')."""
+        if self.sensor == 'graded':
+            return None
+        from guidewire_sim.core.sensors.models import sensor_config
+        kw = {'twist_coupling': self.twist_coupling}
+        if self.sensor == 'ofdr':
+            kw['noise_ue'] = self.noise_ue
+            if self.distal_spacing_mm is not None:
+                kw['gauge_pitch_mm'] = self.distal_spacing_mm
+        else:
+            kw['noise_pm'] = self.noise_pm
+            if self.distal_spacing_mm is not None:
+                kw['spacing_mm'] = self.distal_spacing_mm
+                if self.sensor == 'fbg-array':
+                    kw['proximal_spacing_mm'] = max(self.proximal_spacing_mm, self.distal_spacing_mm)
+        return sensor_config(self.sensor, **kw)
 
     def layout(self):
+        model = self.sensor_model()
+        if model is not None:
+            return model.layout()
         from guidewire_sim.core.sensors.fbg import FibreLayout
         return FibreLayout.graded(self.distal_spacing_mm, self.proximal_spacing_mm, self.distal_length_mm,
                                   self.sensed_length_mm, self.first_mm, core_offset_um=self.core_offset_um,
                                   grating_length_mm=self.grating_length_mm, spin_rad_per_mm=self.spin_rad_per_mm)
 
     def sensor_config(self, seed: int):
+        model = self.sensor_model()
+        if model is not None:
+            return model.sensor_config(seed)
         from guidewire_sim.core.sensors.fbg import SensorConfig
         return SensorConfig(noise_pm=self.noise_pm, twist_coupling=self.twist_coupling, seed=seed)
 
-    def reconstruction_config(self) -> ReconstructionConfig:
-        return ReconstructionConfig(interpolation=self.interpolation, twist=self.fit_twist)
+    def make_sensor(self, wire, seed: int):
+        """The simulated sensor in ``wire`` (``measure``, ``shape``, ``reset``, ``layout``)."""
+        model = self.sensor_model()
+        if model is not None:
+            from guidewire_sim.core.sensors.models import ShapeSensor
+            return ShapeSensor(model, wire, seed)
+        from guidewire_sim.core.sensors.fbg import FbgSensor
+        return FbgSensor(self.layout(), wire, self.sensor_config(seed))
+
+    def reconstruction_config(self, wire=None) -> ReconstructionConfig:
+        """The reconstruction; 'mechanics' needs the simulator's ``wire`` (``GuidewireConfig``)."""
+        if self.reconstruction != 'interpolation':
+            if wire is None:
+                raise ValueError(f'the {self.reconstruction!r} reconstruction needs the wire')
+            return ReconstructionConfig(interpolation=self.interpolation, twist=self.fit_twist,
+                                        method=self.reconstruction, wire=WireMechanics.from_wire(wire))
+        return ReconstructionConfig(interpolation=self.interpolation, twist=self.fit_twist,
+                                    method=self.reconstruction)
+
+    @property
+    def noise(self) -> float:
+        """The sensor's noise in its own unit: pm (FBG), microstrain (OFDR)."""
+        return self.noise_ue if self.sensor == 'ofdr' else self.noise_pm
 
     def label(self) -> dict:
-        return {'noise_pm': self.noise_pm, 'distal_spacing_mm': self.distal_spacing_mm,
-                'proximal_spacing_mm': self.proximal_spacing_mm, 'twist_coupling': self.twist_coupling,
-                'spin_rad_per_mm': self.spin_rad_per_mm, 'fit_twist': self.fit_twist,
-                'interpolation': self.interpolation}
+        model = self.sensor_model()
+        spacing = (self.distal_spacing_mm if model is None else
+                   model.gauge_pitch_mm if self.sensor == 'ofdr' else model.spacing_mm)
+        return {'sensor': self.sensor, 'reconstruction': self.reconstruction, 'noise': self.noise,
+                'noise_unit': 'ue' if self.sensor == 'ofdr' else 'pm', 'noise_pm': self.noise_pm,
+                'noise_ue': self.noise_ue if self.sensor == 'ofdr' else None, 'distal_spacing_mm': spacing,
+                'proximal_spacing_mm': (self.proximal_spacing_mm if model is None or self.sensor == 'ofdr'
+                                        else model.proximal_spacing_mm),
+                'twist_coupling': self.twist_coupling, 'spin_rad_per_mm': self.spin_rad_per_mm,
+                'fit_twist': self.fit_twist, 'interpolation': self.interpolation}
 
 
 @dataclass(frozen=True)
@@ -217,7 +285,8 @@ def evaluate_sample(sample: WireSample, sensor, design: FibreDesign) -> dict:
     pts = _comparison_points(sample, ref.arc_length_mm)
     extra = np.concatenate([pts['nodes'], [pts['last_edge_middle'], pts['tip_middle']]])
     est = reconstruct_shape(meas.wavelength_shift_pm, meas.arc_length_mm, FibreCalibration.from_layout(sensor.layout),
-                            ref, meas.tip_arc_length_mm, design.reconstruction_config(), output_arc_mm=extra)
+                            ref, meas.tip_arc_length_mm, design.reconstruction_config(sample.wire),
+                            output_arc_mm=extra)
     out = _errors(sample, est.position_at(pts['nodes']), est.tangent_at([pts['last_edge_middle']])[0],
                   est.curvature_vector_at([pts['tip_middle']])[0], _truth(sample, shape, pts))
     out['node_arc_mm'] = pts['nodes'] - ref.arc_length_mm
@@ -229,12 +298,11 @@ def evaluate_sample(sample: WireSample, sensor, design: FibreDesign) -> dict:
 
 def reconstruct_sample(sample: WireSample, design: FibreDesign, seed: int = 0):
     """The :class:`ShapeEstimate` of one state measured with a fresh sensor of ``design``."""
-    from guidewire_sim.core.sensors.fbg import FbgSensor
-    sensor = FbgSensor(design.layout(), sample.wire, design.sensor_config(seed))
+    sensor = design.make_sensor(sample.wire, seed)
     meas = sensor.measure(sample.state)
     ref = ReferencePose(meas.reference_arc_length_mm, meas.reference_position_mm, meas.reference_frame)
     return reconstruct_shape(meas.wavelength_shift_pm, meas.arc_length_mm, FibreCalibration.from_layout(sensor.layout),
-                             ref, meas.tip_arc_length_mm, design.reconstruction_config())
+                             ref, meas.tip_arc_length_mm, design.reconstruction_config(sample.wire))
 
 
 def floor_sample(sample: WireSample, sensor) -> dict:
@@ -284,7 +352,6 @@ def error_profile(rows: list[dict], bin_mm: float = 5.0) -> dict:
 def evaluate_designs(samples: list[WireSample], designs: list[FibreDesign], seed: int = 0, progress=None,
                      keep_rows: bool = False) -> list[dict]:
     """Per design: label, summaries per scene and overall, error profile (and the raw rows if asked)."""
-    from guidewire_sim.core.sensors.fbg import FbgSensor
     scenes = sorted({s.scene for s in samples})
     results = []
     for k, design in enumerate(designs):
@@ -295,7 +362,7 @@ def evaluate_designs(samples: list[WireSample], designs: list[FibreDesign], seed
         for smp in samples:
             key = smp.scene
             if key not in sensors:
-                sensors[key] = FbgSensor(layout, smp.wire, design.sensor_config(seed))
+                sensors[key] = design.make_sensor(smp.wire, seed)
             sensor = sensors[key]
             if smp.episode != last_episode:       # a new run: new noise stream, drift restarts
                 sensor.reset(seed + 1000 * k + smp.episode)

@@ -121,7 +121,11 @@ def fit_gratings(shift_pm: np.ndarray, tip_distance_mm: np.ndarray, calibration:
     aw = a * w
     y = np.where(read, strain, 0.0)
     n_unknown = a.shape[2]
-    sv = np.linalg.svd(aw, compute_uv=False)
+    if calibration.spin_rad_per_mm == 0.0 and read.all():
+        # straight cores, every core read: one design for all gratings (the same test and solve, once)
+        sv = np.repeat(np.linalg.svd(aw[:1], compute_uv=False), len(aw), axis=0)
+    else:
+        sv = np.linalg.svd(aw, compute_uv=False)
     ok = (read.sum(1) >= n_unknown) & (sv[:, -1] > MIN_DESIGN_CONDITION * sv[:, 0])
     u = np.full((len(strain), n_unknown), np.nan)
     resid = np.full(len(strain), np.nan)

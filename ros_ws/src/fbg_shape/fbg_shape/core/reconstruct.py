@@ -26,7 +26,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .fibre import FibreCalibration, GratingFit, fit_gratings
-from .so3 import exp_map
+from .mechanics import MechanicsField, WireMechanics
+from .so3 import exp_map, exp_map_tangent, quat_from_rotvec, quat_prefix_products, quat_to_matrix
 
 log = logging.getLogger(__name__)
 
@@ -35,6 +36,10 @@ _MAGNUS_COMMUTATOR = math.sqrt(3.0) / 12.0
 #: the reference frame must be a rotation to this accuracy (|F^T F - I|, det F > 0)
 FRAME_ORTHONORMAL_TOL = 1e-6
 INTERPOLATIONS = ('linear', 'cubic', 'nearest')
+#: what fills the wire between the gratings: 'interpolation' of the curvature (``interpolation``), or
+#: 'mechanics': the rod's rest shape and stiffness profile with a moment linear between gratings, zero at the
+#: free tip (:mod:`.mechanics`; needs ``ReconstructionConfig.wire``)
+METHODS = ('interpolation', 'mechanics')
 #: a grating reaching into the introducer is used when at least this fraction of it lies beyond the reference
 MIN_STRADDLE_FRACTION = 0.25
 
@@ -64,15 +69,35 @@ class ReferencePose:
 
 @dataclass(frozen=True)
 class ReconstructionConfig:
+    """How the shape is reconstructed. ``method`` selects :data:`METHODS` (the node's ``reconstruction``
+    parameter): 'interpolation' (default; ``interpolation`` says how) or 'mechanics' (``wire`` required)."""
+
     interpolation: str = 'linear'   # of the Darboux vector between gratings: 'linear' or 'cubic' (natural spline)
     step_mm: float = 0.25           # largest integration step
     twist: bool = False             # fit the fibre's twist (needs a centre core and spun outer cores)
     start_at_reference: bool = True  # interpolate only gratings lying wholly beyond the reference (module doc)
     gap_warning_mm: float = 15.0    # log a warning when the used gratings leave a longer stretch uncovered
+    method: str = 'interpolation'   # METHODS
+    wire: WireMechanics | None = None   # the wire's rest shape and stiffness (method 'mechanics')
+    #: 'mechanics' from the reference to the first grating: the moment 'linear' (the first interval's slope)
+    #: or 'hold' (constant, as the interpolation)
+    proximal_moment: str = 'linear'
+    #: 'mechanics': between gratings closer than this the curvature readings are interpolated (mechanics.py, 5)
+    mechanics_min_gap_mm: float = 2.0
 
     def __post_init__(self) -> None:
         if self.interpolation not in INTERPOLATIONS:
             raise ValueError(f'ReconstructionConfig.interpolation must be one of {INTERPOLATIONS}')
+        if self.method not in METHODS:
+            raise ValueError(f'ReconstructionConfig.method must be one of {METHODS}, got {self.method!r}')
+        if not (math.isfinite(self.mechanics_min_gap_mm) and self.mechanics_min_gap_mm >= 0):
+            raise ValueError('ReconstructionConfig.mechanics_min_gap_mm must be finite and >= 0')
+        if self.proximal_moment not in ('linear', 'hold'):
+            raise ValueError("ReconstructionConfig.proximal_moment must be 'linear' or 'hold'")
+        if self.method != 'interpolation' and not isinstance(self.wire, WireMechanics):
+            raise ValueError(f"ReconstructionConfig: method {self.method!r} needs wire=WireMechanics(...)")
+        if self.method != 'interpolation' and self.twist:
+            raise ValueError(f"ReconstructionConfig: method {self.method!r} is for a torsion-free fibre (twist=False)")
         if not (math.isfinite(self.step_mm) and self.step_mm > 0):
             raise ValueError('ReconstructionConfig.step_mm must be finite and > 0')
         if not self.gap_warning_mm > 0:
@@ -111,16 +136,25 @@ class DarbouxField:
         return np.column_stack([np.interp(s, self.s, self.omega[:, k]) for k in range(3)])
 
 
+def _magnus(darboux, s0: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Magnus rotation vectors (N, 3) and body-frame displacements (N, 3) of steps of length h (N,) from s0."""
+    n = len(s0)
+    # omega at the two Gauss points and at the half-way points used for the tangents there, in one call
+    w = darboux(np.concatenate([s0 + _GAUSS[0] * h, s0 + _GAUSS[1] * h, s0 + 0.5 * _GAUSS[0] * h,
+                                s0 + 0.5 * _GAUSS[1] * h]))
+    w1, w2, wh1, wh2 = w[:n], w[n:2 * n], w[2 * n:3 * n], w[3 * n:]
+    hh = h[:, None]
+    theta = 0.5 * hh * (w1 + w2) + _MAGNUS_COMMUTATOR * hh * hh * np.cross(w1, w2)
+    # tangents at the Gauss points (2nd-order increments from the step start), then the Gauss rule on dx/ds = t
+    t1 = exp_map_tangent((_GAUSS[0] * hh) * wh1)
+    t2 = exp_map_tangent((_GAUSS[1] * hh) * wh2)
+    return theta, 0.5 * hh * (t1 + t2)
+
+
 def _increments(darboux, s0: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Rotation (N, 3, 3) and body-frame displacement (N, 3) of steps of length h (N,) starting at s0 (N,)."""
-    g1, g2 = s0 + _GAUSS[0] * h, s0 + _GAUSS[1] * h
-    w1, w2 = darboux(g1), darboux(g2)
-    hh = h[:, None]
-    rot = exp_map(0.5 * hh * (w1 + w2) + _MAGNUS_COMMUTATOR * hh * hh * np.cross(w1, w2))
-    # frames at the Gauss points (2nd-order increments from the step start), then the Gauss rule on dx/ds = t
-    t1 = exp_map((_GAUSS[0] * hh) * darboux(s0 + 0.5 * _GAUSS[0] * h))[:, :, 2]
-    t2 = exp_map((_GAUSS[1] * hh) * darboux(s0 + 0.5 * _GAUSS[1] * h))[:, :, 2]
-    return rot, 0.5 * hh * (t1 + t2)
+    theta, disp = _magnus(darboux, s0, h)
+    return exp_map(theta), disp
 
 
 def integrate_darboux(darboux, grid_mm: np.ndarray, reference: ReferencePose) -> tuple[np.ndarray, np.ndarray]:
@@ -131,11 +165,11 @@ def integrate_darboux(darboux, grid_mm: np.ndarray, reference: ReferencePose) ->
         raise ValueError('integration grid must be strictly increasing with at least 2 points')
     if abs(grid[0] - reference.arc_length_mm) > 1e-9:
         raise ValueError('integration grid must start at the reference arc length')
-    rot, disp = _increments(darboux, grid[:-1], np.diff(grid))
+    theta, disp = _magnus(darboux, grid[:-1], np.diff(grid))
     frames = np.empty((len(grid), 3, 3))
     frames[0] = reference.frame
-    for k in range(len(rot)):
-        frames[k + 1] = frames[k] @ rot[k]
+    # F_k = F_ref R(theta_0) ... R(theta_{k-1}): the products as a quaternion scan
+    frames[1:] = reference.frame @ quat_to_matrix(quat_prefix_products(quat_from_rotvec(theta)))
     pos = np.empty((len(grid), 3))
     pos[0] = reference.position_mm
     pos[1:] = reference.position_mm + np.cumsum(np.einsum('nij,nj->ni', frames[:-1], disp), axis=0)
@@ -247,6 +281,15 @@ def _start_at_reference(readable: np.ndarray, arc: np.ndarray, omega: np.ndarray
     return keep, where, omega
 
 
+def _grid(s0: float, tip: float, step_mm: float, extra: list) -> np.ndarray:
+    n_steps = max(1, int(math.ceil((tip - s0) / step_mm)))
+    grid = np.concatenate([np.linspace(s0, tip, n_steps + 1)] + extra)
+    grid = np.unique(grid[(grid >= s0) & (grid <= tip)])
+    grid = grid[np.concatenate([[True], np.diff(grid) > 1e-9])]
+    grid[0], grid[-1] = s0, tip
+    return grid
+
+
 def reconstruct_shape(shift_pm, arc_length_mm, calibration: FibreCalibration, reference: ReferencePose,
                       tip_arc_length_mm: float, config: ReconstructionConfig = ReconstructionConfig(),
                       output_arc_mm=None) -> ShapeEstimate:
@@ -270,19 +313,22 @@ def reconstruct_shape(shift_pm, arc_length_mm, calibration: FibreCalibration, re
     if config.start_at_reference:
         used, where, omega = _start_at_reference(readable, arc, omega, reference.arc_length_mm,
                                                  calibration.grating_length_mm)
-    darboux = DarbouxField(where[used], omega[used], config.interpolation)
+    if config.method != 'interpolation':
+        kappa = np.column_stack([omega[:, 1], -omega[:, 0]])
+        darboux = MechanicsField(where[used], kappa[used], calibration.grating_length_mm, tip, config.wire,
+                                 config.interpolation,
+                                 reference.arc_length_mm if config.proximal_moment == 'linear' else None,
+                                 config.mechanics_min_gap_mm)
+    else:
+        darboux = DarbouxField(where[used], omega[used], config.interpolation)
     s0 = reference.arc_length_mm
-    n_steps = max(1, int(math.ceil((tip - s0) / config.step_mm)))
-    extra = [darboux.breakpoints]
+    extra = []
     if output_arc_mm is not None:
         out = np.asarray(output_arc_mm, float).ravel()
         if not np.all(np.isfinite(out)):
             raise ValueError('output arc lengths must be finite')
         extra.append(out)
-    grid = np.concatenate([np.linspace(s0, tip, n_steps + 1)] + extra)
-    grid = np.unique(grid[(grid >= s0) & (grid <= tip)])
-    grid = grid[np.concatenate([[True], np.diff(grid) > 1e-9])]
-    grid[0], grid[-1] = s0, tip
+    grid = _grid(s0, tip, config.step_mm, [darboux.breakpoints] + extra)
     pos, frames = integrate_darboux(darboux, grid, reference)
     behind = arc[used][arc[used] <= s0]
     marks = np.concatenate([[behind[-1] if len(behind) else s0], arc[used][(arc[used] > s0)], [tip]])

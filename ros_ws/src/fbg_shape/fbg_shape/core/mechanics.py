@@ -1,0 +1,196 @@
+"""What is known between the sensors: the wire's mechanics (``ReconstructionConfig(method='mechanics')``).
+
+A quasi-static rod's material curvature is its rest curvature plus the elastic part (Kirchhoff rod, isotropic
+section)::
+
+    kappa(s) = kappa_rest(s) + M(s) / EI(s)                                    (1)
+
+with ``M`` the bending moment (2-vector in the cross-section). Between the points where the vessel wall pushes
+on the wire no load acts, so ``dM/ds = -t x n`` with a constant internal force ``n``: the moment changes
+linearly along the wire (exactly so for small deflections), it is continuous where the stiffness jumps, and
+it vanishes at the free tip::
+
+    M(s_tip) = 0                                                              (2)
+
+The rest curvature is the pre-curved tip: ``|kappa_rest| = tip_curvature_per_mm`` over the distal
+``tip_length_mm``, 0 elsewhere, in a direction ``u`` (the wire's m1 seen in the fibre frame, which the free
+fibre does not know: the wire twists between introducer and tip). ``EI`` drops by ``soft_stiffness_ratio``
+over the distal ``soft_length_mm``.
+
+Reconstruction (all 2-vectors in the fibre frame; ``mu = M / EI_shaft`` in 1/mm, ``c(s) = EI_shaft / EI(s)``):
+
+1. each grating g (centre s_g, length L) reads ``kappa_g = f_g k0 u + cbar_g mu_g`` with ``f_g`` its fraction
+   on the pre-curved tip and ``cbar_g`` its mean compliance (the means of (1) over the grating, ``mu`` ~
+   constant over it);
+2. ``u``: the direction of ``sum_g f_g (kappa_g - cbar_g mu_lin(s_g))`` over the gratings on the tip, with
+   ``mu_lin`` the moment of (2) interpolated linearly from the last grating behind the tip (0 when there is
+   none) to the free end: the part of the tip gratings' reading that the moment does not explain;
+3. ``mu_g = (kappa_g - f_g k0 u) / cbar_g`` at every grating, ``mu = 0`` at the tip (2); ``mu`` is linear in
+   between and constant from the reference to the first grating;
+4. ``kappa(s) = k0 chi_tip(s) u + c(s) mu(s)`` (1) is integrated like the interpolated field;
+5. except between gratings closer than ``min_gap_mm`` (distributed sensing): there the readings resolve the
+   wire, and their curvature is interpolated linearly as by the plain method (the discrete rod's moment is not
+   continuous across a stiffness step at the scale of its elements, so (1) would overshoot there).
+
+So an unloaded tip between the last grating and the end keeps its rest circle (the tip is right when no
+grating sits on it), and the curvature jumps by the stiffness ratio at the soft segment's start.
+Units mm, 1/mm. The presets ``heart`` and ``liver`` are the simulator's wires (``guidewire_sim`` HEART_WIRE,
+LIVER_WIRE: nitinol 60 GPa shaft, 6 GPa over the distal 30 mm, tips 4.5 mm at 0.38 /mm and 6.5 mm at 0.26 /mm).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+#: a tip-grating residual below this (1/mm) leaves the tip's bend direction undetermined: +f1 is taken
+MIN_DIRECTION_PER_MM = 1e-9
+
+
+@dataclass(frozen=True)
+class WireMechanics:
+    """The wire as the reconstruction knows it: its pre-curved tip (length, curvature) and stiffness profile
+    (``soft_stiffness_ratio`` = EI of the distal ``soft_length_mm`` / EI of the shaft). ``name`` names a preset
+    (:data:`WIRES`) or ``'custom'``."""
+
+    name: str = 'heart'
+    tip_length_mm: float = 4.5
+    tip_curvature_per_mm: float = 0.38
+    soft_length_mm: float = 30.0
+    soft_stiffness_ratio: float = 0.1
+
+    def __post_init__(self) -> None:
+        for k in ('tip_length_mm', 'tip_curvature_per_mm', 'soft_length_mm'):
+            v = getattr(self, k)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f'WireMechanics.{k} must be finite and >= 0, got {v}')
+        if not (math.isfinite(self.soft_stiffness_ratio) and self.soft_stiffness_ratio > 0):
+            raise ValueError('WireMechanics.soft_stiffness_ratio must be finite and > 0')
+
+    @classmethod
+    def from_wire(cls, wire, name: str = 'custom') -> WireMechanics:
+        """From a ``guidewire_sim`` ``GuidewireConfig`` (or anything with its attributes). With the wire's
+        discretisation (``wire.discretize()``), the soft segment starts where the rod model's stiffness does:
+        at the lower Voronoi bound of the first soft node (the discrete rod's EI lives on its nodes' cells)."""
+        soft = float(wire.soft_length_mm)
+        disc = getattr(wire, 'discretize', None)
+        if disc is not None and wire.soft_length_mm > 0:
+            d = disc()
+            ei = np.asarray(d.EI, float)
+            first = int(np.argmax(ei <= ei.min() * (1 + 1e-12)))
+            if first > 0:
+                soft = float(d.s[-1] - 0.5 * (d.s[first - 1] + d.s[first]))
+        return cls(name, float(wire.tip_length_mm), float(wire.tip_curvature_per_mm), soft,
+                   float(wire.soft_young_modulus_mpa) / float(wire.young_modulus_mpa))
+
+
+#: the simulator's two wires (soft segment 30 mm; its stiffness starts 1.5 mm further back, at the Voronoi bound
+#: of the discrete rod's first soft node: ``WireMechanics.from_wire``; the test checks these against it)
+WIRES = {'heart': WireMechanics('heart', 4.5, 0.38, 31.5, 0.1),
+         'liver': WireMechanics('liver', 6.5, 0.26, 31.5, 0.1)}
+
+
+def wire_mechanics(name: str) -> WireMechanics:
+    if name not in WIRES:
+        raise ValueError(f'unknown wire {name!r}; choose from {sorted(WIRES)}')
+    return WIRES[name]
+
+
+def _overlap(lo: np.ndarray, hi: np.ndarray, a: float, b: float) -> np.ndarray:
+    return np.clip(np.minimum(hi, b) - np.maximum(lo, a), 0.0, None)
+
+
+class MechanicsField:
+    """The body Darboux vector (N, 3) of (1) from grating readings: ``arc_length_mm`` (G,) increasing grating
+    centres, ``curvature_per_mm`` (G, 2) their fitted curvature (fibre frame), each grating ``length_mm`` long;
+    ``tip_arc_length_mm`` the free end. Same interface as ``reconstruct.DarbouxField``."""
+
+    def __init__(self, arc_length_mm: np.ndarray, curvature_per_mm: np.ndarray, length_mm: float,
+                 tip_arc_length_mm: float, wire: WireMechanics, kind: str = 'linear',
+                 start_mm: float | None = None, min_gap_mm: float = 0.0) -> None:
+        s = np.asarray(arc_length_mm, float)
+        kap = np.asarray(curvature_per_mm, float)
+        if len(s) < 1 or kap.shape != (len(s), 2):
+            raise ValueError('MechanicsField needs grating arc lengths (G,) and curvatures (G, 2), G >= 1')
+        self.wire = wire
+        self.s_tip = float(tip_arc_length_mm)
+        self.tip_start = self.s_tip - wire.tip_length_mm
+        self.soft_start = self.s_tip - wire.soft_length_mm
+        self.k0 = wire.tip_curvature_per_mm
+        self.soft_compliance = 1.0 / wire.soft_stiffness_ratio
+        half = 0.5 * length_mm
+        lo, hi = s - half, s + half
+        if length_mm > 0:
+            f = _overlap(lo, hi, self.tip_start, self.s_tip) / length_mm
+            soft = _overlap(lo, hi, self.soft_start, math.inf) / length_mm
+        else:
+            f = (s >= self.tip_start).astype(float)
+            soft = (s >= self.soft_start).astype(float)
+        f = f * (self.k0 > 0)
+        cbar = 1.0 + (self.soft_compliance - 1.0) * soft        # mean compliance over each grating
+        on_tip = f > 0
+        # step 2: the tip's bend direction from what the moment interpolated to the free end leaves unexplained
+        behind = np.flatnonzero(~on_tip)
+        mu_lin = np.zeros((len(s), 2))
+        if len(behind):
+            p = behind[-1]
+            mu_p = kap[p] / cbar[p]
+            w = np.clip((self.s_tip - s) / max(self.s_tip - s[p], 1e-12), 0.0, 1.0)
+            mu_lin = w[:, None] * mu_p[None, :]
+        r = ((kap - cbar[:, None] * mu_lin) * f[:, None])[on_tip].sum(0)
+        norm = float(np.linalg.norm(r))
+        self.tip_direction = r / norm if norm > MIN_DIRECTION_PER_MM else np.array([1.0, 0.0])
+        # step 3: the moment at every grating, 0 at the free end
+        mu = (kap - f[:, None] * self.k0 * self.tip_direction[None, :]) / cbar[:, None]
+        if self.s_tip > s[-1] + 1e-9:
+            s = np.append(s, self.s_tip)
+            mu = np.vstack([mu, np.zeros((1, 2))])
+        # between gratings closer than min_gap_mm the readings resolve the wire: their curvature is interpolated
+        # linearly (step 5); the model fills the longer gaps, the free end and the span from the reference
+        self._gs = np.asarray(arc_length_mm, float)
+        self._gk = kap.copy()
+        self._dense = np.diff(self._gs) < min_gap_mm if len(self._gs) > 1 else np.zeros(0, bool)
+        # the span from the reference (start_mm) to the first grating: the moment keeps the slope of the first
+        # interval (no load between the introducer's exit and the first grating; the exit may hold a moment)
+        if start_mm is not None and start_mm < s[0] - 1e-9 and len(s) >= 2:
+            slope = (mu[1] - mu[0]) / (s[1] - s[0])
+            s = np.insert(s, 0, start_mm)
+            mu = np.vstack([mu[0] + slope * (start_mm - s[1]), mu])
+        self.s, self.mu = s, mu
+        self.kind = kind
+        self._spline = None
+        if kind == 'cubic' and len(s) >= 3:
+            from scipy.interpolate import CubicSpline
+            self._spline = CubicSpline(s, mu, axis=0, bc_type='natural')
+        self.grating_arc_mm = np.asarray(arc_length_mm, float)
+
+    @property
+    def breakpoints(self) -> np.ndarray:
+        """Where the field or its slope jumps: the knots, the tip's start and the soft segment's start."""
+        return np.concatenate([self.s, [self.tip_start, self.soft_start]])
+
+    def moment_per_mm(self, s) -> np.ndarray:
+        """(N, 2) mu = M / EI_shaft at arc lengths (N,) (linear between knots, constant before the first)."""
+        s = np.asarray(s, float)
+        if self._spline is not None:
+            return self._spline(np.clip(s, self.s[0], self.s[-1]))
+        return np.column_stack([np.interp(s, self.s, self.mu[:, k]) for k in range(2)])
+
+    def curvature(self, s) -> np.ndarray:
+        """(N, 2) curvature (kappa1, kappa2) in the fibre frame, equation (1)."""
+        s = np.asarray(s, float)
+        comp = np.where(s >= self.soft_start, self.soft_compliance, 1.0)
+        tip = ((s >= self.tip_start) & (s <= self.s_tip + 1e-9)).astype(float) * self.k0
+        k = tip[:, None] * self.tip_direction[None, :] + comp[:, None] * self.moment_per_mm(s)
+        if self._dense.any():
+            j = np.searchsorted(self._gs, s, side='right') - 1
+            inside = (j >= 0) & (j < len(self._dense))
+            sel = np.flatnonzero(inside)[self._dense[j[inside]]]
+            if len(sel):
+                k[sel] = np.column_stack([np.interp(s[sel], self._gs, self._gk[:, c]) for c in range(2)])
+        return k
+
+    def __call__(self, s) -> np.ndarray:
+        k = self.curvature(s)
+        return np.column_stack([-k[:, 1], k[:, 0], np.zeros(len(k))])
