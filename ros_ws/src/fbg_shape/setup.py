@@ -17,5 +17,6 @@ setup(
     python_requires='>=3.10',
     entry_points={
         'gwnav.groups': ['fbg = fbg_shape.cli:register_fbg'],
+        'console_scripts': ['fbg_shape_node = fbg_shape.ros.fbg_shape_node:main'],
     },
 )

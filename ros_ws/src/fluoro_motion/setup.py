@@ -16,5 +16,8 @@ setup(
     install_requires=['setuptools'],
     zip_safe=False,
     python_requires='>=3.10',
-    entry_points={'gwnav.groups': ['motion = fluoro_motion.cli:register_motion']},
+    entry_points={
+        'gwnav.groups': ['motion = fluoro_motion.cli:register_motion'],
+        'console_scripts': ['fluoro_motion_node = fluoro_motion.ros.fluoro_motion_node:main'],
+    },
 )

@@ -16,7 +16,8 @@ setup(
     zip_safe=False,
     python_requires='>=3.10',
     entry_points={
-        'console_scripts': ['guidewire_sim_node = guidewire_sim.ros.guidewire_sim_node:main'],
+        'console_scripts': ['guidewire_sim_node = guidewire_sim.ros.guidewire_sim_node:main',
+                            'carm_sim_node = guidewire_sim.ros.carm_sim_node:main'],
         'gwnav.groups': [
             'anatomy = guidewire_sim.anatomy_cli:register_anatomy',
             'fluoro = guidewire_sim.fluoro_cli:register_fluoro',

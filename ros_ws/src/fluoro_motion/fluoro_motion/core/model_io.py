@@ -29,6 +29,9 @@ from .inference import InferenceMotionNet, Precision
 from .loss import InPlaneMSELoss
 from .network import MotionNet, MotionNetConfig
 
+#: the shipped weights (fluoro_motion/models/README.md has the command that made them)
+SHIPPED_MODEL = Path(__file__).resolve().parents[1] / 'models' / 'motion_net.pt'
+
 FORMAT = 'gwnav-motion-net/1'
 
 

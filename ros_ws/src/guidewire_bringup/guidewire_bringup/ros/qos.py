@@ -15,6 +15,14 @@ commands`` (subscription)                                             (a best-ef
 ``vessels/centerlines_truth``   reliable, transient local, keep 1     latched: republished only when the vessels move
 ``navigation/target``           reliable, transient local, keep 1     latched: one per episode
 ``navigation/episode``          reliable, transient local, keep 10    latched events: late joiners see the recent ones
+``fbg/strain``,                 reliable, volatile, keep last 10      every interrogator sample feeds the shape: none
+``guidewire/introducer_pose``                                         may be lost (and replays stay deterministic)
+``guidewire/tip_shape``         best effort, volatile, keep last 5    as ``shape_truth`` (the sensed shape in its place)
+``fluoro/image``,               reliable, volatile, keep last 5       every frame reaches the motion network (256 x 256
+``fluoro/camera_info``,                                               float32 = 256 KiB at 15 Hz: no loss on loopback,
+``fluoro/extrinsics``                                                 FACTS); camera_info/extrinsics per frame
+``vessels/centerlines``         reliable, transient local, keep 1     latched like the truth: the newest prediction
+``*/diagnostics`` (latency)     reliable, volatile, keep last 10      per-frame figures for the run script
 ==============================  ====================================  =================================================
 """
 from __future__ import annotations
@@ -32,5 +40,13 @@ LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=Relia
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 CENTERLINES = LATCHED
 TARGET = LATCHED
+FBG_STRAIN = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.VOLATILE)
+INTRODUCER = FBG_STRAIN
+TIP_SHAPE = SHAPE
+FLUORO = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5, reliability=ReliabilityPolicy.RELIABLE,
+                    durability=DurabilityPolicy.VOLATILE)
+DIAGNOSTICS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.VOLATILE)
 EPISODE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)

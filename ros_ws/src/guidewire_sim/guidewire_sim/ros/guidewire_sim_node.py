@@ -5,7 +5,8 @@ The node steps the simulator on a wall (steady) timer of ``dt / rate_factor`` se
 real time and 4.0 four times faster, and publishes the simulated time on ``/clock``; every header stamp is that
 sim time (it keeps running across episodes, so it is monotonic). Everything else in the graph runs with
 ``use_sim_time:=true``. This node itself always times on the steady clock (it is the clock's source).
-Scope: physics only; ``fluoro/*`` and ``fbg/strain`` come later (nothing fake is published on them).
+The node is the robot with the wire in the vessels and the FBG interrogator reading the fibre inside the wire
+(:mod:`guidewire_sim.core.sensors.fbg`); the C-arm is a device of its own (``carm_sim_node``).
 
 Parameters (read-only after start):
 
@@ -14,7 +15,7 @@ name                    default    meaning
 ======================  =========  ==========================================================================
 ``anatomy``             ``ybif``   ``ybif`` | ``heart`` | ``liver`` or a path to a ``guidewire-anatomy/1`` JSON
 ``motion``              ``none``   ``none`` | ``heart`` (beating heart field) | ``breathing`` (respiratory field)
-``wire``                ``auto``   ``heart`` | ``liver`` | ``auto`` (the liver wire for ``liver``, else heart)
+``wire``                ``auto``   ``heart`` | ``liver`` | ``auto`` (the scene's wire; a file's by its root diameter)
 ``dt``                  0.01       control step, s of sim time [1e-4, 0.1]
 ``rate_factor``         1.0        sim seconds per wall second [0.01, 100]
 ``target``              ``''``     target name; ``''`` = the anatomy's first target; ``random`` = one per episode
@@ -25,6 +26,10 @@ name                    default    meaning
 ``command_timeout``     0.5        s of sim time without a command -> zero velocities [0, 60]
 ``max_jammed_steps``    50         non-converged steps in a row that end the episode early as a timeout
                                    (``wire jammed``: the wire cannot move) [1, 100000]
+``fbg``                 true       publish ``fbg/strain`` and ``guidewire/introducer_pose`` every step
+``fbg_noise_pm``        1.0        interrogator white noise (pm, std per reading) [0, 1000]
+``fbg_distal_spacing``  1.0        mm between gratings over the distal 150 mm of the fibre ...
+``fbg_proximal_spacing``10.0       ... and beyond it up to 250 mm from the tip
 ======================  =========  ==========================================================================
 
 Topics (QoS in :mod:`guidewire_bringup.ros.qos`; SI units; geometry in frame ``patient``):
@@ -39,6 +44,13 @@ Topics (QoS in :mod:`guidewire_bringup.ros.qos`; SI units; geometry in frame ``p
   effort = proximal axial force (N, push > 0) and torque (N m). All three arrays are always filled.
 - ``guidewire/shape_truth`` (``nav_msgs/Path``, best effort keep-last 5) every step: one pose per inserted node,
   proximal to tip, metres, orientation = the material frame (m1, m2, tangent) as a quaternion.
+- ``fbg/strain`` (``sensor_msgs/PointCloud2``, reliable keep-last 10) every step: one point per grating,
+  ``tip_distance`` (m) and the Bragg shift of each core ``shift_0..`` (m) (layout:
+  :mod:`guidewire_bringup.ros.fbg_msgs`), from the simulated fibre (3 outer cores at 35 um and a centre core,
+  1 mm gratings; body temperature step, drift and noise), seeded by ``seed`` per episode.
+- ``guidewire/introducer_pose`` (``geometry_msgs/PoseStamped``, reliable keep-last 10) every step: where the wire
+  leaves the introducer and the wire's frame there (f1, f2, tangent; the introducer follows the root vessel's
+  motion), what a real system knows from the registered introducer and the rotation encoder.
 - ``vessels/centerlines_truth`` (``visualization_msgs/MarkerArray``, transient local): one ``LINE_STRIP`` per
   branch, ``id`` = branch id, metres, ``scale.x`` = mean diameter; published at start and again only when the
   vessels have moved by more than 0.05 mm (at most every 0.05 s of sim time).
@@ -70,13 +82,17 @@ from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray
 
 from guidewire_bringup.ros import conversions as conv
-from guidewire_bringup.ros import qos
+from guidewire_bringup.ros import fbg_msgs, qos
 from guidewire_bringup.ros.node_util import descriptor, run_node
 from guidewire_sim.core.episode import MAX_JAMMED_STEPS, EpisodeJudge, JamWatch, Verdict
-from guidewire_sim.core.scenes import MOTIONS, build_tree, make_motion
+from guidewire_sim.core.scenes import MOTIONS, WIRES, build_tree, choose_wire, make_motion
 
 ANATOMY_NAMES = ('ybif', 'heart', 'liver')
-WIRES = ('auto', 'heart', 'liver')
+WIRE_CHOICES = ('auto', 'heart', 'liver')
+#: the simulated fibre's grating array (with the node's spacings): dense over the distal part where the wire turns
+FBG_DISTAL_LENGTH_MM = 150.0
+FBG_SENSED_LENGTH_MM = 250.0
+FBG_FIRST_MM = 1.0
 CENTERLINE_MOVE_MM = 0.05
 CENTERLINE_MIN_PERIOD_S = 0.05
 THROTTLE_S = 2.0
@@ -95,7 +111,7 @@ class GuidewireSimNode(Node):
         self.declare_parameter('motion', 'none', descriptor('vessel motion: none | sway | heart | breathing', S,
                                                              choices=MOTIONS))
         self.declare_parameter('wire', 'auto', descriptor('guidewire: heart | liver | auto (by anatomy)', S,
-                                                           choices=WIRES))
+                                                           choices=WIRE_CHOICES))
         self.declare_parameter('dt', 0.01, descriptor('control step (s of sim time)', D, fp_range=(1e-4, 0.1)))
         self.declare_parameter('rate_factor', 1.0, descriptor(
             'sim seconds per wall second (1.0 = real time); the node steps every dt/rate_factor wall seconds', D,
@@ -115,25 +131,41 @@ class GuidewireSimNode(Node):
             'non-converged simulator steps in a row that end the episode early as a timeout (a jammed wire)', N,
             int_range=(1, 100_000)))
 
+        self.declare_parameter('fbg', True, descriptor(
+            'publish fbg/strain and guidewire/introducer_pose every step', ParameterType.PARAMETER_BOOL))
+        self.declare_parameter('fbg_noise_pm', 1.0, descriptor('FBG interrogator noise (pm, std per reading)', D,
+                                                                fp_range=(0.0, 1000.0)))
+        self.declare_parameter('fbg_distal_spacing', 1.0, descriptor(
+            'mm between FBG gratings over the distal 150 mm', D, fp_range=(0.1, 100.0)))
+        self.declare_parameter('fbg_proximal_spacing', 10.0, descriptor(
+            'mm between FBG gratings beyond the distal 150 mm (up to 250 mm from the tip)', D,
+            fp_range=(0.1, 100.0)))
+
         p = {name: self.get_parameter(name).value for name in (
             'anatomy', 'motion', 'wire', 'dt', 'rate_factor', 'target', 'seed', 'initial_rotation',
-            'max_episode_time', 'command_timeout', 'max_jammed_steps')}
+            'max_episode_time', 'command_timeout', 'max_jammed_steps', 'fbg', 'fbg_noise_pm',
+            'fbg_distal_spacing', 'fbg_proximal_spacing')}
         if p['motion'] not in MOTIONS:
             raise ValueError(f"motion must be one of {', '.join(MOTIONS)}, got {p['motion']!r}")
-        if p['wire'] not in WIRES:
-            raise ValueError(f"wire must be one of {', '.join(WIRES)}, got {p['wire']!r}")
+        if p['wire'] not in WIRE_CHOICES:
+            raise ValueError(f"wire must be one of {', '.join(WIRE_CHOICES)}, got {p['wire']!r}")
         self.params = p
 
         from guidewire_sim.core.physics.simulator import SimConfig, Simulator
-        from guidewire_sim.core.physics.wire import HEART_WIRE, LIVER_WIRE
         self.tree = build_tree(p['anatomy'], int(p['seed']))
-        wire_name = p['wire'] if p['wire'] != 'auto' else ('liver' if p['anatomy'] == 'liver' else 'heart')
+        wire_name, why = choose_wire(p['anatomy'], self.tree, p['wire'])
+        wire = WIRES[wire_name]
         names = [t.name for t in self.tree.targets]
         if p['target'] not in ('', 'random') and p['target'] not in names:
             raise ValueError(f"target {p['target']!r} is not in the anatomy (targets: {names})")
         self.rng = np.random.default_rng(int(p['seed']))
-        self.sim = Simulator(make_motion(self.tree, p['motion']), wire=LIVER_WIRE if wire_name == 'liver'
-                             else HEART_WIRE, config=SimConfig(dt_s=float(p['dt'])))
+        self.sim = Simulator(make_motion(self.tree, p['motion']), wire=wire, config=SimConfig(dt_s=float(p['dt'])))
+        self.fbg = None
+        if p['fbg']:
+            from guidewire_sim.core.sensors.fbg import FbgSensor, FibreLayout, SensorConfig
+            layout = FibreLayout.graded(float(p['fbg_distal_spacing']), float(p['fbg_proximal_spacing']),
+                                        FBG_DISTAL_LENGTH_MM, FBG_SENSED_LENGTH_MM, FBG_FIRST_MM)
+            self.fbg = FbgSensor(layout, wire, SensorConfig(noise_pm=float(p['fbg_noise_pm']), seed=int(p['seed'])))
         self.moving = float(self.sim.motion.max_displacement_mm) > 0.0
 
         self.pub_clock = self.create_publisher(conv.Clock, '/clock', qos.CLOCK)
@@ -142,6 +174,10 @@ class GuidewireSimNode(Node):
         self.pub_centerlines = self.create_publisher(conv.MarkerArray, 'vessels/centerlines_truth', qos.CENTERLINES)
         self.pub_target = self.create_publisher(conv.PointStamped, 'navigation/target', qos.TARGET)
         self.pub_episode = self.create_publisher(conv.DiagnosticArray, 'navigation/episode', qos.EPISODE)
+        if self.fbg is not None:
+            self.pub_strain = self.create_publisher(fbg_msgs.PointCloud2, 'fbg/strain', qos.FBG_STRAIN)
+            self.pub_introducer = self.create_publisher(fbg_msgs.PoseStamped, 'guidewire/introducer_pose',
+                                                        qos.INTRODUCER)
         self.sub_commands = self.create_subscription(Float64MultiArray, 'guidewire_controller/commands',
                                                      self._on_command, qos.COMMANDS)
 
@@ -160,7 +196,8 @@ class GuidewireSimNode(Node):
         self.timer = self.create_timer(period, self._on_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(
             f"guidewire_sim_node ready: anatomy={self.tree.name} ({len(self.tree.branches)} branches), "
-            f"motion={p['motion']}, wire={wire_name}, dt={p['dt']} s, rate_factor={p['rate_factor']}, "
+            f"motion={p['motion']}, wire={wire_name} ({why}), fbg={'on' if self.fbg else 'off'}, "
+            f"dt={p['dt']} s, rate_factor={p['rate_factor']}, "
             f"step period {period * 1e3:.2f} ms wall")
 
     # ---------------------------------------------------------------------------------- episodes
@@ -181,6 +218,8 @@ class GuidewireSimNode(Node):
         state = self.sim.reset(initial_rotation_rad=rot, time_s=self.sim.time_s) if reset else \
             self.sim.reset(initial_rotation_rad=rot)
         self.episode += 1
+        if self.fbg is not None:    # an episode's FBG noise depends on its own seed only
+            self.fbg.reset(int(self.params['seed']) * 1_000_003 + self.episode)
         self.episode_start_s = self.sim.time_s
         self.jam = JamWatch(int(self.params['max_jammed_steps']))
         t = self.sim.time_s
@@ -252,6 +291,8 @@ class GuidewireSimNode(Node):
         self.pub_joints.publish(conv.joint_state(t, state.insertion_mm, state.rotation_rad, result.applied,
                                                  state.proximal_force_n, state.proximal_torque_nmm))
         self.pub_shape.publish(conv.shape_path(t, state.positions_mm, state.frames, state.first_free_node))
+        if self.fbg is not None:
+            self._publish_fbg(t, state)
         pts = sim.centerline_points_now() if self.moving else None
         if self.moving and self._publish_centerlines(t):
             self._publish_target(t)
@@ -259,6 +300,16 @@ class GuidewireSimNode(Node):
         verdict = self.jam.update(verdict, result.converged, sim.config.dt_s)
         if verdict.outcome != 'running':
             self._end_episode(verdict, state, t)
+
+    def _publish_fbg(self, t_s: float, state) -> None:
+        sample = self.fbg.measure(state)
+        self.pub_strain.publish(fbg_msgs.strain_cloud(t_s, sample.tip_distance_mm, sample.wavelength_shift_pm))
+        # the fibre's known pose is the middle of the last edge inside the (straight) introducer: carried
+        # along the introducer's axis to where the wire leaves it (the insertion point)
+        frame = sample.reference_frame
+        exit_arc_mm = sample.tip_arc_length_mm - state.insertion_mm
+        exit_mm = sample.reference_position_mm + (exit_arc_mm - sample.reference_arc_length_mm) * frame[:, 2]
+        self.pub_introducer.publish(fbg_msgs.introducer_pose(t_s, exit_mm, frame))
 
     def _end_episode(self, verdict: Verdict, state, t_s: float) -> None:
         target = self.judge.target.name if self.judge.target is not None else ''

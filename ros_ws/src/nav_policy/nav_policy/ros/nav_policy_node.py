@@ -30,6 +30,7 @@ name               default                 meaning
 ``max_rotation``   2 pi                    rad/s of action 1 (the training's)
 ``seed``           0                       seeds the driver's random insertion speeds (per episode: seed + k)
 ``reset_jump``     5.0                     mm back in one message that mean a new episode
+``threads``        1                       torch threads of the policy (a small MLP: one is fastest)
 =================  ======================  ===================================================================
 
 Topics (QoS of :mod:`guidewire_bringup.ros.qos`, so it matches the simulator and the bag tools): subscribes
@@ -94,15 +95,20 @@ class NavPolicyNode(Node):
         self.declare_parameter('reset_jump', 5.0, descriptor(
             'mm the insertion or the tip goes back in one message that mean a new episode', D,
             fp_range=(0.5, 1000.0)))
+        self.declare_parameter('threads', 1, descriptor('torch threads of the policy', N, int_range=(1, 64)))
         p = {name: self.get_parameter(name).value for name in (
-            'anatomy', 'anatomy_seed', 'wire', 'policy', 'driver', 'dt', 'max_rotation', 'seed', 'reset_jump')}
+            'anatomy', 'anatomy_seed', 'wire', 'policy', 'driver', 'dt', 'max_rotation', 'seed', 'reset_jump',
+            'threads')}
         if p['wire'] not in WIRES:
             raise ValueError(f"wire must be one of {', '.join(WIRES)}, got {p['wire']!r}")
         self.params = p
 
+        import torch
+
         from guidewire_sim.core.physics.wire import HEART_WIRE, LIVER_WIRE
         from guidewire_sim.core.scenes import build_tree
         from nav_policy.evaluation_cli import load_policy
+        torch.set_num_threads(int(p['threads']))
         self.tree = build_tree(p['anatomy'], int(p['anatomy_seed']))
         if not self.tree.targets:
             raise ValueError(f'anatomy {self.tree.name!r} has no targets')

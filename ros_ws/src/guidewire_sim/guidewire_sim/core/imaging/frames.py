@@ -46,20 +46,21 @@ def field_grid(ct_corners_mm: np.ndarray, roi: GridSpec) -> GridSpec:
 
 
 class FrameRenderer:
-    """Non-contrast frames of the CT deformed by a ``SeparableField`` (``modes`` / ``weights``) at time t."""
+    """Frames of the CT deformed by a ``SeparableField`` (``modes`` / ``weights``) at time t; ``field`` None: the
+    undeformed CT (static anatomy). Non-contrast unless ``drr.contrast``."""
 
     def __init__(self, carm: CArm, field, drr: DRRConfig = DRRConfig(oversample=2),
                  dose_per_mm2: float = DEFAULT_DOSE_PER_MM2, wire: WireImageConfig | None = WireImageConfig(),
                  seed: int = 0) -> None:
-        if not (hasattr(field, 'modes') and hasattr(field, 'weights')):
-            raise ValueError('FrameRenderer needs a separable motion field (modes and weights)')
+        if field is not None and not (hasattr(field, 'modes') and hasattr(field, 'weights')):
+            raise ValueError('FrameRenderer needs a separable motion field (modes and weights) or None')
         if not (math.isfinite(dose_per_mm2) and dose_per_mm2 > 0):
             raise ValueError('dose_per_mm2 must be > 0')
         self.carm, self.field, self.wire = carm, field, wire
         vol = ct_attenuation(drr)
         self.projector = SlabProjector(carm, vol, drr)
         self.grid = field_grid(vol.corners_mm(), roi_grid(carm.config.isocenter_mm))
-        self._modes = field.modes(self.grid.points_mm().reshape(-1, 3))            # (K, N, 3)
+        self._modes = None if field is None else field.modes(self.grid.points_mm().reshape(-1, 3))   # (K, N, 3)
         self._photons = photons_per_pixel(carm, dose_per_mm2)
         self._gen = torch.Generator()
         self.reseed(seed)
@@ -68,12 +69,17 @@ class FrameRenderer:
         """Restart the quantum-noise stream from ``seed``."""
         self._gen.manual_seed(int(seed))
 
-    def render(self, t_s: float, wire_points_mm: np.ndarray | None = None, noise: bool = True) -> np.ndarray:
-        """(H, W) float32 line integrals of the frame at ``t_s`` (mm polyline of the wire drawn in if given)."""
+    def displacement(self, t_s: float) -> DisplacementGrid | None:
+        """The field at ``t_s`` on the renderer's 8 mm lattice (None for static anatomy)."""
+        if self._modes is None:
+            return None
         u = np.einsum('k,knj->nj', self.field.weights(float(t_s)), self._modes).astype(np.float32)
         u = u.reshape(*self.grid.shape_zyx, 3)
-        dvf = DisplacementGrid(torch.from_numpy(np.ascontiguousarray(np.moveaxis(u, -1, 0))), self.grid)
-        img = self.projector.render(dvf)
+        return DisplacementGrid(torch.from_numpy(np.ascontiguousarray(np.moveaxis(u, -1, 0))), self.grid)
+
+    def render(self, t_s: float, wire_points_mm: np.ndarray | None = None, noise: bool = True) -> np.ndarray:
+        """(H, W) float32 line integrals of the frame at ``t_s`` (mm polyline of the wire drawn in if given)."""
+        img = self.projector.render(self.displacement(t_s))
         if wire_points_mm is not None and self.wire is not None:
             img = img + wire_line_integral(self.carm, np.asarray(wire_points_mm, float), self.wire)
         if noise:

@@ -1,0 +1,61 @@
+"""Live shape sensing: one interrogator sample + the introducer's pose -> the wire's shape (``fbg_shape_node``).
+
+Arc lengths here are measured from the fibre's distal end (the wire's tip) at 0, negative towards the proximal
+end: a grating at ``tip_distance`` d sits at ``-d`` and the insertion point at ``-insertion``. The fibre's known
+pose is taken ``reference_depth_mm`` inside the introducer, where the wire surely lies straight along the
+introducer's axis (a few rod elements behind the insertion point: the simulator's wire can start to bend at the
+last node behind it, up to one element, 3 mm, inside); from there :func:`~fbg_shape.core.reconstruct.reconstruct_shape`
+integrates the curvature the gratings read up to the tip.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .fibre import FibreCalibration
+from .reconstruct import ReconstructionConfig, ReferencePose, reconstruct_shape
+
+
+@dataclass(frozen=True)
+class StreamConfig:
+    """How the live shape is taken and sampled."""
+
+    reconstruction: ReconstructionConfig = field(default_factory=ReconstructionConfig)
+    reference_depth_mm: float = 6.0   #: the reference pose this far inside the introducer (two 3 mm elements)
+    step_mm: float = 0.5              #: spacing of the published shape, from the insertion point to the tip
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.reference_depth_mm) and 0.0 <= self.reference_depth_mm <= 100.0):
+            raise ValueError(f'reference_depth_mm must be in [0, 100], got {self.reference_depth_mm}')
+        if not (math.isfinite(self.step_mm) and 0.05 <= self.step_mm <= 10.0):
+            raise ValueError(f'step_mm must be in [0.05, 10], got {self.step_mm}')
+
+
+class StrainToShape:
+    """``shape(...)``: positions (K, 3) mm and frames (K, 3, 3) (columns f1, f2, t) from the insertion point to
+    the tip, every ``step_mm``."""
+
+    def __init__(self, calibration: FibreCalibration, config: StreamConfig = StreamConfig()) -> None:
+        self.calibration = calibration
+        self.config = config
+
+    def shape(self, tip_distance_mm: np.ndarray, shift_pm: np.ndarray, insertion_mm: float,
+              introducer_point_mm: np.ndarray, introducer_frame: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        d = np.asarray(tip_distance_mm, float)
+        shift = np.asarray(shift_pm, float)
+        if shift.ndim != 2 or shift.shape != (len(d), self.calibration.n_cores):
+            raise ValueError(f'shifts must be (G={len(d)}, C={self.calibration.n_cores}), got {shift.shape}')
+        if not (math.isfinite(insertion_mm) and insertion_mm > 0):
+            raise ValueError(f'insertion must be finite and > 0 mm, got {insertion_mm}')
+        frame = np.asarray(introducer_frame, float)
+        depth = self.config.reference_depth_mm
+        ref = ReferencePose(-float(insertion_mm) - depth,
+                            np.asarray(introducer_point_mm, float) - depth * frame[:, 2], frame)
+        order = np.argsort(-d)                     # proximal first: increasing arc length
+        est = reconstruct_shape(shift[order], -d[order], self.calibration, ref, 0.0, self.config.reconstruction)
+        start = -float(insertion_mm)
+        n = max(2, int(math.ceil(-start / self.config.step_mm)) + 1)
+        s = np.linspace(start, 0.0, n)
+        return est.pose_at(s)

@@ -1,0 +1,63 @@
+# Scenario "ybif": the defaults of every node of the graph (ROS 2 parameter file). scripts/run_graph.sh starts the
+# nodes with this file and overrides only what its options choose (condition -> motion, --seed, --rate-factor);
+# see docs/architecture.md for the node graph. Units: the parameter descriptions (ros2 param describe).
+guidewire_sim_node:
+  ros__parameters:
+    anatomy: ybif
+    motion: sway
+    wire: auto
+    dt: 0.01
+    rate_factor: 1.0
+    target: random
+    seed: 0
+    command_timeout: 0.5
+    max_jammed_steps: 50
+    fbg: true
+    fbg_noise_pm: 1.0
+    fbg_distal_spacing: 1.0
+    fbg_proximal_spacing: 10.0
+carm_sim_node:
+  ros__parameters:
+    use_sim_time: true
+    anatomy: ybif
+    seed: 0
+    motion: sway
+    rate_hz: 15.0
+    lao_deg: 90.0
+    cranial_deg: 0.0
+    binning: 1
+    contrast: false
+    encoding: 32FC1
+    noise: true
+    dose_per_mm2: 400000.0
+    noise_seed: 0
+    threads: 1
+fbg_shape_node:
+  ros__parameters:
+    use_sim_time: true
+    core_angles_deg: [0.0, 120.0, 240.0]
+    core_offset_um: 35.0
+    centre_core: true
+    spin_rad_per_mm: 0.0
+    bragg_wavelength_nm: 1550.0
+    photoelastic: 0.22
+    grating_length_mm: 1.0
+    interpolation: linear
+    reference_depth_mm: 6.0
+    step_mm: 0.5
+    max_pose_age: 0.05
+fluoro_motion_node:
+  ros__parameters:
+    use_sim_time: true
+    anatomy: ybif
+    seed: 0
+    threads: 1
+nav_policy_node:
+  ros__parameters:
+    use_sim_time: true
+    anatomy: ybif
+    anatomy_seed: 0
+    wire: auto
+    dt: 0.01
+    seed: 0
+    threads: 1

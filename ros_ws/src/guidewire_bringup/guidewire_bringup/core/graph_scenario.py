@@ -1,0 +1,166 @@
+"""Which nodes the graph of a scenario runs, with which parameters and remaps (no ROS: plain data).
+
+A scenario's defaults are one ROS 2 parameter file per named anatomy (``guidewire_bringup/config/<name>.yaml``;
+a ``guidewire-anatomy/1`` file takes the Y's and its own path). :func:`plan_graph` applies the run's options:
+
+==================  ===========================================================================================
+option              effect
+==================  ===========================================================================================
+``condition``       ``static``: no vessel motion; ``dynamic``: the scene's motion, the controller keeps the
+                    preoperative centerlines; ``dynamic-update``: the motion, and the controller's centerlines
+                    follow it (predicted by the motion network where one exists: the liver; else the truth)
+``shape``           ``fbg``: the controller sees ``fbg_shape_node``'s reconstruction (default); ``truth``:
+                    remap ``guidewire/tip_shape:=guidewire/shape_truth`` (no shape node)
+``centerlines``     ``predicted``: ``fluoro_motion_node``'s; ``truth``: remap to ``vessels/centerlines_truth``;
+                    ``rest``: remap to a topic nobody publishes (the preoperative tree stays in use)
+==================  ===========================================================================================
+
+Nodes start in :data:`START_ORDER`: every consumer first, the simulator (the clock's source) last, so the first
+episode does not run while the controller is still loading its policy.
+"""
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+
+CONFIG_DIR = Path(__file__).resolve().parents[1] / 'config'
+NAMED = ('ybif', 'heart', 'liver')
+CONDITIONS = ('static', 'dynamic', 'dynamic-update')
+SHAPES = ('fbg', 'truth')
+CENTERLINES = ('predicted', 'truth', 'rest')
+#: anatomies with a motion network (the shipped one: the liver's lateral view)
+PREDICTED_CENTERLINES = ('liver',)
+START_ORDER = ('fluoro_motion_node', 'fbg_shape_node', 'carm_sim_node', 'nav_policy_node', 'guidewire_sim_node')
+EXECUTABLES = {n: n for n in START_ORDER}
+UNPUBLISHED_CENTERLINES = 'vessels/centerlines_preoperative_only'
+#: parameters that name the anatomy in each node
+ANATOMY_PARAMS = {'guidewire_sim_node': 'anatomy', 'carm_sim_node': 'anatomy', 'fluoro_motion_node': 'anatomy',
+                  'nav_policy_node': 'anatomy'}
+SEED_PARAMS = {'guidewire_sim_node': ('seed',), 'carm_sim_node': ('seed',), 'fluoro_motion_node': ('seed',),
+               'nav_policy_node': ('anatomy_seed', 'seed')}
+
+
+class ScenarioError(ValueError):
+    """Options that do not make a graph (the text says why)."""
+
+
+@dataclass(frozen=True)
+class GraphOptions:
+    anatomy: str = 'liver'
+    condition: str = 'dynamic-update'
+    shape: str = 'fbg'
+    centerlines: str | None = None      #: None: predicted where a motion network exists, else truth / rest
+    rate_factor: float = 1.0
+    seed: int = 0
+    policy: str | None = None
+    driver: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.condition not in CONDITIONS:
+            raise ScenarioError(f'condition must be one of {CONDITIONS}, got {self.condition!r}')
+        if self.shape not in SHAPES:
+            raise ScenarioError(f'shape must be one of {SHAPES}, got {self.shape!r}')
+        if self.centerlines is not None and self.centerlines not in CENTERLINES:
+            raise ScenarioError(f'centerlines must be one of {CENTERLINES}, got {self.centerlines!r}')
+        if not (math.isfinite(self.rate_factor) and 0.01 <= self.rate_factor <= 100.0):
+            raise ScenarioError(f'rate factor must be in [0.01, 100], got {self.rate_factor}')
+        if not 0 <= self.seed < 2 ** 31:
+            raise ScenarioError(f'seed must be in [0, 2^31), got {self.seed}')
+        if self.anatomy not in NAMED and not self.anatomy.endswith('.json'):
+            raise ScenarioError(f'anatomy must be one of {NAMED} or a guidewire-anatomy/1 .json file, '
+                                f'got {self.anatomy!r}')
+        if self.anatomy.endswith('.json') and not Path(self.anatomy).is_file():
+            raise ScenarioError(f'anatomy file {self.anatomy} does not exist')
+
+    @property
+    def resolved_centerlines(self) -> str:
+        if self.centerlines is not None:
+            return self.centerlines
+        if self.condition != 'dynamic-update':
+            return 'rest'
+        return 'predicted' if self.anatomy in PREDICTED_CENTERLINES else 'truth'
+
+
+@dataclass
+class GraphPlan:
+    """What to start: per node its parameters and remaps, in start order."""
+
+    options: GraphOptions
+    motion: str
+    centerlines: str
+    params: dict[str, dict] = field(default_factory=dict)
+    remaps: dict[str, list[tuple[str, str]]] = field(default_factory=dict)
+
+    @property
+    def nodes(self) -> list[str]:
+        return [n for n in START_ORDER if n in self.params]
+
+    def params_file(self) -> dict:
+        """The ROS 2 parameter file of the run (``node: {ros__parameters: ...}``)."""
+        return {n: {'ros__parameters': self.params[n]} for n in self.nodes}
+
+    def command(self, node: str, bindir: Path, params_path: Path) -> list[str]:
+        cmd = [str(bindir / EXECUTABLES[node]), '--ros-args', '--params-file', str(params_path)]
+        for a, b in self.remaps.get(node, []):
+            cmd += ['-r', f'{a}:={b}']
+        return cmd
+
+
+def scenario_defaults(anatomy: str) -> dict[str, dict]:
+    """``{node: parameters}`` of the scenario file (a JSON anatomy takes the Y's file with its own path)."""
+    name = anatomy if anatomy in NAMED else 'ybif'
+    path = CONFIG_DIR / f'{name}.yaml'
+    try:
+        data = yaml.safe_load(path.read_text())
+    except (OSError, yaml.YAMLError) as exc:
+        raise ScenarioError(f'cannot read the scenario file {path}: {exc}') from exc
+    if not isinstance(data, dict) or not all(isinstance(v, dict) and 'ros__parameters' in v for v in data.values()):
+        raise ScenarioError(f'{path} is not a ROS 2 parameter file (node: ros__parameters: ...)')
+    return {node: dict(v['ros__parameters']) for node, v in data.items()}
+
+
+def plan_graph(options: GraphOptions) -> GraphPlan:
+    """The nodes, parameters and remaps of a run (module docstring)."""
+    defaults = copy.deepcopy(scenario_defaults(options.anatomy))
+    missing = [n for n in START_ORDER if n not in defaults]
+    if missing:
+        raise ScenarioError(f'the scenario file lacks the nodes {missing}')
+    scene_motion = defaults['guidewire_sim_node'].get('motion', 'none')
+    motion = 'none' if options.condition == 'static' else scene_motion
+    if options.anatomy.endswith('.json') and options.condition != 'static':
+        raise ScenarioError('a guidewire-anatomy/1 file has no motion model: use --condition static')
+    centerlines = options.resolved_centerlines
+    if (centerlines == 'predicted' and options.anatomy not in PREDICTED_CENTERLINES
+            and options.condition == 'dynamic-update'):
+        raise ScenarioError(f'no motion network for the motion of {options.anatomy!r} (the shipped one is the '
+                            f'liver\'s breathing): use --centerlines truth or rest')
+    plan = GraphPlan(options, motion, centerlines)
+    for node in START_ORDER:
+        p = defaults[node]
+        if node in ANATOMY_PARAMS:
+            p[ANATOMY_PARAMS[node]] = options.anatomy
+        for key in SEED_PARAMS.get(node, ()):
+            p[key] = int(options.seed)
+        if 'motion' in p:
+            p['motion'] = motion
+        plan.params[node] = p
+    plan.params['guidewire_sim_node']['rate_factor'] = float(options.rate_factor)
+    if options.policy:
+        plan.params['nav_policy_node']['policy'] = options.policy
+    if options.driver:
+        plan.params['nav_policy_node']['driver'] = options.driver
+    nav = plan.remaps.setdefault('nav_policy_node', [])
+    if options.shape == 'truth':
+        nav.append(('guidewire/tip_shape', 'guidewire/shape_truth'))
+        del plan.params['fbg_shape_node']
+    if centerlines == 'truth':
+        nav.append(('vessels/centerlines', 'vessels/centerlines_truth'))
+    elif centerlines == 'rest':
+        nav.append(('vessels/centerlines', UNPUBLISHED_CENTERLINES))
+    if centerlines != 'predicted':
+        del plan.params['fluoro_motion_node']
+    return plan
