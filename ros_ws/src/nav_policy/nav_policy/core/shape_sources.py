@@ -3,7 +3,8 @@
 A shape source maps the simulator's :class:`~guidewire_sim.core.physics.simulator.WireState` to the polyline (K, 3),
 proximal -> distal, that :class:`~nav_policy.core.observation.ObservationBuilder` consumes. ``FbgShapeSource``
 goes through the whole sensing chain of issue 6: simulated Bragg shifts of a multi-core fibre (noise, drift) ->
-``fbg_shape`` reconstruction from the fibre's known proximal pose -> positions along the distal wire.
+``fbg_shape`` reconstruction from the fibre's known proximal pose -> positions along the distal wire. The sensor
+(FBG array, distributed OFDR) and the reconstruction are chosen per source (issue 41).
 """
 from __future__ import annotations
 
@@ -40,34 +41,57 @@ class TrueShapeSource:
         return wire_shape(state, self.sensed_length_mm)
 
 
+#: environment variables that choose the sensor and reconstruction of ``FbgShapeSource`` when its caller does not
+#: (``gwnav policy eval --shape fbg`` has no flag for them): sensor presets of
+#: ``guidewire_sim.core.sensors.models`` (fbg-array, ofdr, legacy-dense), ``fbg_shape`` methods (interpolation,
+#: mechanics)
+SENSOR_ENV = 'GWNAV_FBG_SENSOR'
+RECONSTRUCTION_ENV = 'GWNAV_FBG_RECONSTRUCTION'
+#: without a choice: the 1 mm / 150 mm 4-core design the FBG shape source was first evaluated with
+DEFAULT_SENSOR = 'legacy-dense'
+DEFAULT_RECONSTRUCTION = 'interpolation'
+
+
 class FbgShapeSource:
     """The reconstructed FBG shape, resampled every ``step_mm`` over the distal ``sensed_length_mm``. Where the
     reconstructed span (reference pose at the introducer -> tip) is shorter, the introducer's straight line
-    before the reference pose completes it (the wire lies on it there)."""
+    before the reference pose completes it (the wire lies on it there).
+
+    ``sensor``: a preset of ``guidewire_sim.core.sensors.models`` (None: ``$GWNAV_FBG_SENSOR``, else
+    :data:`DEFAULT_SENSOR`); ``noise_pm`` sets an FBG array's interrogator noise (an OFDR sensor keeps its
+    datasheet noise in microstrain). ``reconstruction``: ``fbg_shape`` method (None: ``$GWNAV_FBG_RECONSTRUCTION``,
+    else :data:`DEFAULT_RECONSTRUCTION`)."""
 
     name = 'fbg'
 
     def __init__(self, wire, noise_pm: float = 1.0, sensed_length_mm: float = SENSED_LENGTH_MM,
-                 step_mm: float = 0.5) -> None:
-        from fbg_shape.core.evaluation import FibreDesign
+                 step_mm: float = 0.5, sensor: str | None = None, reconstruction: str | None = None) -> None:
+        import os
+
         from fbg_shape.core.fibre import FibreCalibration
-        from guidewire_sim.core.sensors.fbg import FbgSensor
-        self.design = FibreDesign(noise_pm=noise_pm)
+        from fbg_shape.core.mechanics import WireMechanics
+        from fbg_shape.core.reconstruct import ReconstructionConfig
+        from guidewire_sim.core.sensors.models import ShapeSensor, sensor_config
+        sensor = sensor or os.environ.get(SENSOR_ENV) or DEFAULT_SENSOR
+        method = reconstruction or os.environ.get(RECONSTRUCTION_ENV) or DEFAULT_RECONSTRUCTION
+        self.model = sensor_config(sensor) if sensor == 'ofdr' else sensor_config(sensor, noise_pm=noise_pm)
+        self.config = (ReconstructionConfig(method=method, wire=WireMechanics.from_wire(wire))
+                       if method != 'interpolation' else ReconstructionConfig(method=method))
         self.wire = wire
         self.sensed_length_mm, self.step_mm = sensed_length_mm, step_mm
-        self._sensor_cls = FbgSensor
-        self.sensor = FbgSensor(self.design.layout(), wire, self.design.sensor_config(0))
+        self._sensor_cls = ShapeSensor
+        self.sensor = ShapeSensor(self.model, wire, 0)
         self.calibration = FibreCalibration.from_layout(self.sensor.layout)
 
     def reset(self, seed: int) -> None:
-        self.sensor = self._sensor_cls(self.design.layout(), self.wire, self.design.sensor_config(int(seed)))
+        self.sensor = self._sensor_cls(self.model, self.wire, int(seed))
 
     def __call__(self, state) -> np.ndarray:
         from fbg_shape.core.reconstruct import ReferencePose, reconstruct_shape
         meas = self.sensor.measure(state)
         ref = ReferencePose(meas.reference_arc_length_mm, meas.reference_position_mm, meas.reference_frame)
         est = reconstruct_shape(meas.wavelength_shift_pm, meas.arc_length_mm, self.calibration, ref,
-                                meas.tip_arc_length_mm, self.design.reconstruction_config())
+                                meas.tip_arc_length_mm, self.config)
         s0, s1 = float(est.arc_length_mm[0]), float(est.arc_length_mm[-1])
         start = max(s0, s1 - self.sensed_length_mm)
         n = max(2, int(np.ceil((s1 - start) / self.step_mm)) + 1)
