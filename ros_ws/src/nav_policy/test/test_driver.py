@@ -206,16 +206,27 @@ def test_presets_give_the_recorded_commands_step_by_step(driver, traces):
         assert bad.size == 0, f'{key}: first differing step {bad[0]}: got {got[bad[0]]}, recorded {want[bad[0]]}'
 
 
+def _check_episodes(driver: str, case, reference, episodes: int | None = None) -> None:
+    """The episodes of ``case`` (the first ``episodes`` of them) as recorded."""
+    want = reference['episodes'][f'{driver}|{case_key(case)}'][:episodes]
+    got = run_case(driver, case if episodes is None else (*case[:2], episodes, *case[3:]))
+    keys = ('seed', 'outcome', 'reason', 'target', 'steps', 'retries')
+    for g, w in zip(got, want, strict=True):
+        assert {k: g[k] for k in keys} == {k: w[k] for k in keys}, case_key(case)
+        assert g['tip_mm'] == pytest.approx(w['tip_mm'], abs=1e-9), case_key(case)
+
+
+@pytest.mark.unit
+def test_the_default_preset_gives_a_recorded_episode(reference):
+    """The quick closed-loop check (the slow test below runs every preset on every case)."""
+    _check_episodes(DEFAULT_DRIVER, CASES[0], reference, episodes=1)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize('driver', DRIVERS)
 def test_presets_give_the_recorded_episodes(driver, reference):
     for case in CASES:
-        want = reference['episodes'][f'{driver}|{case_key(case)}']
-        got = run_case(driver, case)
-        for g, w in zip(got, want, strict=True):
-            assert {k: g[k] for k in ('seed', 'outcome', 'reason', 'target', 'steps', 'retries')} == {
-                k: w[k] for k in ('seed', 'outcome', 'reason', 'target', 'steps', 'retries')}, case_key(case)
-            assert g['tip_mm'] == pytest.approx(w['tip_mm'], abs=1e-9), case_key(case)
+        _check_episodes(driver, case, reference)
 
 
 
@@ -532,7 +543,7 @@ def test_presets_compose_the_behaviours_and_the_default_is_the_main_jobs():
     assert driver_config('retry-turn').turns_on_retract and not driver_config('retry').turns_on_retract
     assert DEFAULT_DRIVER == 'retry-search-short-transit' and DEFAULT_DRIVER in DRIVERS
     assert EnvConfig().driver == driver_config(DEFAULT_DRIVER)
-    assert all(f"'{n}'" in DRIVER_HELP and PRESETS[n].does in DRIVER_HELP for n in DRIVERS)
+    assert all(f"'{n}': {PRESETS[n].describe()}" in DRIVER_HELP for n in DRIVERS)
     with pytest.raises(ValueError, match="unknown driver 'fast'; choose from paper, retry"):
         driver_config('fast')
 

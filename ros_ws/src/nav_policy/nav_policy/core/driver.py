@@ -197,6 +197,25 @@ class DriverConfig:
         return tuple(n for n in ('advance', 'retry', 'turn', 'search', 'short', 'transit')
                      if getattr(self, n) is not None)
 
+    def describe(self) -> str:
+        """What the driver does, one line, from its behaviours and their values."""
+        a = self.advance
+        parts = [f"random speed {a.speed_mm_s[0]:g}-{a.speed_mm_s[1]:g} mm/s, pull-back when caught"
+                 + (" (the paper's)" if self.retry is None else '')]
+        if self.retry is not None:
+            parts.append('retry out of a wrong branch and of a tip caught at a bifurcation')
+        if self.turn is not None:
+            parts.append(f'turn {self.turn.deg_range[0]:g}-{self.turn.deg_range[1]:g} degrees on each retry')
+        if self.search is not None:
+            which = 'every retry' if self.search.every_retry else 'the retries of a caught tip'
+            parts.append(f'search turn k x {self.search.step_deg:g} degrees, alternating, on {which}')
+        if self.short is not None:
+            parts.append(f'short retry ({self.short.back_diameters:g} diameters back) of a tip caught '
+                         f'{self.short.from_diameters:g}+ diameters into the right branch')
+        if self.transit is not None:
+            parts.append(f'top speed more than {self.transit.before_diameters:g} diameters before a bifurcation')
+        return ' + '.join(parts)
+
     @property
     def turns_on_retract(self) -> bool:
         """Whether retries turn the wire (rotate on retract, or the search turn)."""
@@ -386,38 +405,23 @@ class InsertionDriver:
 
 
 # ---------------------------------------------------------------------------------------------- the presets
-@dataclass(frozen=True)
-class Preset:
-    config: DriverConfig
-    does: str           # what it does, one line (``--driver``'s help, the docs' table)
-
-
 _RETRY = Retry()
 _SEARCH_ALL = SearchTurn(step_deg=15.0, every_retry=True)
-#: the named drivers (``--driver`` of ``gwnav policy train|eval|table|validate``, the node's ``driver``
-#: parameter, the ``driver`` of result files). Each is the one above it plus one behaviour, except ``retry-turn``
-#: and ``retry-search`` (both ``retry`` plus one). The values were chosen on the validation trees (nav_policy
-#: README): the search step 15 degrees (30: fewer successes), the short retry from 0.5 diameters back 0.3, the
-#: transit from 2 diameters before a bifurcation; the turn range of ``retry-turn`` is the first written down.
-PRESETS: dict[str, Preset] = {
-    'paper': Preset(DriverConfig(), "random variable speed, short pull-back when caught (the paper's protocol)"),
-    'retry': Preset(DriverConfig(retry=_RETRY),
-                    'paper + retry: draws the wire back out of a wrong branch, and from a tip caught at a '
-                    'bifurcation, then advances again'),
-    'retry-turn': Preset(DriverConfig(retry=_RETRY, turn=TurnOnRetry(deg_range=(90.0, 180.0))),
-                         'retry + rotate on retract: each retry turns the wire by 90-180 degrees, random sign'),
-    'retry-search': Preset(DriverConfig(retry=_RETRY, search=SearchTurn(step_deg=15.0)),
-                           'retry + search turn: the k-th retry of a tip caught at one bifurcation turns the wire '
-                           'k x 15 degrees, alternating'),
-    'retry-search-all': Preset(DriverConfig(retry=_RETRY, search=_SEARCH_ALL),
-                               'retry-search, the search turn on every retry (out of a wrong branch too)'),
-    'retry-search-short': Preset(DriverConfig(retry=_RETRY, search=_SEARCH_ALL, short=ShortRetry()),
-                                 'retry-search-all + short retry: a tip caught 0.5 diameters or more into the right '
-                                 'branch is drawn back 0.3 diameters, not out of the bifurcation'),
-    'retry-search-short-transit': Preset(
-        DriverConfig(retry=_RETRY, search=_SEARCH_ALL, short=ShortRetry(), transit=TransitSpeed()),
-        'retry-search-short + transit speed: the top of the speed range where the tip is more than 2 diameters '
-        'before the next bifurcation, or past the last one (the main job\'s)'),
+#: the named drivers (``--driver`` of ``gwnav policy train|eval|table|validate|heldout``, the node's ``driver``
+#: parameter, the ``driver`` of result files); what each does is :meth:`DriverConfig.describe`. Each is the one
+#: above it plus one behaviour, except ``retry-turn`` and ``retry-search`` (both ``retry`` plus one). The values
+#: were chosen on the validation trees (``gwnav policy validate``): the search step 15 degrees (30: fewer
+#: successes), the short retry from 0.5 diameters back 0.3, the transit from 2 diameters before a bifurcation;
+#: the turn range of ``retry-turn`` is the first written down.
+PRESETS: dict[str, DriverConfig] = {
+    'paper': DriverConfig(),
+    'retry': DriverConfig(retry=_RETRY),
+    'retry-turn': DriverConfig(retry=_RETRY, turn=TurnOnRetry(deg_range=(90.0, 180.0))),
+    'retry-search': DriverConfig(retry=_RETRY, search=SearchTurn(step_deg=15.0)),
+    'retry-search-all': DriverConfig(retry=_RETRY, search=_SEARCH_ALL),
+    'retry-search-short': DriverConfig(retry=_RETRY, search=_SEARCH_ALL, short=ShortRetry()),
+    'retry-search-short-transit': DriverConfig(retry=_RETRY, search=_SEARCH_ALL, short=ShortRetry(),
+                                               transit=TransitSpeed()),
 }
 #: the preset names
 DRIVERS = tuple(PRESETS)
@@ -429,11 +433,11 @@ DEFAULT_DRIVER = 'retry-search-short-transit'
 def driver_config(name: str) -> DriverConfig:
     """:class:`DriverConfig` of the preset ``name`` (one of :data:`DRIVERS`); ValueError otherwise."""
     try:
-        return PRESETS[name].config
+        return PRESETS[name]
     except (KeyError, TypeError):
         raise ValueError(f'unknown driver {name!r}; choose from {", ".join(DRIVERS)}') from None
 
 
 #: ``--driver``'s help text
 DRIVER_HELP = ('insertion driver (nav_policy.core.driver): '
-               + '; '.join(f"'{n}': {p.does}" for n, p in PRESETS.items()) + ' (default: %(default)s)')
+               + '; '.join(f"'{n}': {c.describe()}" for n, c in PRESETS.items()) + ' (default: %(default)s)')
