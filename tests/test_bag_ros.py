@@ -159,3 +159,39 @@ def test_record_unknown_topic_is_exit_2_and_leaves_nothing(tmp_path):
     (tmp_path / 'exists').mkdir()
     out = _gwnav('bag', 'record', '--out', str(tmp_path / 'exists'), '--all')
     assert out.returncode == 2 and 'exists already' in out.stderr
+
+
+@pytest.mark.slow
+def test_duration_max_mb_loop_and_sigterm(start_process, ros_node, tmp_path):
+    pub = start_process([*PUBLISHER, '--duration', '60', '--topics', '/fluoro/image', '/clock'], name='publisher')
+    pub.wait_for_output('publishing', 20)
+    by_size = _gwnav('bag', 'record', '--out', str(tmp_path / 'size'), '--topics', '/fluoro/image', '--max-mb', '1',
+                     '--json')
+    assert by_size.returncode == 0, by_size.stderr
+    result = json.loads(by_size.stdout)
+    assert result['stop_reason'].startswith('--max-mb') and 1e6 <= result['file_bytes'] < 1.5e6
+    by_time = _gwnav('bag', 'record', '--out', str(tmp_path / 'time'), '--topics', '/clock', '--duration', '1.5',
+                     '--json')
+    assert json.loads(by_time.stdout)['stop_reason'].startswith('--duration')
+    with open_bag(tmp_path / 'time') as bag:
+        span = bag.duration_ns * 1e-9      # the first samples arrive once the subscription has matched
+        assert not bag.truncated and 0.5 < span <= 1.6
+        assert bag.topics['/clock'].count == pytest.approx(100 * span, rel=0.15)
+    # a bag with its own /clock: --clock plays that one, no second clock
+    played = _gwnav('bag', 'play', str(tmp_path / 'time'), '--clock', '--rate', '20', '--json')
+    assert json.loads(played.stdout)['clock_source'] == 'bag'
+    rec = start_process([*GWNAV, 'bag', 'record', '--out', str(tmp_path / 'term'), '--all'], name='recorder')
+    rec.wait_for_output('recording', 20)
+    os.killpg(rec.pid, signal.SIGTERM)
+    assert rec.wait(20) == 0
+    with open_bag(tmp_path / 'term') as bag:
+        assert not bag.truncated and {'/fluoro/image', '/clock'} <= set(bag.topics)
+    pub.stop()                                  # from here on only the player publishes /clock
+    clocks = []
+    ros_node.create_subscription(Clock, '/clock', clocks.append, 100)
+    looping = start_process([*GWNAV, 'bag', 'play', str(tmp_path / 'time'), '--loop', '--rate', '10', '--json'],
+                            name='loop-player')
+    n = len(list(open_bag(tmp_path / 'time').messages()))
+    spin_until(lambda: len(clocks) > 1.5 * n, 30, ros_node, 'more /clock messages than the bag holds')
+    assert looping.stop() == 0
+    assert json.loads(looping.output().strip().splitlines()[-1])['loops'] >= 2

@@ -53,6 +53,8 @@ def register_bag(subparsers) -> None:
     play.add_argument('--wait-timeout', type=float, default=10.0, metavar='S',
                       help='deadline of --wait-for-subscribers (default 10 s)')
     play.add_argument('--delay', type=float, default=0.0, metavar='S', help='sleep S seconds before playing')
+    play.add_argument('--queue-depth', type=int, default=100,
+                      help='publisher queue of volatile topics (default 100; latched ones keep the recorded depth)')
     play.add_argument('--recover', action='store_true',
                       help='play a truncated bag (killed recorder) up to its last complete chunk')
     play.add_argument('--json', action='store_true', help='print the result as one JSON object')
@@ -146,7 +148,7 @@ def run_play(args: argparse.Namespace) -> int:
         config = PlayConfig(bag=args.bag, rate=args.rate, topics=None if args.topics is None else tuple(args.topics),
                             clock=args.clock, clock_hz=args.clock_hz, loop=args.loop,
                             wait_for_subscribers=args.wait_for_subscribers, wait_timeout_s=args.wait_timeout,
-                            delay_s=args.delay, recover=args.recover)
+                            delay_s=args.delay, recover=args.recover, queue_depth=args.queue_depth)
         result = play(config)
     except (BagError, ValueError) as exc:
         return _error(str(exc))

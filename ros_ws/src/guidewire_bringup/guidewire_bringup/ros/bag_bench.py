@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 from geometry_msgs.msg import Point, PoseStamped
 from nav_msgs.msg import Path as PathMsg
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Image, JointState
 from std_msgs.msg import Header
@@ -50,6 +51,8 @@ STREAMS = (
     Stream('/clock', 'rosgraph_msgs/msg/Clock', 100.0, graph_qos.CLOCK),
 )
 BY_TOPIC = {s.topic: s for s in STREAMS}
+BURST_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.VOLATILE)
 _CLASSES = {'/fluoro/image': Image, '/joint_states': JointState, '/guidewire/shape_truth': PathMsg,
             '/vessels/centerlines_truth': MarkerArray, '/clock': Clock}
 
@@ -113,7 +116,8 @@ def publish_main(argv=None) -> int:
     rclpy.init()
     node = Node('gwnav_bag_test_publisher')
     topics = ['/fluoro/image'] if a.burst else a.topics
-    pubs = {t: node.create_publisher(message_type(t), t, BY_TOPIC[t].qos) for t in topics}
+    # the burst's publisher keeps 1000 samples so that a loss is the receiver's, not its own queue's
+    pubs = {t: node.create_publisher(message_type(t), t, BURST_QOS if a.burst else BY_TOPIC[t].qos) for t in topics}
     counts = {t: 0 for t in topics}
     try:
         deadline = time.monotonic() + a.wait_subscribers
@@ -175,9 +179,11 @@ def _publisher(*args: str) -> list[str]:
     return [sys.executable, '-m', 'guidewire_bringup.ros.bag_bench', 'publish', *args]
 
 
-def _run_recording(out: Path, topics: list[str], publisher_args: list[str]) -> tuple[dict, dict]:
+def _run_recording(out: Path, topics: list[str], publisher_args: list[str],
+                   queue_depth: int = 100) -> tuple[dict, dict]:
     """Recorder and publisher processes; returns (recorder JSON, publisher JSON)."""
-    rec = subprocess.Popen([*_gwnav(), 'bag', 'record', '--out', str(out), '--topics', *topics, '--json'],
+    rec = subprocess.Popen([*_gwnav(), 'bag', 'record', '--out', str(out), '--topics', *topics, '--json',
+                            '--queue-depth', str(queue_depth)],
                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, start_new_session=True)
     try:
         pub = subprocess.run(_publisher('--wait-subscribers', '15', '--topics', *topics, *publisher_args),
@@ -190,7 +196,7 @@ def _run_recording(out: Path, topics: list[str], publisher_args: list[str]) -> t
     return json.loads(out_text.strip().splitlines()[-1]), published
 
 
-def _play_into_counter(bag: Path, rate: float) -> dict:
+def _play_into_counter(bag: Path, rate: float, queue_depth: int = 100) -> dict:
     """Play ``bag`` at ``rate`` into a raw subscriber of every topic in this process: counts, bytes, spans."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
@@ -216,7 +222,8 @@ def _play_into_counter(bag: Path, rate: float) -> dict:
     subs = [node.create_subscription(message_type(n), n, on, subscription_qos([BY_TOPIC[n].qos], 1000), raw=True)
             for n in topics if n in BY_TOPIC]
     player = subprocess.Popen([*_gwnav(), 'bag', 'play', str(bag), '--rate', str(rate), '--wait-for-subscribers',
-                               '--json'], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+                               '--queue-depth', str(queue_depth), '--json'],
+                              stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     try:
         while player.poll() is None:
             ex.spin_once(timeout_sec=0.01)
@@ -257,7 +264,8 @@ def run(config: BenchConfig) -> dict:
                          'record_mb_per_s': round(rec['payload_bytes'] / 1e6 / span, 3) if span else 0.0,
                          'record_msgs_per_s': round(rec['messages'] / span, 1) if span else 0.0}
         burst_bag = Path(tmp) / 'burst'
-        rec, published = _run_recording(burst_bag, ['/fluoro/image'], ['--burst', '--images', str(config.burst)])
+        rec, published = _run_recording(burst_bag, ['/fluoro/image'], ['--burst', '--images', str(config.burst)],
+                                        queue_depth=1000)
         bar.update()
         with open_bag(burst_bag) as b:
             n = b.topics['/fluoro/image'].count
@@ -268,7 +276,7 @@ def run(config: BenchConfig) -> dict:
         play1 = _play_into_counter(stream_bag, 1.0)
         bar.update()
         out['play_rate_1'] = {**play1, 'bag_span_s': round(out['stream']['duration_s'], 3)}
-        fast = _play_into_counter(burst_bag, 1000.0)
+        fast = _play_into_counter(burst_bag, 1000.0, queue_depth=1000)
         bar.update()
         el = fast['player_elapsed_s']
         out['play_burst_max'] = {**fast, 'play_msgs_per_s': round(fast['played'] / el, 1) if el else 0.0,

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import rclpy
 from builtin_interfaces.msg import Time
+from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
@@ -39,8 +40,12 @@ class PlayConfig:
     wait_timeout_s: float = 10.0
     delay_s: float = 0.0
     recover: bool = False
+    queue_depth: int = 100           # publisher depth of volatile topics (latched ones keep the recorded depth)
+    ack_timeout_s: float = 5.0       # at the end, wait this long for reliable subscribers to acknowledge
 
     def __post_init__(self) -> None:
+        if not 1 <= self.queue_depth <= 100_000:
+            raise ValueError(f'--queue-depth must be in [1, 100000], got {self.queue_depth}')
         if not 0.0 < self.rate <= 1e6:
             raise ValueError(f'--rate must be in (0, 1e6], got {self.rate}')
         if not 0.0 < self.clock_hz <= 10_000:
@@ -88,7 +93,8 @@ class BagPlayer(Node):
                 cls = message_class(info.msgtype)
             except ValueError as exc:
                 raise BagError(f'cannot play {name}: {exc}') from None
-            self.publishers_by_topic[name] = self.create_publisher(cls, name, publisher_qos(info.qos_profiles))
+            self.publishers_by_topic[name] = self.create_publisher(
+                cls, name, publisher_qos(info.qos_profiles, config.queue_depth))
         self.clock_source = 'none'
         self.clock_pub = None
         if config.clock:
@@ -110,6 +116,15 @@ class BagPlayer(Node):
             if not self.context.ok():
                 raise ExternalShutdownException()
             time.sleep(0.02)
+
+    def wait_for_acks(self) -> None:
+        """Let reliable subscribers take what is still in the queues before the process ends (bounded)."""
+        deadline = time.monotonic() + self.config.ack_timeout_s
+        for pub in self.publishers_by_topic.values():
+            left = deadline - time.monotonic()
+            if left <= 0 or not self.context.ok():
+                return
+            pub.wait_for_all_acked(Duration(seconds=left))
 
     def _publish_clock(self, bag_ns: int) -> None:
         self.clock_pub.publish(Clock(clock=Time(sec=bag_ns // 1_000_000_000, nanosec=bag_ns % 1_000_000_000)))
@@ -158,6 +173,7 @@ def play(config: PlayConfig, args=None) -> PlayResult:
     loops = 0
     interrupted = False
     t_start = time.monotonic()
+    t_end = None
     try:
         node = BagPlayer(config, bag, topics)
         if config.wait_for_subscribers:
@@ -173,10 +189,13 @@ def play(config: PlayConfig, args=None) -> PlayResult:
                 break
             if not config.loop:
                 break
+        t_end = time.monotonic()        # the playing time, without the wait for acknowledgements
+        if not interrupted:
+            node.wait_for_acks()
     except (KeyboardInterrupt, ExternalShutdownException):
         interrupted = True
     finally:
-        elapsed = time.monotonic() - t_start
+        elapsed = (t_end if t_end is not None else time.monotonic()) - t_start
         bag.close()
         result = PlayResult(counters[0], counters[1], elapsed, loops, node.clock_messages if node else 0,
                             node.clock_source if node else 'none', interrupted)
