@@ -80,6 +80,11 @@ def test_read_back_bit_identical_with_rosbags(bag_dir):
         got = list(bag.messages())
         assert [m[1] for m in got] == sorted(m[1] for m in got)
         assert sorted(got, key=by_time) == expected_messages()
+        store = jazzy_typestore()                   # rosbags' own CDR decoder takes every message too
+        for topic, _, data in got:
+            decoded = store.deserialize_cdr(data, BY_TOPIC[topic].msgtype)
+            if topic == '/fluoro/image':
+                assert decoded.encoding == 'mono16' and decoded.data.nbytes == 256 * 256 * 2
         assert [m[0] for m in bag.messages(['fluoro/image'])] == ['/fluoro/image'] * COUNTS['/fluoro/image']
 
 

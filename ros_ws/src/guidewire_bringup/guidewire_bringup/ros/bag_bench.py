@@ -278,9 +278,13 @@ def run(config: BenchConfig) -> dict:
         out['play_rate_1'] = {**play1, 'bag_span_s': round(out['stream']['duration_s'], 3)}
         fast = _play_into_counter(burst_bag, 1000.0, queue_depth=1000)
         bar.update()
-        el = fast['player_elapsed_s']
-        out['play_burst_max'] = {**fast, 'play_msgs_per_s': round(fast['played'] / el, 1) if el else 0.0,
-                                 'play_mb_per_s': round(fast['received_mb'] / el, 2) if el else 0.0}
+        el, span = fast['player_elapsed_s'], fast['receive_span_s']
+        out['play_burst_max'] = {
+            **fast,
+            'publish_msgs_per_s': round(fast['played'] / el, 1) if el else 0.0,       # the player's own pace
+            'delivered_msgs_per_s': round((fast['received'] - 1) / span, 1) if span else 0.0,  # at the subscriber
+            'delivered_mb_per_s': round(fast['received_mb'] * (fast['received'] - 1) / fast['received'] / span, 2)
+            if span and fast['received'] else 0.0}
     return out
 
 
