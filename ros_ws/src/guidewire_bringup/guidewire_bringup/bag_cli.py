@@ -83,6 +83,12 @@ def register_bag(subparsers) -> None:
     bench.set_defaults(func=run_bench)
 
 
+def _positive_bytes(mb: float) -> int:
+    if not 0 < mb < 1e9:
+        raise ValueError(f'--max-mb must be > 0, got {mb}')
+    return int(mb * 1e6)
+
+
 def run_info(args: argparse.Namespace) -> int:
     from .core.bag_info import format_text, summarize
     from .core.bag_read import open_bag
@@ -119,7 +125,7 @@ def run_record(args: argparse.Namespace) -> int:
         from .ros.bag_recorder import RecordConfig, record
         config = RecordConfig(
             out=args.out, topics=tuple(args.topics), all_topics=args.all_topics, duration_s=args.duration,
-            max_bytes=None if args.max_mb is None else int(args.max_mb * 1e6),
+            max_bytes=None if args.max_mb is None else _positive_bytes(args.max_mb),
             discovery_timeout_s=args.discovery_timeout, queue_depth=args.queue_depth,
             writer=WriterConfig(flush_interval_s=args.flush_interval))
         if config.out.exists():

@@ -22,7 +22,7 @@ def register_topic(subparsers) -> None:
 
     echo = sub.add_parser('echo', help='print the messages of a topic',
                           description='Print messages as YAML-ish blocks (or JSON lines); long arrays summarised.')
-    echo.add_argument('topic')
+    echo.add_argument('topic', help='topic name (fluoro/image = /fluoro/image)')
     echo.add_argument('--once', action='store_true', help='print one message and exit')
     echo.add_argument('--count', type=int, default=None, metavar='N', help='exit after N messages')
     echo.add_argument('--json', action='store_true', help='one JSON object per message (one line each)')
@@ -34,7 +34,7 @@ def register_topic(subparsers) -> None:
 
     hz = sub.add_parser('hz', help='receive rate of a topic',
                         description='Rate and min/max/std of the period over a window (raw bytes, no decode).')
-    hz.add_argument('topic')
+    hz.add_argument('topic', help='topic name (fluoro/image = /fluoro/image)')
     hz.add_argument('--window', '-w', type=int, default=100, help='periods in the window (default 100)')
     hz.add_argument('--duration', type=float, default=None, metavar='S', help='exit after S seconds')
     hz.add_argument('--count', type=int, default=None, metavar='N', help='exit after N messages')
@@ -70,7 +70,7 @@ class _Session:
 
 def run_list(args: argparse.Namespace) -> int:
     from .ros.topic_tools import list_topics, wait_for_graph
-    if args.wait < 0:
+    if not args.wait >= 0:
         return _error(f'--wait must be >= 0, got {args.wait}')
     s = _Session('gwnav_topic_list')
     try:
@@ -116,6 +116,8 @@ def run_echo(args: argparse.Namespace) -> int:
     limit = 1 if args.once else args.count
     if limit is not None and limit < 1:
         return _error(f'--count must be >= 1, got {limit}')
+    if not args.timeout >= 0 or args.max_items < 1:
+        return _error(f'--timeout must be >= 0 and --max-items >= 1, got {args.timeout}, {args.max_items}')
     s = _Session('gwnav_topic_echo')
     try:
         try:
@@ -143,8 +145,10 @@ def run_echo(args: argparse.Namespace) -> int:
 def run_hz(args: argparse.Namespace) -> int:
     from .ros.topic_tools import RateMeter, format_rate, offered_qos
     for flag, value in (('--duration', args.duration), ('--count', args.count)):
-        if value is not None and value <= 0:
+        if value is not None and not value > 0:
             return _error(f'{flag} must be > 0, got {value}')
+    if not args.timeout >= 0:
+        return _error(f'--timeout must be >= 0, got {args.timeout}')
     try:
         meter = RateMeter(args.window)
     except ValueError as exc:

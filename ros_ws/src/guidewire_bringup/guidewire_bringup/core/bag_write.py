@@ -61,7 +61,7 @@ class WriterConfig:
         if not 1024 <= self.chunk_bytes <= 1 << 30:
             raise ValueError(f'chunk_bytes must be in [1 KiB, 1 GiB], got {self.chunk_bytes}')
         if not 0.0 < self.flush_interval_s <= 3600.0:
-            raise ValueError(f'flush_interval_s must be in (0, 3600], got {self.flush_interval_s}')
+            raise ValueError(f'--flush-interval (flush_interval_s) must be in (0, 3600], got {self.flush_interval_s}')
 
 
 class BagWriter:

@@ -51,7 +51,7 @@ class PlayConfig:
         if not 0.0 < self.clock_hz <= 10_000:
             raise ValueError(f'--clock-hz must be in (0, 10000], got {self.clock_hz}')
         if not self.wait_timeout_s > 0:
-            raise ValueError(f'wait timeout must be > 0, got {self.wait_timeout_s}')
+            raise ValueError(f'--wait-timeout must be > 0, got {self.wait_timeout_s}')
         if not self.delay_s >= 0:
             raise ValueError(f'--delay must be >= 0, got {self.delay_s}')
 

@@ -41,17 +41,17 @@ class RecordConfig:
     writer: WriterConfig = field(default_factory=WriterConfig)
 
     def __post_init__(self) -> None:
-        if not self.topics and not self.all_topics:
-            raise ValueError('give --topics T [T ...] or --all')
-        object.__setattr__(self, 'topics', tuple(full_name(t) for t in self.topics))
         if self.duration_s is not None and not self.duration_s > 0:
             raise ValueError(f'--duration must be > 0, got {self.duration_s}')
         if self.max_bytes is not None and not self.max_bytes > 0:
             raise ValueError(f'--max-mb must be > 0, got {self.max_bytes / 1e6}')
         if not self.discovery_timeout_s > 0:
-            raise ValueError(f'discovery timeout must be > 0, got {self.discovery_timeout_s}')
+            raise ValueError(f'--discovery-timeout must be > 0, got {self.discovery_timeout_s}')
         if not 1 <= self.queue_depth <= 100_000:
-            raise ValueError(f'queue depth must be in [1, 100000], got {self.queue_depth}')
+            raise ValueError(f'--queue-depth must be in [1, 100000], got {self.queue_depth}')
+        if not self.topics and not self.all_topics:
+            raise ValueError('give --topics T [T ...] or --all')
+        object.__setattr__(self, 'topics', tuple(full_name(t) for t in self.topics))
 
 
 def full_name(topic: str) -> str:
