@@ -2,15 +2,13 @@
 Heavy imports stay inside the command function so ``gwnav --help`` stays fast."""
 from __future__ import annotations
 
-import itertools
 import json
 import math
 import sys
 import time
 from pathlib import Path
 
-#: the fibre design this package documents (README): 1 mm gratings over the distal 150 mm, 10 mm beyond
-DEFAULT_SPACING_MM = 1.0
+#: graded layouts: the spacing beyond the dense part
 DEFAULT_PROXIMAL_SPACING_MM = 10.0
 
 
@@ -40,24 +38,86 @@ def _jsonable(obj):
     return obj
 
 
-def _pick(values: list[float], preferred: float) -> float:
-    return min(values, key=lambda v: abs(v - preferred))
+def _designs(args):
+    """The evaluated designs: per sensor its spacings x noise levels x reconstructions (ValueError on bad input)."""
+    from .core.evaluation import FibreDesign
+    sensors = [s.strip() for s in args.sensor.split(',') if s.strip()]
+    methods = [m.strip() for m in args.reconstruction.split(',') if m.strip()]
+    from .core.evaluation import DESIGN_SENSORS
+    from .core.reconstruct import METHODS
+    if not sensors or any(s not in DESIGN_SENSORS for s in sensors):
+        raise ValueError(f'--sensor must be comma-separated names from {", ".join(DESIGN_SENSORS)}, '
+                         f'got {args.sensor!r}')
+    if not methods or any(m not in METHODS for m in methods):
+        raise ValueError(f'--reconstruction must be comma-separated names from {", ".join(METHODS)}, '
+                         f'got {args.reconstruction!r}')
+    noise_pm = _floats(args.noise_pm, '--noise-pm', positive=False)
+    noise_ue = _floats(args.noise_ue, '--noise-ue', positive=False)
+    spacing = _floats(args.spacing_mm, '--spacing-mm', positive=True)
+    gauge = _floats(args.gauge_mm, '--gauge-mm', positive=True)
+    proximal = _floats(args.proximal_spacing_mm, '--proximal-spacing-mm', positive=True)
+    coupling = _floats(args.twist_coupling, '--twist-coupling', positive=False)
+    if any(c > 1 for c in coupling):
+        raise ValueError('--twist-coupling values must lie in [0, 1]')
+    designs = []
+    for sensor in sensors:
+        if sensor == 'ofdr':
+            grid = [dict(distal_spacing_mm=g, noise_ue=n) for g in gauge for n in noise_ue]
+        elif sensor == 'graded':
+            grid = [dict(distal_spacing_mm=sp, proximal_spacing_mm=pr, noise_pm=n,
+                         distal_length_mm=args.dense_length_mm, sensed_length_mm=args.sensed_length_mm,
+                         spin_rad_per_mm=args.spin_rad_per_mm,
+                         fit_twist=args.spin_rad_per_mm > 0) for sp in spacing for pr in proximal for n in noise_pm]
+        else:
+            grid = [dict(distal_spacing_mm=sp, noise_pm=n) for sp in spacing for n in noise_pm]
+        for tc in coupling:
+            for g in grid:
+                for m in methods:
+                    designs.append(FibreDesign(sensor=sensor, reconstruction=m, twist_coupling=tc,
+                                               interpolation=args.interpolation, **g))
+    for d in designs:
+        d.layout()                      # validates the layout (spacings, lengths) before the long part
+        d.reconstruction_config(_any_wire())
+    return designs
 
 
-def _headline_index(designs, noise: list[float], spacing: list[float], proximal: list[float]) -> int:
-    from .core.evaluation import BAR_NOISE_PM
-    want = (_pick(noise, BAR_NOISE_PM), _pick(spacing, DEFAULT_SPACING_MM),
-            _pick(proximal, DEFAULT_PROXIMAL_SPACING_MM))
-    for k, d in enumerate(designs):
-        if (d.noise_pm, d.distal_spacing_mm, d.proximal_spacing_mm) == want:
-            return k
+def _any_wire():
+    from guidewire_sim.core.physics.wire import HEART_WIRE
+    return HEART_WIRE
+
+
+#: the design the JSON's top-level numbers describe, first found: sensor, spacing, noise, reconstruction
+HEADLINES = (('fbg-array', 5.0, 1.0, 'mechanics'), ('fbg-array', 5.0, 1.0, 'interpolation'),
+             ('ofdr', 0.65, 2.0, 'mechanics'), ('graded', 1.0, 1.0, 'interpolation'))
+
+
+def _headline_index(results) -> int:
+    for sensor, sp, nz, m in HEADLINES:
+        for k, r in enumerate(results):
+            d = r['design']
+            if (d['sensor'], d['reconstruction']) == (sensor, m) and abs(d['distal_spacing_mm'] - sp) < 1e-9 \
+                    and abs(d['noise'] - nz) < 1e-9:
+                return k
     return 0
 
 
-def _shape_figure(samples, designs, headline: int, noise: list[float], seed: int, path: Path) -> Path:
-    """The sample with the longest inserted length, reconstructed at the headline design and its noise extremes."""
-    import dataclasses
+def _headline_points(results) -> dict:
+    """sensor -> (spacing, noise) of its figure's fixed values: the bar's design where evaluated."""
+    from .core.evaluation import SENSOR_BARS
+    out = {}
+    for sensor in dict.fromkeys(r['design']['sensor'] for r in results):
+        sel = [r['design'] for r in results if r['design']['sensor'] == sensor]
+        bar = SENSOR_BARS.get(sensor, {}).get('design', {})
+        sp = bar.get('distal_spacing_mm', sel[0]['distal_spacing_mm'])
+        nz = bar.get('noise_ue' if sensor == 'ofdr' else 'noise_pm', sel[0]['noise'])
+        spacings = sorted({d['distal_spacing_mm'] for d in sel})
+        noises = sorted({d['noise'] for d in sel})
+        out[sensor] = (min(spacings, key=lambda v: abs(v - sp)), min(noises, key=lambda v: abs(v - nz)))
+    return out
 
+
+def _shape_figure(samples, results, designs, seed: int, path: Path) -> Path:
+    """The sample with the longest inserted length, reconstructed by each sensor's figure design."""
     import numpy as np
 
     from .core.evaluation import reconstruct_sample
@@ -65,48 +125,50 @@ def _shape_figure(samples, designs, headline: int, noise: list[float], seed: int
     best = max(samples, key=lambda s: float(np.asarray(s.state.arc_length_mm)[-1]
                                             - np.asarray(s.state.arc_length_mm)[s.state.first_free_node]))
     st = best.state
-    base = designs[headline]
+    points = _headline_points(results)
     estimates = {}
-    for nz in sorted({base.noise_pm, max(noise)}):
-        est = reconstruct_sample(best, dataclasses.replace(base, noise_pm=nz), seed)
-        estimates[f'FBG, {nz:g} pm'] = est.positions_mm
+    for k, r in enumerate(results):
+        d = r['design']
+        sp, nz = points[d['sensor']]
+        if abs(d['distal_spacing_mm'] - sp) < 1e-9 and abs(d['noise'] - nz) < 1e-9 and len(estimates) < 4:
+            est = reconstruct_sample(best, designs[k], seed)
+            estimates[f'{d["sensor"]} {sp:g} mm {nz:g} {d["noise_unit"]}, {d["reconstruction"]}'] = est.positions_mm
     ins = float(np.asarray(st.arc_length_mm)[-1] - np.asarray(st.arc_length_mm)[st.first_free_node])
     return plot_shape_overlay(np.asarray(st.positions_mm)[st.first_free_node - 1:], estimates, path,
-                              title=f'{best.scene}, t = {st.time_s:.2f} s, {ins:.0f} mm inserted: '
-                                    f'{base.distal_spacing_mm:g} mm gratings')
+                              title=f'{best.scene}, t = {st.time_s:.2f} s, {ins:.0f} mm inserted')
 
 
 def cmd_eval(args) -> int:
     try:
-        noise = _floats(args.noise_pm, '--noise-pm', positive=False)
-        spacing = _floats(args.spacing_mm, '--spacing-mm', positive=True)
-        proximal = _floats(args.proximal_spacing_mm, '--proximal-spacing-mm', positive=True)
-        coupling = _floats(args.twist_coupling, '--twist-coupling', positive=False)
-        if any(c > 1 for c in coupling):
-            raise ValueError('--twist-coupling values must lie in [0, 1]')
+        designs = _designs(args)
         scenes = tuple(s.strip() for s in args.scenes.split(',') if s.strip())
-        from .core.evaluation import FibreDesign, RunConfig
+        from .core.evaluation import RunConfig
         run_cfg = RunConfig(scenes=scenes, moving=not args.static, episodes_per_target=args.episodes,
                             max_steps=args.max_steps, sample_every=args.sample_every, seed=args.seed)
-        designs = [FibreDesign(noise_pm=nz, distal_spacing_mm=sp, proximal_spacing_mm=pr,
-                               distal_length_mm=args.dense_length_mm, sensed_length_mm=args.sensed_length_mm,
-                               twist_coupling=tc, spin_rad_per_mm=args.spin_rad_per_mm,
-                               fit_twist=args.spin_rad_per_mm > 0, interpolation=args.interpolation)
-                   for tc, sp, pr, nz in itertools.product(coupling, spacing, proximal, noise)]
-        for d in designs:
-            d.layout()                      # validates the layout (spacings, lengths) before the long part
-            d.reconstruction_config()
+        if args.policy_episodes < 0 or args.policy_sample_every < 1:
+            raise ValueError('--policy-episodes must be >= 0 and --policy-sample-every >= 1')
     except ValueError as exc:
         return _error(str(exc))
     from tqdm import tqdm
 
-    from .core.evaluation import bar_check, collect_samples, evaluate_designs, evaluate_floor
-    from .core.plots import plot_error_profiles
+    from .core.evaluation import (
+        bar_check,
+        collect_policy_samples,
+        collect_samples,
+        evaluate_designs,
+        evaluate_floor,
+        sensor_bar_check,
+    )
+    from .core.plots import plot_error_vs_spacing_noise, plot_profiles
     t0 = time.perf_counter()
     from guidewire_sim.core.anatomy.tree import AnatomyError
     try:
-        with tqdm(desc='simulating runs', unit='step', file=sys.stderr, disable=args.no_progress) as bar:
+        with tqdm(desc='simulating oracle runs', unit='step', file=sys.stderr, disable=args.no_progress) as bar:
             samples = collect_samples(run_cfg, progress=bar)
+        if args.policy_episodes:
+            with tqdm(total=args.policy_episodes, desc='policy runs', unit='ep', file=sys.stderr,
+                      disable=args.no_progress) as bar:
+                samples += collect_policy_samples(args.policy_episodes, args.policy_sample_every, progress=bar)
     except (AnatomyError, KeyError) as exc:
         return _error(f'cannot build the scene: {exc}')
     if not samples:
@@ -115,14 +177,20 @@ def cmd_eval(args) -> int:
     with tqdm(total=len(samples) * len(designs), desc='reconstructing', unit='shape', file=sys.stderr,
               disable=args.no_progress) as bar:
         results = evaluate_designs(samples, designs, seed=args.seed, progress=bar)
-    floor = evaluate_floor(samples, twist_coupling=coupling[0])
-    head = _headline_index(designs, noise, spacing, proximal)
+    floor = evaluate_floor(samples, twist_coupling=designs[0].twist_coupling)
+    head = _headline_index(results)
     summary_all = results[head]['summary']['all']
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
-    png_profile = plot_error_profiles(results, results[head]['design'], out_dir / 'fbg_error_vs_arc.png')
-    png_shape = _shape_figure(samples, designs, head, noise, args.seed, out_dir / 'fbg_shape.png')
+    points = _headline_points(results)
+    png_sweep = plot_error_vs_spacing_noise(results, points, out_dir / 'fbg_error_vs_spacing_noise.png')
+    chosen = [r for r in results if (r['design']['distal_spacing_mm'], r['design']['noise'])
+              == points[r['design']['sensor']]]
+    png_profile = plot_profiles(chosen, out_dir / 'fbg_error_vs_arc.png')
+    png_shape = _shape_figure(samples, results, designs, args.seed, out_dir / 'fbg_shape.png')
     inserted = [float(s.state.arc_length_mm[-1] - s.state.arc_length_mm[s.state.first_free_node]) for s in samples]
+    scene_names = list(dict.fromkeys(s.scene for s in samples))
+    bars = [b for b in (sensor_bar_check(r) for r in results) if b is not None]
     res = {
         'tip_error_mm': summary_all['tip_error_mm']['max'],
         'tip_error_mm_mean': summary_all['tip_error_mm']['mean'],
@@ -132,22 +200,26 @@ def cmd_eval(args) -> int:
         'tangent_error_deg_p95': summary_all['tangent_error_deg']['p95'],
         'rms_shape_error_mm': summary_all['rms_shape_error_mm']['max'],
         'rms_shape_error_mm_mean': summary_all['rms_shape_error_mm']['mean'],
+        'max_shape_error_mm': summary_all['max_shape_error_mm']['max'],
         'tip_error_vs_curve_mm': summary_all['tip_error_vs_curve_mm']['max'],
+        'reconstruct_ms': results[head]['reconstruct_ms'],
         'statistic': 'max over samples (the *_mean, *_p95 keys give the rest)',
         'headline_design': results[head]['design'],
+        'bars': bars,
         'bar': bar_check(results[head]),
         'floor': floor,
         'table': [{k: r[k] for k in ('design', 'gratings', 'summary', 'summary_resolved', 'resolved_states',
-                                     'max_strain', 'dropped_gratings')} for r in results],
+                                     'max_strain', 'dropped_gratings', 'reconstruct_ms')} for r in results],
         'profiles': [{'design': r['design'], **r['profile']} for r in results],
         'samples': len(samples),
-        'samples_per_scene': {s: sum(x.scene == s for x in samples) for s in scenes},
+        'samples_per_scene': {s: sum(x.scene == s for x in samples) for s in scene_names},
         'inserted_mm': {'mean': sum(inserted) / len(inserted), 'max': max(inserted)},
         'runs': {'scenes': list(scenes), 'moving': run_cfg.moving, 'episodes_per_target': run_cfg.episodes_per_target,
-                 'max_steps': run_cfg.max_steps, 'sample_every': run_cfg.sample_every, 'seed': run_cfg.seed},
+                 'max_steps': run_cfg.max_steps, 'sample_every': run_cfg.sample_every, 'seed': run_cfg.seed,
+                 'policy_episodes': args.policy_episodes, 'policy_sample_every': args.policy_sample_every},
         'simulation_s': t_sim,
         'seconds': time.perf_counter() - t0,
-        'png': [str(png_profile), str(png_shape)],
+        'png': [str(png_sweep), str(png_profile), str(png_shape)],
     }
     json_path = out_dir / 'fbg_eval.json'
     res['json'] = str(json_path)
@@ -156,26 +228,22 @@ def cmd_eval(args) -> int:
     if args.json:
         print(json.dumps(clean, allow_nan=False))
         return 0
-    print(f'{len(samples)} states from {", ".join(scenes)} runs ({"moving" if run_cfg.moving else "static"}), '
+    print(f'{len(samples)} states ({", ".join(f"{k} {v}" for k, v in res["samples_per_scene"].items())}), '
           f'inserted up to {max(inserted):.0f} mm; floor (ideal sensor vs nodes): tip max '
-          f'{floor["all"]["tip_error_mm"]["max"]:.3f} mm; sharpest single-node turn '
-          f'{floor["all"]["max_node_turn_deg"]["max"]:.0f} deg')
-    print(f'{"noise pm":>8} {"spacing":>8} {"prox.":>6} {"twist":>5} | {"tip mm mean/p95/max":>21} | '
-          f'{"tangent deg mean/p95/max":>25} | {"rms mm":>6} | {"vs curve tip max":>16}')
+          f'{floor["all"]["tip_error_mm"]["max"]:.3f} mm')
+    print(f'{"sensor":>12} {"spacing":>7} {"noise":>9} {"reconstruction":>14} | {"tip mm mean/p95/max":>21} | '
+          f'{"tangent deg mean/p95/max":>24} | {"shape max":>9} | {"ms":>5}')
     for r in results:
         d, a = r['design'], r['summary']['all']
         tip, tan = a['tip_error_mm'], a['tangent_error_deg']
-        print(f'{d["noise_pm"]:8g} {d["distal_spacing_mm"]:8g} {d["proximal_spacing_mm"]:6g} '
-              f'{d["twist_coupling"]:5g} | {tip["mean"]:6.3f} {tip["p95"]:6.3f} {tip["max"]:6.3f} | '
-              f'{tan["mean"]:7.3f} {tan["p95"]:7.3f} {tan["max"]:7.3f} | {a["rms_shape_error_mm"]["mean"]:6.3f} | '
-              f'{a["tip_error_vs_curve_mm"]["max"]:16.3f}')
-    b = res['bar']
-    verdict = {True: 'PASS', False: 'FAIL'}
-    print(f'bar at {b["noise_pm"]:g} pm ({b["statistic"]}: tip <= {b["limits"]["tip_error_mm"]} mm, tangent <= '
-          f'{b["limits"]["tangent_error_deg"]} deg): {verdict[b["pass"]]} vs the simulator nodes; '
-          f'{verdict[b["pass_vs_curve"]]} vs the fibre curve; {verdict[b["pass_resolved"]]} over the '
-          f'{b["resolved_states"]} states without a node turning over {b["resolved_node_turn_deg"]:g} deg')
-    print(f'wrote {json_path}, {png_profile}, {png_shape}')
+        print(f'{d["sensor"]:>12} {d["distal_spacing_mm"]:7g} {d["noise"]:6g} {d["noise_unit"]:>2} '
+              f'{d["reconstruction"]:>14} | {tip["mean"]:6.3f} {tip["p95"]:6.3f} {tip["max"]:6.3f} | '
+              f'{tan["mean"]:7.2f} {tan["p95"]:7.2f} {tan["max"]:7.2f} | {a["max_shape_error_mm"]["max"]:9.3f} | '
+              f'{r["reconstruct_ms"]["p50"]:5.2f}')
+    for b in bars:
+        items = '; '.join(f'{k}: {v["value"]:.3g} {"ok" if v["pass"] else "FAIL"}' for k, v in b['checks'].items())
+        print(f'bar {b["sensor"]} ({b["reconstruction"]}): {"PASS" if b["pass"] else "FAIL"} ({items})')
+    print(f'wrote {json_path}, {png_sweep}, {png_profile}, {png_shape}')
     return 0
 
 
@@ -184,30 +252,47 @@ def register_fbg(subparsers) -> None:
                               description='Fibre Bragg grating shape sensing of the guidewire.')
     sub = p.add_subparsers(dest='fbg_command', metavar='COMMAND')
     e = sub.add_parser('eval', help='reconstruction error over simulated heart and liver runs',
-                       description='Simulate oracle navigation runs, measure every kept wire state with the '
-                                   'simulated multi-core FBG fibre and reconstruct it: tip, tangent and shape '
-                                   'errors per noise level and grating spacing; JSON + PNGs.')
-    e.add_argument('--noise-pm', default='0,1,5,10', help='interrogator noise levels, pm (default 0,1,5,10)')
-    e.add_argument('--spacing-mm', default='1,2,3,5',
-                   help='grating spacings over the dense distal part, mm (default 1,2,3,5)')
+                       description='Simulate oracle navigation runs (and runs of the shipped policy), measure '
+                                   'every kept wire state with each simulated sensor and reconstruct it: tip, '
+                                   'tangent and shape errors (along the whole inserted length) per sensor, '
+                                   'spacing, noise and reconstruction, the bars, timing; JSON + PNGs.')
+    e.add_argument('--sensor', default='fbg-array,ofdr',
+                   help='comma-separated sensors: fbg-array (multi-core FBG array), ofdr (distributed Rayleigh '
+                        'sensing), legacy-dense (1 mm gratings, the first design), graded (the layout of '
+                        '--spacing-mm, --proximal-spacing-mm, --dense-length-mm, --sensed-length-mm) '
+                        '(default fbg-array,ofdr)')
+    e.add_argument('--reconstruction', default='interpolation,mechanics',
+                   help='comma-separated reconstructions: interpolation (curvature interpolated), mechanics '
+                        '(rest tip, stiffness profile, moment linear between gratings) (default both)')
+    e.add_argument('--spacing-mm', default='2,3,5,10',
+                   help='grating spacings of fbg-array / legacy-dense / graded, mm (default 2,3,5,10)')
+    e.add_argument('--noise-pm', default='0,1,5,10',
+                   help='interrogator noise of the FBG sensors, pm (default 0,1,5,10)')
+    e.add_argument('--gauge-mm', default='0.65,1.3,2.6', help='OFDR gauge pitches, mm (default 0.65,1.3,2.6)')
+    e.add_argument('--noise-ue', default='0,1,2,5', help='OFDR strain noise per gauge, microstrain (default 0,1,2,5)')
     e.add_argument('--proximal-spacing-mm', default=str(DEFAULT_PROXIMAL_SPACING_MM),
-                   help='grating spacings beyond the dense part, mm (default 10)')
+                   help='graded: grating spacings beyond the dense part, mm (default 10)')
     e.add_argument('--dense-length-mm', type=float, default=150.0,
-                   help='length of the dense part from the tip, mm (default 150)')
+                   help='graded: length of the dense part from the tip, mm (default 150)')
     e.add_argument('--sensed-length-mm', type=float, default=250.0,
-                   help='last grating this far from the tip, mm (default 250)')
+                   help='graded: last grating this far from the tip, mm (default 250)')
     e.add_argument('--twist-coupling', default='0',
                    help='fraction of the wire twist the fibre follows: 0 free in its lumen, 1 bonded (default 0)')
     e.add_argument('--spin-rad-per-mm', type=float, default=0.0,
-                   help='helically spun outer cores (> 0: the twist is measured and integrated; default 0)')
+                   help='graded: helically spun outer cores (> 0: the twist is measured and integrated; default 0)')
     e.add_argument('--interpolation', default='linear', choices=('linear', 'cubic', 'nearest'),
-                   help='curvature between gratings (default linear)')
+                   help='curvature (interpolation) or moment (mechanics) between gratings (default linear)')
     e.add_argument('--scenes', default='heart,liver', help='comma-separated scenes (default heart,liver)')
     e.add_argument('--static', action='store_true', help='no vessel motion (default: beating heart, breathing liver)')
     e.add_argument('--episodes', type=int, default=1, help='oracle runs per target (default 1)')
     e.add_argument('--max-steps', type=int, default=800, help='control steps per run at most (default 800)')
     e.add_argument('--sample-every', type=int, default=20, help='keep a state every N steps (default 20)')
     e.add_argument('--seed', type=int, default=0, help='seed of the oracle runs and the sensor noise (default 0)')
+    e.add_argument('--policy-episodes', type=int, default=6,
+                   help='also keep wire states of this many runs of the shipped policy (heart, dynamic-update, '
+                        'driver retry-search-short-transit, seed 1000; 0: none; default 6)')
+    e.add_argument('--policy-sample-every', type=int, default=40,
+                   help='keep a policy-run state every N control steps (default 40)')
     e.add_argument('--out', default='out/fbg', help='output folder for fbg_eval.json and the PNGs')
     e.add_argument('--no-progress', action='store_true', help='no progress bars')
     e.add_argument('--json', action='store_true', help='print one JSON object')

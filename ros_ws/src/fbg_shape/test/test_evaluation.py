@@ -16,6 +16,7 @@ TOL = {
     'dense_vs_curve_mm': 0.05,     # 0.25 mm gratings, no noise: the reconstruction converges to the fibre curve
     'design_vs_curve_mm': 0.1,     # the chosen design at 1 pm in the Y bifurcation
     'design_tangent_deg': 0.5,
+    'preset_vs_curve_mm': 0.3,     # fbg-array (mechanics) and ofdr in the Y bifurcation (measured 0.22, 0.045)
 }
 
 
@@ -65,20 +66,58 @@ def test_chosen_design_meets_the_bar_in_heart_and_liver():
     assert res["resolved_states"] >= 0.5 * len(samples)      # not a vacuous pass
 
 
+@pytest.mark.slow
+def test_sensor_presets_over_heart_and_liver_runs():
+    """Issue 41 over the oracle runs in the moving heart and liver (about a minute): distributed sensing meets its
+    bar (tip max <= 0.5 mm); on the 5 mm array the mechanics halves the interpolation's mean tip error."""
+    samples = ev.collect_samples(ev.RunConfig())
+    designs = [ev.FibreDesign(sensor='ofdr', distal_spacing_mm=None, reconstruction='mechanics')] + [
+        ev.FibreDesign(sensor='fbg-array', distal_spacing_mm=5.0, reconstruction=m)
+        for m in ('interpolation', 'mechanics')]
+    ofdr, interp, mech = (r['summary']['all']['tip_error_mm'] for r in ev.evaluate_designs(samples, designs))
+    assert ofdr['max'] <= ev.SENSOR_BARS['ofdr']['limits'][('tip_error_mm', 'max')], ofdr
+    assert mech['mean'] < 0.6 * interp['mean'], (mech, interp)
+
+
 def _gwnav(*args):
     return subprocess.run([str(GWNAV), 'fbg', *args], capture_output=True, text=True, timeout=300)
+
+
+@pytest.mark.numerical
+def test_sensor_presets_in_the_y_bifurcation(ybif_samples):
+    """Both sensors with the 'mechanics' reconstruction stay near the fibre curve in the Y bifurcation; the plain
+    interpolation of the 5 mm array misses the J tip between its gratings."""
+    designs = [ev.FibreDesign(sensor='fbg-array', distal_spacing_mm=5.0, reconstruction=m)
+               for m in ('interpolation', 'mechanics')] + [ev.FibreDesign(sensor='ofdr', distal_spacing_mm=None,
+                                                                           reconstruction='mechanics')]
+    res = ev.evaluate_designs(ybif_samples, designs)
+    interp, mech, ofdr = (r['summary']['all'] for r in res)
+    assert mech['tip_error_vs_curve_mm']['max'] < TOL['preset_vs_curve_mm']
+    assert ofdr['tip_error_vs_curve_mm']['max'] < TOL['preset_vs_curve_mm']
+    assert interp['tip_error_vs_curve_mm']['max'] > 1.5 * mech['tip_error_vs_curve_mm']['max']   # 0.47 mm
+    assert res[1]['reconstruct_ms']['n'] == len(ybif_samples)
+    check = ev.sensor_bar_check(res[1])
+    assert check is not None and check['sensor'] == 'fbg-array' and len(check['checks']) == 4
+    assert ev.sensor_bar_check(ev.evaluate_designs(ybif_samples[:1], [ev.FibreDesign(
+        sensor='fbg-array', distal_spacing_mm=10.0)])[0]) is None          # not the bar's design
 
 
 @pytest.mark.unit
 def test_cli_eval_prints_one_json_object_and_writes_pngs(tmp_path):
     proc = _gwnav('eval', '--scenes', 'ybif', '--max-steps', '60', '--sample-every', '30', '--noise-pm', '0,1',
-                  '--spacing-mm', '1,3', '--json', '--no-progress', '--out', str(tmp_path))
+                  '--spacing-mm', '3,5', '--gauge-mm', '0.65', '--noise-ue', '2', '--policy-episodes', '0',
+                  '--json', '--no-progress', '--out', str(tmp_path))
     assert proc.returncode == 0, proc.stderr
     res = json.loads(proc.stdout)
-    for key in ('tip_error_mm', 'tangent_error_deg', 'rms_shape_error_mm', 'bar', 'table', 'floor', 'png'):
+    for key in ('tip_error_mm', 'tangent_error_deg', 'rms_shape_error_mm', 'bar', 'bars', 'table', 'floor', 'png',
+                'reconstruct_ms', 'profiles'):
         assert key in res
-    assert len(res['table']) == 4 and res['headline_design']['noise_pm'] == 1.0
-    assert res['headline_design']['distal_spacing_mm'] == 1.0
+    assert len(res['table']) == 2 * 2 * 2 + 1 * 1 * 2          # fbg: spacings x noise x methods; ofdr: 1 x 1 x 2
+    head = res['headline_design']
+    assert (head['sensor'], head['distal_spacing_mm'], head['noise'], head['reconstruction']) == (
+        'fbg-array', 5.0, 1.0, 'mechanics')
+    assert {(b['sensor'], b['reconstruction']) for b in res['bars']} == {
+        ('fbg-array', 'interpolation'), ('fbg-array', 'mechanics'), ('ofdr', 'interpolation'), ('ofdr', 'mechanics')}
     for png in res['png']:
         assert Path(png).stat().st_size > 10_000
     assert json.loads((tmp_path / 'fbg_eval.json').read_text())['samples'] == res['samples']
@@ -86,7 +125,10 @@ def test_cli_eval_prints_one_json_object_and_writes_pngs(tmp_path):
 
 @pytest.mark.unit
 @pytest.mark.parametrize('args', [['--noise-pm', 'one'], ['--spacing-mm', '0'], ['--scenes', 'brain'],
-                                  ['--twist-coupling', '2'], ['--episodes', '0'], ['--dense-length-mm', '400']])
+                                  ['--twist-coupling', '2'], ['--episodes', '0'],
+                                  ['--sensor', 'graded', '--dense-length-mm', '400'], ['--sensor', 'luna'],
+                                  ['--reconstruction', 'spline'], ['--gauge-mm', '-1'], ['--spacing-mm', '1'],
+                                  ['--policy-episodes', '-1']])
 def test_cli_bad_input_is_one_line_and_exit_2(args):
     proc = _gwnav('eval', *args)
     assert proc.returncode == 2

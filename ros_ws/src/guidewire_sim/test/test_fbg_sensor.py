@@ -280,3 +280,81 @@ def test_state_of_another_wire_or_too_long_a_fibre_is_rejected(bent_state):
     for bad in ({'noise_pm': -1.0}, {'twist_coupling': 1.5}, {'drift_time_constant_s': 0.0}):
         with pytest.raises(ValueError):
             SensorConfig(**bad)
+
+
+# --------------------------------------------------------------------------- the sensor presets (models.py)
+from guidewire_sim.core.sensors.models import (  # noqa: E402
+    FbgArrayConfig,
+    OfdrConfig,
+    ShapeSensor,
+    sensor_config,
+    strain_ue,
+)
+
+
+@pytest.mark.unit
+def test_fbg_array_preset_layout():
+    lay = sensor_config('fbg-array').layout()
+    d = np.asarray(lay.grating_tip_distance_mm)
+    assert d[0] == 1.5 and np.allclose(np.diff(d[d <= 150.0]), 5.0) and np.allclose(np.diff(d[d >= 150.0]), 10.0)
+    assert d[-1] <= 250.0 and lay.grating_length_mm == 2.0 and lay.n_gratings == 40
+    assert lay.n_cores == 7 and np.allclose(lay.core_angles_deg, np.arange(0.0, 360.0, 60.0))
+    assert sensor_config('fbg-array', spacing_mm=10.0).layout().n_gratings < lay.n_gratings
+
+
+@pytest.mark.unit
+def test_ofdr_preset_gauges_are_contiguous_from_the_dead_zone():
+    cfg = sensor_config('ofdr')
+    lay = cfg.layout()
+    d = np.asarray(lay.grating_tip_distance_mm)
+    assert d[0] - 0.5 * cfg.gauge_pitch_mm == pytest.approx(cfg.end_dead_zone_mm)
+    assert np.allclose(np.diff(d), cfg.gauge_pitch_mm) and lay.grating_length_mm == cfg.gauge_pitch_mm
+    assert d[-1] + 0.5 * cfg.gauge_pitch_mm <= cfg.sensing_length_mm + 1e-9
+    # 2 microstrain per gauge = 2e-6 * 1550 nm * (1 - 0.22) as a wavelength-equivalent shift
+    assert cfg.noise_pm == pytest.approx(2.0 * 1.209, rel=1e-12)
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize('make', [lambda: FbgArrayConfig(grating_length_mm=6.0), lambda: FbgArrayConfig(noise_pm=-1.0),
+                                  lambda: OfdrConfig(gauge_pitch_mm=0.0), lambda: OfdrConfig(update_rate_hz=0.0),
+                                  lambda: OfdrConfig(name='fbg-array'), lambda: sensor_config('luna')])
+def test_bad_sensor_config_is_rejected(make):
+    with pytest.raises(ValueError):
+        make()
+
+
+@pytest.mark.unit
+def test_seven_core_strain_sign_and_angles():
+    """A bend towards f1 compresses the core at 0 deg (inside) and stretches the one at 180 deg; the core at
+    theta reads -r kappa cos(theta). A wrong angle or sign changes these numbers."""
+    lay = sensor_config('fbg-array').layout()
+    kappa = 0.1
+    eps = core_strain(np.array([[kappa, 0.0]]), np.zeros(1), np.zeros(1), np.zeros(1), lay)[0]
+    r = lay.core_offset_mm
+    assert np.allclose(eps[:6], -r * kappa * np.cos(np.radians(np.arange(0.0, 360.0, 60.0))), atol=1e-15)
+    assert eps[0] < 0 < eps[3] and eps[6] == 0.0
+    eps2 = core_strain(np.array([[0.0, kappa]]), np.zeros(1), np.zeros(1), np.zeros(1), lay)[0]   # towards f2
+    assert eps2[1] == pytest.approx(-r * kappa * math.sin(math.radians(60.0))) and eps2[4] > 0
+
+
+@pytest.mark.numerical
+def test_ofdr_noise_is_its_microstrain_spec(bent_state):
+    cfg = OfdrConfig(noise_ue=2.0)
+    sample = ShapeSensor(cfg, HEART_WIRE, seed=5).measure(bent_state)
+    quiet = ShapeSensor(dataclasses.replace(cfg, noise_ue=0.0), HEART_WIRE, seed=5).measure(bent_state)
+    lay = cfg.layout()
+    noise = strain_ue(sample, lay) - strain_ue(quiet, lay)
+    assert noise.size > 1000 and np.std(noise) == pytest.approx(2.0, rel=TOL['noise_std_rel'] * 3)
+
+
+@pytest.mark.unit
+def test_slow_sensor_holds_its_last_sample(bent_state):
+    sensor = ShapeSensor(OfdrConfig(update_rate_hz=62.5), HEART_WIRE, seed=1)     # one sample per 16 ms
+    first = sensor.measure(dataclasses.replace(bent_state, time_s=1.0))
+    assert sensor.measure(dataclasses.replace(bent_state, time_s=1.01)) is first   # 10 ms later: held
+    later = sensor.measure(dataclasses.replace(bent_state, time_s=1.02))            # 20 ms: a new one
+    assert later is not first and later.time_s == pytest.approx(1.02)
+    assert sensor.measure(dataclasses.replace(bent_state, time_s=0.0)) is not later  # time went back: new
+    fast = ShapeSensor(FbgArrayConfig(update_rate_hz=1000.0), HEART_WIRE, seed=1)
+    a = fast.measure(dataclasses.replace(bent_state, time_s=1.0))
+    assert fast.measure(dataclasses.replace(bent_state, time_s=1.01)) is not a

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import logging
 import math
+import time
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -38,6 +39,20 @@ BAR_NOISE_PM = 1.0
 RESOLVED_NODE_TURN_DEG = 45.0
 #: the bend direction of a (nearly) straight tip is undefined: only judged above this curvature
 MIN_BEND_CURVATURE_PER_MM = 0.05
+#: issue 41's bars, per sensor preset: the design they apply to (FibreDesign fields) and the limits on the
+#: statistics of the metrics over every state; and the reconstruction time per sample (one core)
+SENSOR_BARS = {
+    'fbg-array': {'design': {'distal_spacing_mm': 5.0, 'noise_pm': 1.0},
+                  'limits': {('tip_error_mm', 'p95'): 0.5, ('tip_error_mm', 'max'): 1.0,
+                             ('tangent_error_deg', 'max'): 5.0}},
+    'ofdr': {'design': {'distal_spacing_mm': 0.65, 'noise_ue': 2.0},
+             'limits': {('tip_error_mm', 'max'): 0.5}},
+}
+RECONSTRUCTION_MS_BAR = 2.0
+#: the policy runs whose wire states join the oracle's (heart, beating, centerlines updated, the main job's
+#: driver); their seed is not Table I's (0)
+POLICY_RUNS = {'anatomy': 'heart', 'condition': 'dynamic-update', 'driver': 'retry-search-short-transit',
+               'seed': 1000}
 METRICS = ('tip_error_mm', 'tangent_error_deg', 'rms_shape_error_mm', 'max_shape_error_mm',
            'bend_direction_error_deg', 'tip_error_vs_curve_mm', 'tangent_error_vs_curve_deg',
            'rms_shape_error_vs_curve_mm')
@@ -284,15 +299,20 @@ def evaluate_sample(sample: WireSample, sensor, design: FibreDesign) -> dict:
     ref = ReferencePose(meas.reference_arc_length_mm, meas.reference_position_mm, meas.reference_frame)
     pts = _comparison_points(sample, ref.arc_length_mm)
     extra = np.concatenate([pts['nodes'], [pts['last_edge_middle'], pts['tip_middle']]])
-    est = reconstruct_shape(meas.wavelength_shift_pm, meas.arc_length_mm, FibreCalibration.from_layout(sensor.layout),
-                            ref, meas.tip_arc_length_mm, design.reconstruction_config(sample.wire),
-                            output_arc_mm=extra)
+    calibration = FibreCalibration.from_layout(sensor.layout)
+    config = design.reconstruction_config(sample.wire)
+    t0 = time.perf_counter()          # the call a node makes (no extra output points)
+    reconstruct_shape(meas.wavelength_shift_pm, meas.arc_length_mm, calibration, ref, meas.tip_arc_length_mm, config)
+    elapsed_ms = 1e3 * (time.perf_counter() - t0)
+    est = reconstruct_shape(meas.wavelength_shift_pm, meas.arc_length_mm, calibration, ref, meas.tip_arc_length_mm,
+                            config, output_arc_mm=extra)
     out = _errors(sample, est.position_at(pts['nodes']), est.tangent_at([pts['last_edge_middle']])[0],
                   est.curvature_vector_at([pts['tip_middle']])[0], _truth(sample, shape, pts))
     out['node_arc_mm'] = pts['nodes'] - ref.arc_length_mm
     out['max_node_turn_deg'] = max_node_turn_deg(shape)
     out['dropped_gratings'] = len(est.dropped_gratings)
     out['max_strain'] = float(np.abs(meas.strain).max())
+    out['reconstruct_ms'] = elapsed_ms
     return out
 
 
@@ -377,7 +397,8 @@ def evaluate_designs(samples: list[WireSample], designs: list[FibreDesign], seed
                'summary_resolved': _summaries(resolved, scenes)['all'] if resolved else None,
                'resolved_states': len(resolved),
                'profile': error_profile(rows), 'max_strain': float(max(r['max_strain'] for r in rows)),
-               'dropped_gratings': int(sum(r['dropped_gratings'] for r in rows))}
+               'dropped_gratings': int(sum(r['dropped_gratings'] for r in rows)),
+               'reconstruct_ms': summarize([r['reconstruct_ms'] for r in rows])}
         if keep_rows:
             res['rows'] = rows
         results.append(res)
@@ -421,6 +442,74 @@ def bar_check(result: dict) -> dict:
             'checks': checks, 'pass_vs_curve': all(vs_curve.values()),
             'pass_resolved': bool(resolved) and all(resolved.values()),
             'resolved_states': result.get('resolved_states'), 'resolved_node_turn_deg': RESOLVED_NODE_TURN_DEG}
+
+
+def sensor_bar_check(result: dict) -> dict | None:
+    """Issue 41's bar (:data:`SENSOR_BARS`) for an ``evaluate_designs`` result of the design it applies to
+    (None for other designs): every limit on the nodes, and the reconstruction time (mean per sample)."""
+    d = result['design']
+    bar = SENSOR_BARS.get(d['sensor'])
+    if bar is None:
+        return None
+    for k, v in bar['design'].items():
+        got = d['noise_ue'] if k == 'noise_ue' else d[k]
+        if got is None or abs(got - v) > 1e-9:
+            return None
+    a = result['summary']['all']
+    checks = {f'{m} {stat} <= {lim:g}': {'value': a[m][stat], 'pass': bool(a[m][stat] <= lim)}
+              for (m, stat), lim in bar['limits'].items()}
+    ms = result['reconstruct_ms']['p50']
+    checks[f'reconstruct_ms median <= {RECONSTRUCTION_MS_BAR:g}'] = {'value': ms,
+                                                                  'pass': bool(ms <= RECONSTRUCTION_MS_BAR)}
+    return {'sensor': d['sensor'], 'reconstruction': d['reconstruction'], 'checks': checks,
+            'pass': all(c['pass'] for c in checks.values())}
+
+
+class _RecordingSource:
+    """A controller's shape source (the truth) that keeps every ``every``-th wire state it is shown."""
+
+    name = 'truth'
+
+    def __init__(self, inner, every: int, sink: list, scene: str, wire, first_episode: int) -> None:
+        self.inner, self.every, self.sink, self.scene, self.wire = inner, every, sink, scene, wire
+        self.episode = first_episode - 1
+        self.k = 0
+
+    def reset(self, seed: int) -> None:
+        self.episode += 1
+        self.k = 0
+        self.inner.reset(seed)
+
+    def __call__(self, state):
+        self.k += 1
+        if self.k % self.every == 0:
+            self.sink.append(WireSample(self.scene, self.episode, self.wire, state))
+        return self.inner(state)
+
+
+def collect_policy_samples(episodes: int, sample_every: int = 20, seed: int = POLICY_RUNS['seed'],
+                           progress=None, first_episode: int = 100_000) -> list[WireSample]:
+    """Wire states of the shipped policy's runs (:data:`POLICY_RUNS`: heart, dynamic-update, the main job's
+    driver), every ``sample_every`` control steps; ``progress.update(1)`` per episode. Scene 'heart-policy'."""
+    from nav_policy.cli import DEFAULT_POLICY
+    from nav_policy.core.env import EnvConfig, GuidewireNavEnv
+    from nav_policy.core.evaluation import EvalSpec, build_scenarios, episode_seeds
+    from nav_policy.core.shape_sources import TrueShapeSource
+    from nav_policy.core.training import run_policy_episode
+    from nav_policy.evaluation_cli import load_policy
+    spec = EvalSpec(POLICY_RUNS['anatomy'], POLICY_RUNS['condition'], episodes, seed)
+    scen = build_scenarios(spec)
+    env_config = EnvConfig.with_driver(POLICY_RUNS['driver'])
+    samples: list[WireSample] = []
+    source = _RecordingSource(TrueShapeSource(env_config.sensed_length_mm), sample_every, samples,
+                              'heart-policy', scen.wire, first_episode)
+    env = GuidewireNavEnv(scen, env_config, shape_source=source)
+    policy = load_policy(str(DEFAULT_POLICY))
+    for s in episode_seeds(spec):
+        run_policy_episode(env, policy, seed=int(s))
+        if progress is not None:
+            progress.update(1)
+    return samples
 
 
 def with_noise(design: FibreDesign, noise_pm: float) -> FibreDesign:

@@ -53,6 +53,77 @@ def plot_error_profiles(results: list[dict], headline: dict, path: Path) -> Path
     return path
 
 
+def _design_name(d: dict) -> str:
+    unit = d.get('noise_unit', 'pm')
+    return f"{d['sensor']} {d['distal_spacing_mm']:g} mm {d['noise']:g} {unit}, {d['reconstruction']}"
+
+
+def plot_error_vs_spacing_noise(results: list[dict], headlines: dict, path: Path) -> Path:
+    """Tip error (95th percentile solid, max dashed) per sensor (rows) against the grating spacing / gauge pitch at
+    the headline noise (left) and against the noise at the headline spacing (right), one colour per
+    reconstruction. ``headlines``: sensor -> (spacing, noise)."""
+    plt = _pyplot()
+    sensors = [s for s in headlines if any(r['design']['sensor'] == s for r in results)]
+    fig, axes = plt.subplots(max(1, len(sensors)), 2, figsize=(11, 3.8 * max(1, len(sensors))), dpi=110,
+                             squeeze=False)
+    methods = sorted({r['design']['reconstruction'] for r in results})
+    colours = dict(zip(methods, plt.cm.tab10(np.arange(len(methods)))))
+    for row, sensor in zip(axes, sensors):
+        spacing0, noise0 = headlines[sensor]
+        sel = [r for r in results if r['design']['sensor'] == sensor]
+        unit = sel[0]['design'].get('noise_unit', 'pm')
+        for ax, (key, fixed_key, fixed, label) in zip(row, (
+                ('distal_spacing_mm', 'noise', noise0, 'grating spacing / gauge pitch (mm)'),
+                ('noise', 'distal_spacing_mm', spacing0, f'noise ({unit})'))):
+            for m in methods:
+                pts = sorted((r['design'][key], r['summary']['all']['tip_error_mm']) for r in sel
+                             if r['design']['reconstruction'] == m and abs(r['design'][fixed_key] - fixed) < 1e-9)
+                if not pts:
+                    continue
+                x = [p[0] for p in pts]
+                ax.plot(x, [p[1]['p95'] for p in pts], 'o-', color=colours[m], label=f'{m} p95')
+                ax.plot(x, [p[1]['max'] for p in pts], 's--', color=colours[m], lw=0.9, label=f'{m} max')
+            ax.axhline(0.5, color='0.4', lw=0.8, ls=':')
+            ax.axhline(1.0, color='0.6', lw=0.8, ls=':')
+            ax.set_yscale('log')
+            ax.set_xlabel(label)
+            ax.set_title(f'{sensor}: tip error at {fixed:g} {"mm" if fixed_key != "noise" else unit}', fontsize=9)
+            ax.grid(alpha=0.3, which='both')
+            ax.legend(fontsize=7)
+        row[0].set_ylabel('tip error vs simulator (mm)')
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def plot_profiles(results: list[dict], path: Path) -> Path:
+    """Position error along the whole inserted length (mean solid, 95th percentile dashed) of each given
+    ``evaluate_designs`` result."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(8, 4.5), dpi=120)
+    colours = plt.cm.viridis(np.linspace(0.0, 0.85, max(1, len(results))))
+    for res, col in zip(results, colours):
+        prof = res['profile']
+        ax.plot(prof['arc_mm'], prof['mean_mm'], '-', color=col, label=_design_name(res['design']))
+        ax.plot(prof['arc_mm'], prof['p95_mm'], '--', color=col, lw=0.8)
+    ax.axhline(0.5, color='0.4', lw=0.8, ls=':')
+    ax.set_yscale('log')
+    ax.set_xlabel('arc length from the insertion point (mm)')
+    ax.set_ylabel('position error vs simulator nodes (mm)')
+    ax.set_title('shape error along the inserted wire (solid: mean, dashed: 95th pct.)', fontsize=9)
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3, which='both')
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
 def plot_shape_overlay(true_nodes_mm: np.ndarray, estimates: dict[str, np.ndarray], path: Path,
                        title: str = '') -> Path:
     """The true node polyline (black) and reconstructed curves (``label -> (M, 3)`` positions), projected on the
