@@ -2,9 +2,6 @@
 recover truncated files, repair, and the CLI's error contract (no DDS here)."""
 import functools
 import json
-import os
-import subprocess
-import sys
 
 import pytest
 import yaml
@@ -12,6 +9,7 @@ from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 from rclpy.serialization import serialize_message
 
+from guidewire_bringup import cli
 from guidewire_bringup.core.bag_info import repair_bag, summarize
 from guidewire_bringup.core.bag_read import mcap_is_complete, open_bag
 from guidewire_bringup.core.bag_write import BagError, BagWriter, WriterConfig, jazzy_typestore, qos_profile
@@ -168,21 +166,33 @@ def test_open_bag_errors(tmp_path):
         open_bag(tmp_path / 'junk')
 
 
-def gwnav(*args):
-    return subprocess.run([sys.executable, '-m', 'guidewire_bringup.cli', *args], capture_output=True, text=True,
-                          timeout=60, env={**os.environ, 'PYTHONWARNINGS': 'ignore'})
+@pytest.fixture
+def gwnav(monkeypatch, capsys):
+    """``gwnav ARGS`` in this process with only the ``bag`` group (the other groups' imports cost seconds):
+    returns (exit code, stdout, stderr lines)."""
+    bag_group = [ep for ep in cli.discover_groups() if ep.name == 'bag']
+    monkeypatch.setattr(cli, 'discover_groups', lambda: bag_group)
+
+    def run(*args):
+        try:
+            code = cli.main(list(args))
+        except SystemExit as exc:
+            code = exc.code
+        out = capsys.readouterr()
+        return code, out.out, out.err.splitlines()
+    return run
 
 
-def one_line_error(proc):
-    lines = [ln for ln in proc.stderr.splitlines() if not ln.startswith('gwnav: warning:')]
-    return proc.returncode == 2 and len(lines) == 1 and lines[0].startswith('gwnav: error: ')
+def one_line_error(result):
+    code, _, err = result
+    return code == 2 and len(err) == 1 and err[0].startswith('gwnav: error: ')
 
 
 @pytest.mark.unit
-def test_cli_info_json_and_errors(bag_dir, tmp_path):
-    out = gwnav('bag', 'info', str(bag_dir), '--json')
-    assert out.returncode == 0, out.stderr
-    info = json.loads(out.stdout)
+def test_cli_info_json_and_errors(bag_dir, tmp_path, gwnav):
+    code, out, err = gwnav('bag', 'info', str(bag_dir), '--json')
+    assert code == 0, err
+    info = json.loads(out)
     assert info['message_count'] == sum(COUNTS.values()) and info['truncated'] is False
     assert info['topics']['/fluoro/image']['type'] == 'sensor_msgs/msg/Image'
     assert abs(info['duration_s'] - max((n - 1) / BY_TOPIC[t].rate_hz for t, n in COUNTS.items())) < 1e-6
