@@ -59,6 +59,13 @@ def _designs(args):
     coupling = _floats(args.twist_coupling, '--twist-coupling', positive=False)
     if any(c > 1 for c in coupling):
         raise ValueError('--twist-coupling values must lie in [0, 1]')
+    for flag, v in (('--dense-length-mm', args.dense_length_mm), ('--sensed-length-mm', args.sensed_length_mm)):
+        if not (math.isfinite(v) and v > 0):
+            raise ValueError(f'{flag} must be a finite number > 0, got {v}')
+    if args.dense_length_mm > args.sensed_length_mm:
+        raise ValueError('--dense-length-mm must not exceed --sensed-length-mm')
+    if not (math.isfinite(args.spin_rad_per_mm) and args.spin_rad_per_mm >= 0):
+        raise ValueError(f'--spin-rad-per-mm must be a finite number >= 0, got {args.spin_rad_per_mm}')
     designs = []
     for sensor in sensors:
         if sensor == 'ofdr':

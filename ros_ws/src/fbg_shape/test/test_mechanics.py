@@ -18,7 +18,7 @@ from guidewire_sim.core.sensors.models import SENSORS, sensor_config
 
 TOL = {
     'rest_tip_mm': 1e-6,        # an unloaded J tip between gratings: exact up to round-off
-    'loaded_tip_mm': 0.1,       # tip force across the stiffness step: the grating astride it reads 1.3 % off (0.07 mm)
+    'loaded_tip_mm': 0.2,       # tip force across the stiffness step: the grating astride it is off (0.13 mm)
     'bug_mm': 1.0,              # each injected bug moves the tip by more than this
 }
 TIP_ARC_MM = 80.0
@@ -82,7 +82,7 @@ MECHANICS = ReconstructionConfig(method='mechanics', wire=WIRE)
 @pytest.mark.numerical
 @pytest.mark.parametrize('direction_deg', [0.0, 75.0, 200.0])
 def test_unloaded_tip_between_gratings_keeps_its_rest_circle(direction_deg):
-    """Only one 2 mm grating (1.5 mm from the end) lies on the 4.5 mm J tip: 'mechanics' puts the rest circle
+    """Only one 4 mm grating (0.5-4.5 mm from the end) lies on the 4.5 mm J tip: 'mechanics' puts the rest circle
     there and is exact; interpolating the curvature is millimetres off."""
     lay = _layout()
     curv = lambda s: _exact_curvature(s, direction_deg)    # noqa: E731
@@ -123,7 +123,7 @@ def test_tip_force_across_the_stiffness_step():
     inverted = np.linalg.norm(_tip(shift, arc, cal, ReconstructionConfig(
         method='mechanics', wire=dataclasses.replace(WIRE, soft_stiffness_ratio=10.0))) - truth)
     assert good < TOL['loaded_tip_mm'], good
-    # measured: 0.07 mm, interpolation 0.61 mm, inverted ratio 0.53 mm
+    # measured (4 mm gratings): 0.13 mm, interpolation 1.45 mm
     assert min(plain, inverted) > max(5 * good, TOL['loaded_tip_mm']), (plain, inverted, good)
 
 

@@ -296,8 +296,9 @@ from guidewire_sim.core.sensors.models import (  # noqa: E402
 def test_fbg_array_preset_layout():
     lay = sensor_config('fbg-array').layout()
     d = np.asarray(lay.grating_tip_distance_mm)
-    assert d[0] == 1.5 and np.allclose(np.diff(d[d <= 150.0]), 5.0) and np.allclose(np.diff(d[d >= 150.0]), 10.0)
-    assert d[-1] <= 250.0 and lay.grating_length_mm == 2.0 and lay.n_gratings == 40
+    assert d[0] == 2.5 and np.allclose(np.diff(d[d <= 150.0]), 5.0) and np.allclose(np.diff(d[d >= 150.0]), 10.0)
+    assert d[-1] <= 250.0 and lay.grating_length_mm == 4.0 and lay.n_gratings == 40
+    assert d[0] - 0.5 * lay.grating_length_mm == 0.5                  # the fibre's termination
     assert lay.n_cores == 7 and np.allclose(lay.core_angles_deg, np.arange(0.0, 360.0, 60.0))
     assert sensor_config('fbg-array', spacing_mm=10.0).layout().n_gratings < lay.n_gratings
 

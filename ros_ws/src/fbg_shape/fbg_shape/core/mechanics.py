@@ -21,7 +21,8 @@ Reconstruction (all 2-vectors in the fibre frame; ``mu = M / EI_shaft`` in 1/mm,
 
 1. each grating g (centre s_g, length L) reads ``kappa_g = f_g k0 u + cbar_g mu_g`` with ``f_g`` its fraction
    on the pre-curved tip and ``cbar_g`` its mean compliance (the means of (1) over the grating, ``mu`` ~
-   constant over it);
+   constant over it; astride the stiffness step a sloped moment reads a little more on the soft side, which
+   is not corrected: the discrete rod's moment is not continuous across the step at its elements' scale);
 2. ``u``: the direction of ``sum_g f_g (kappa_g - cbar_g mu_lin(s_g))`` over the gratings on the tip, with
    ``mu_lin`` the moment of (2) interpolated linearly from the last grating behind the tip (0 when there is
    none) to the free end: the part of the tip gratings' reading that the moment does not explain;

@@ -5,7 +5,7 @@ simulator's ``guidewire_sim.core.sensors.models`` preset of that name (the test 
 cites the datasheet figures):
 
 - ``fbg-array``: 7-core fibre (six outer cores at 0, 60, ..., 300 deg, 35 um off the axis, a centre core),
-  2 mm draw-tower gratings;
+  4 mm draw-tower gratings;
 - ``ofdr``: 4-core fibre (three outer cores at 0, 120, 240 deg, 35 um, a centre core), distributed Rayleigh
   sensing in 0.65 mm gauges (the interrogator's spectral shift given as the equivalent wavelength shift at
   1550 nm, so the same strain_to_pm);
@@ -33,7 +33,7 @@ def _angles(step_deg: float, n: int) -> tuple[float, ...]:
 
 
 CALIBRATIONS = {
-    'fbg-array': FibreCalibration(_angles(60.0, 6), 0.035, True, 0.0, STRAIN_TO_PM, 2.0),
+    'fbg-array': FibreCalibration(_angles(60.0, 6), 0.035, True, 0.0, STRAIN_TO_PM, 4.0),
     'ofdr': FibreCalibration(_angles(120.0, 3), 0.035, True, 0.0, STRAIN_TO_PM, 0.65),
     'legacy-dense': FibreCalibration(_angles(120.0, 3), 0.035, True, 0.0, STRAIN_TO_PM, 1.0),
 }

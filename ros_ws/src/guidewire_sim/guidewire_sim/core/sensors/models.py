@@ -5,8 +5,9 @@ Two sensor families, each a frozen config with a ``name`` (the ``--sensor`` / no
 - :class:`FbgArrayConfig` (``'fbg-array'``): a multi-core fibre with draw-tower gratings (DTG) written in every
   core at the same positions, read by a wavelength-division (WDM) interrogator. Defaults: the 7-core geometry
   of the commercial shape-sensing multi-core fibre (six outer cores at 60 deg and a centre core, 35 um core
-  pitch: Fibercore SM-7C1500 class fibre, used in FBGS multi-core DTG arrays), 2 mm gratings every 5 mm over
-  the distal 150 mm and every 10 mm beyond, to 250 mm from the tip; 1 pm interrogator noise (FBGS FBG-Scan /
+  pitch: Fibercore SM-7C1500 class fibre, used in FBGS multi-core DTG arrays), 4 mm gratings every 5 mm over
+  the distal 150 mm (1 mm gaps; the first from 0.5 to 4.5 mm from the tip) and every 10 mm beyond, to 250 mm
+  from the tip; 1 pm interrogator noise (FBGS FBG-Scan /
   Luna si155-class interrogators: ~1 pm repeatability, typical published figure) at up to 1 kHz.
 - :class:`OfdrConfig` (``'ofdr'``): distributed Rayleigh-backscatter sensing by optical frequency-domain
   reflectometry (Luna ODiSI 6000 class): contiguous gauges every ``gauge_pitch_mm`` (0.65 mm, the
@@ -71,8 +72,8 @@ class FbgArrayConfig:
     dense_length_mm: float = 150.0
     proximal_spacing_mm: float = 10.0
     sensed_length_mm: float = 250.0
-    first_mm: float = 1.5
-    grating_length_mm: float = 2.0
+    first_mm: float = 2.5               # the distal grating spans 0.5-4.5 mm from the tip (0.5 mm termination)
+    grating_length_mm: float = 4.0
     core_angles_deg: tuple[float, ...] = SEVEN_CORE_ANGLES_DEG
     core_offset_um: float = 35.0
     centre_core: bool = True
