@@ -50,7 +50,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from sensor_msgs.msg import Image
 from visualization_msgs.msg import MarkerArray
 
-from . import qos as graph_qos
+from .bag_qos import subscription_qos
 
 FRAME = 'patient'
 IMAGE_TOPIC = '/fluoro/image'
@@ -137,30 +137,51 @@ class VizConfig:
 
 
 class VizBridge(Node):
-    """Subscribes to the graph's topics and logs each message on its Foxglove channel."""
+    """Subscribes to the graph's topics and logs each message on its Foxglove channel.
 
-    def __init__(self, **node_kwargs) -> None:
+    A topic is subscribed once it has a publisher, with a QoS every offered profile matches (as the recorder
+    does): reliable only if all publishers are, transient local (latched targets, episodes) only if all are. So
+    the bridge matches whatever QoS the nodes choose and still gets the latched messages of the past."""
+
+    def __init__(self, rescan_s: float = 0.5, **node_kwargs) -> None:
         super().__init__('gwnav_viz', **node_kwargs)
         self.forwarded: dict[str, int] = {}
+        self._pending: dict[str, tuple] = {}           # topic -> (message class, convert)
         image_ch = RawImageChannel(IMAGE_TOPIC)
-        self._sub(Image, IMAGE_TOPIC, IMAGE_QOS, lambda m: image_ch.log(image_message(m)))
+        self._bridge(Image, IMAGE_TOPIC, lambda m: image_ch.log(image_message(m)))
+        channels = [image_ch]
         for topic in SHAPE_TOPICS:
             ch = SceneUpdateChannel(topic)
-            self._sub(Path, topic, graph_qos.SHAPE, lambda m, ch=ch, t=topic: ch.log(path_update(m, t)))
+            self._bridge(Path, topic, lambda m, ch=ch, t=topic: ch.log(path_update(m, t)))
+            channels.append(ch)
         for topic in CENTERLINE_TOPICS:
             ch = SceneUpdateChannel(topic)
-            self._sub(MarkerArray, topic, graph_qos.CENTERLINES,
-                      lambda m, ch=ch, t=topic: ch.log(markers_update(m, t)))
+            self._bridge(MarkerArray, topic, lambda m, ch=ch, t=topic: ch.log(markers_update(m, t)))
+            channels.append(ch)
         target_ch = SceneUpdateChannel(TARGET_TOPIC)
-        self._sub(PointStamped, TARGET_TOPIC, graph_qos.TARGET, lambda m: target_ch.log(target_update(m)))
+        self._bridge(PointStamped, TARGET_TOPIC, lambda m: target_ch.log(target_update(m)))
         episode_ch = foxglove.Channel(EPISODE_TOPIC)   # JSON, any dict
-        self._sub(DiagnosticArray, EPISODE_TOPIC, graph_qos.EPISODE, lambda m: episode_ch.log(episode_json(m)))
-        self._channels = (image_ch, target_ch, episode_ch)
+        self._bridge(DiagnosticArray, EPISODE_TOPIC, lambda m: episode_ch.log(episode_json(m)))
+        self._channels = (*channels, target_ch, episode_ch)
+        self._subscribe_ready()
+        self._timer = self.create_timer(rescan_s, self._subscribe_ready)
 
-    def _sub(self, cls, topic: str, qos, convert) -> None:
+    def _bridge(self, cls, topic: str, convert) -> None:
         self.forwarded[topic] = 0
+        self._pending[topic] = (cls, convert)
 
-        def on_message(msg) -> None:
-            convert(msg)
-            self.forwarded[topic] += 1
-        self.create_subscription(cls, topic, on_message, qos)
+    def _subscribe_ready(self) -> None:
+        for topic, (cls, convert) in list(self._pending.items()):
+            offers = [i.qos_profile for i in self.get_publishers_info_by_topic(topic)]
+            if not offers:
+                continue
+            qos = IMAGE_QOS if topic == IMAGE_TOPIC else subscription_qos(offers, depth=10)
+
+            def on_message(msg, topic=topic, convert=convert) -> None:
+                convert(msg)
+                self.forwarded[topic] += 1
+            self.create_subscription(cls, topic, on_message, qos)
+            del self._pending[topic]
+            self.get_logger().info(f'bridging {topic}')
+        if not self._pending and getattr(self, '_timer', None) is not None:
+            self._timer.cancel()
