@@ -173,3 +173,22 @@ def test_configuration_errors():
         reconstruction_config('mechanics', 'brain')
     assert reconstruction_config('mechanics', 'liver').wire == WIRES['liver']
     assert reconstruction_config('interpolation').method == 'interpolation'
+
+
+@pytest.mark.unit
+def test_reference_inside_the_introducer_with_its_exit():
+    """A reference 6 mm deep in the introducer and ``straight_until_mm`` at its exit: the same wire beyond the
+    exit as from a reference at the exit, straight before it; the exit must lie before the tip."""
+    lay = _layout()
+    curv = lambda s: _exact_curvature(s, 75.0, moment_per_mm=2.5e-4, moment_deg=10.0)    # noqa: E731
+    shift, arc = _readings(lay, curv)
+    cal = FibreCalibration.from_layout(lay)
+    at_exit = reconstruct_shape(shift, arc, cal, _reference(), TIP_ARC_MM, MECHANICS)
+    deep = ReferencePose(-6.0, np.array([0.0, 0.0, -6.0]), np.eye(3))
+    est = reconstruct_shape(shift, arc, cal, deep, TIP_ARC_MM, MECHANICS, straight_until_mm=0.0)
+    assert np.linalg.norm(est.tip_position_mm - at_exit.tip_position_mm) < 1e-9
+    p = est.position_at([-6.0, -3.0, 0.0])
+    assert np.allclose(p, [[0, 0, -6.0], [0, 0, -3.0], [0, 0, 0]], atol=1e-12)
+    assert np.allclose(est.position_at([40.0]), at_exit.position_at([40.0]), atol=1e-9)
+    with pytest.raises(ValueError, match='straight_until_mm'):
+        reconstruct_shape(shift, arc, cal, deep, TIP_ARC_MM, MECHANICS, straight_until_mm=TIP_ARC_MM + 1.0)

@@ -281,6 +281,45 @@ def _start_at_reference(readable: np.ndarray, arc: np.ndarray, omega: np.ndarray
     return keep, where, omega
 
 
+class _StraightBefore:
+    """A Darboux field that is 0 (straight wire) before ``start_mm``."""
+
+    def __init__(self, inner, start_mm: float) -> None:
+        self.inner, self.start_mm = inner, start_mm
+
+    @property
+    def breakpoints(self) -> np.ndarray:
+        return np.append(np.asarray(self.inner.breakpoints), self.start_mm)
+
+    def __call__(self, s) -> np.ndarray:
+        s = np.asarray(s, float)
+        w = self.inner(s)
+        w[s < self.start_mm] = 0.0
+        return w
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+
+def _straight_then(shift, arc, calibration, reference, tip, config, output_arc_mm, exit_mm) -> ShapeEstimate:
+    """``reconstruct_shape`` from the introducer's exit, the straight stretch from the reference prepended."""
+    t = reference.frame[:, 2]
+    ds = exit_mm - reference.arc_length_mm
+    moved = ReferencePose(exit_mm, reference.position_mm + ds * t, reference.frame)
+    est = reconstruct_shape(shift, arc, calibration, moved, tip, config, output_arc_mm)
+    pre = np.linspace(reference.arc_length_mm, exit_mm, max(1, int(math.ceil(ds / config.step_mm))) + 1)[:-1]
+    if output_arc_mm is not None:
+        out = np.asarray(output_arc_mm, float).ravel()
+        pre = np.unique(np.concatenate([pre, out[(out >= reference.arc_length_mm) & (out < exit_mm)]]))
+    n = len(pre)
+    return ShapeEstimate(np.concatenate([pre, est.arc_length_mm]),
+                         np.concatenate([reference.position_mm + (pre - reference.arc_length_mm)[:, None] * t,
+                                         est.positions_mm]),
+                         np.concatenate([np.repeat(reference.frame[None], n, axis=0), est.frames]),
+                         np.concatenate([np.zeros((n, 3)), est.darboux_per_mm]), est.fit, est.used_gratings,
+                         est.dropped_gratings, est.max_gap_mm, _StraightBefore(est.field, exit_mm))
+
+
 def _grid(s0: float, tip: float, step_mm: float, extra: list) -> np.ndarray:
     n_steps = max(1, int(math.ceil((tip - s0) / step_mm)))
     grid = np.concatenate([np.linspace(s0, tip, n_steps + 1)] + extra)
@@ -292,8 +331,12 @@ def _grid(s0: float, tip: float, step_mm: float, extra: list) -> np.ndarray:
 
 def reconstruct_shape(shift_pm, arc_length_mm, calibration: FibreCalibration, reference: ReferencePose,
                       tip_arc_length_mm: float, config: ReconstructionConfig = ReconstructionConfig(),
-                      output_arc_mm=None) -> ShapeEstimate:
+                      output_arc_mm=None, straight_until_mm: float | None = None) -> ShapeEstimate:
     """The wire from ``reference`` to ``tip_arc_length_mm`` from Bragg shifts (G, C) pm at gratings (G,).
+
+    ``straight_until_mm``: the arc length up to which the introducer holds the wire straight (its exit, the
+    insertion point), when the reference lies deeper inside: the wire runs straight from the reference to there,
+    and the reconstruction (gratings, model) starts there, where the curvature may jump.
 
     NaN readings are lost peaks: left out of their grating's fit; a grating that cannot be fitted is dropped
     and listed in ``dropped_gratings`` (and logged). Everything else malformed raises ValueError.
@@ -302,6 +345,12 @@ def reconstruct_shape(shift_pm, arc_length_mm, calibration: FibreCalibration, re
     arc = np.asarray(arc_length_mm, float)
     tip = float(tip_arc_length_mm)
     _check_inputs(shift, arc, calibration, tip, reference)
+    if straight_until_mm is not None:
+        exit_mm = float(straight_until_mm)
+        if not (math.isfinite(exit_mm) and exit_mm < tip):
+            raise ValueError(f'straight_until_mm {straight_until_mm} must be finite and before the tip ({tip})')
+        if exit_mm > reference.arc_length_mm + 1e-9:
+            return _straight_then(shift, arc, calibration, reference, tip, config, output_arc_mm, exit_mm)
     fit = fit_gratings(shift, tip - arc, calibration, twist=config.twist)
     readable = np.flatnonzero(fit.valid)
     dropped = tuple(int(i) for i in np.flatnonzero(~fit.valid))
