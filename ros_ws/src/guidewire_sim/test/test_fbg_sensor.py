@@ -287,6 +287,7 @@ from guidewire_sim.core.sensors.models import (  # noqa: E402
     FbgArrayConfig,
     OfdrConfig,
     ShapeSensor,
+    fbg_array_at,
     sensor_config,
     strain_ue,
 )
@@ -301,6 +302,17 @@ def test_fbg_array_preset_layout():
     assert d[0] - 0.5 * lay.grating_length_mm == 0.5                  # the fibre's termination
     assert lay.n_cores == 7 and np.allclose(lay.core_angles_deg, np.arange(0.0, 360.0, 60.0))
     assert sensor_config('fbg-array', spacing_mm=10.0).layout().n_gratings < lay.n_gratings
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize('spacing, length', [(2.0, 1.0), (3.0, 2.0), (5.0, 4.0), (10.0, 4.0)])
+def test_fbg_array_at_other_spacings_keeps_the_gaps(spacing, length):
+    lay = fbg_array_at(spacing).layout()
+    d = np.asarray(lay.grating_tip_distance_mm)
+    assert lay.grating_length_mm == length and d[0] - 0.5 * length == 0.5
+    assert np.diff(d).min() - length >= 1.0 - 1e-9
+    with pytest.raises(ValueError):
+        fbg_array_at(1.0)
 
 
 @pytest.mark.unit

@@ -86,8 +86,9 @@ class FibreDesign:
     """One evaluated variant: sensor, its spacing and noise, mounting and reconstruction.
 
     ``sensor`` 'graded': the layout of the fields below. A preset ('fbg-array', 'ofdr', 'legacy-dense'): its
-    datasheet values, with ``distal_spacing_mm`` as the array's grating spacing or the OFDR gauge pitch
-    (None: the preset's) and ``noise_pm`` (FBG) or ``noise_ue`` (OFDR) as its noise."""
+    datasheet values, with ``distal_spacing_mm`` as the array's grating spacing (``models.fbg_array_at``: the
+    gratings shorten to keep a 1 mm gap) or the OFDR gauge pitch (None: the preset's) and ``noise_pm`` (FBG) or
+    ``noise_ue`` (OFDR) as its noise."""
 
     noise_pm: float = 1.0
     distal_spacing_mm: float | None = 1.0   # dense gratings over the distal part ...
@@ -113,18 +114,19 @@ class FibreDesign:
         """The ``guidewire_sim.core.sensors.models`` config of a preset sensor (None for 'graded')."""
         if self.sensor == 'graded':
             return None
-        from guidewire_sim.core.sensors.models import sensor_config
+        from guidewire_sim.core.sensors.models import fbg_array_at, sensor_config
         kw = {'twist_coupling': self.twist_coupling}
         if self.sensor == 'ofdr':
             kw['noise_ue'] = self.noise_ue
             if self.distal_spacing_mm is not None:
                 kw['gauge_pitch_mm'] = self.distal_spacing_mm
-        else:
-            kw['noise_pm'] = self.noise_pm
-            if self.distal_spacing_mm is not None:
-                kw['spacing_mm'] = self.distal_spacing_mm
-                if self.sensor == 'fbg-array':
-                    kw['proximal_spacing_mm'] = max(self.proximal_spacing_mm, self.distal_spacing_mm)
+            return sensor_config(self.sensor, **kw)
+        kw['noise_pm'] = self.noise_pm
+        if self.sensor == 'fbg-array' and self.distal_spacing_mm is not None:
+            return fbg_array_at(self.distal_spacing_mm, **kw)       # the gratings shorten to keep their gaps
+        if self.distal_spacing_mm is not None:
+            kw['spacing_mm'] = self.distal_spacing_mm
+            kw['proximal_spacing_mm'] = max(10.0, self.distal_spacing_mm)
         return sensor_config(self.sensor, **kw)
 
     def layout(self):
@@ -172,6 +174,7 @@ class FibreDesign:
         spacing = (self.distal_spacing_mm if model is None else
                    model.gauge_pitch_mm if self.sensor == 'ofdr' else model.spacing_mm)
         return {'sensor': self.sensor, 'reconstruction': self.reconstruction, 'noise': self.noise,
+                'grating_length_mm': (self.grating_length_mm if model is None else model.layout().grating_length_mm),
                 'noise_unit': 'ue' if self.sensor == 'ofdr' else 'pm', 'noise_pm': self.noise_pm,
                 'noise_ue': self.noise_ue if self.sensor == 'ofdr' else None, 'distal_spacing_mm': spacing,
                 'proximal_spacing_mm': (self.proximal_spacing_mm if model is None or self.sensor == 'ofdr'

@@ -155,6 +155,23 @@ class OfdrConfig:
 
 
 SensorModel = FbgArrayConfig | OfdrConfig
+#: ``fbg_array_at``: gratings keep at least this gap between them, and this margin from the fibre's end (mm)
+GRATING_GAP_MM = 1.0
+END_MARGIN_MM = 0.5
+
+
+def fbg_array_at(spacing_mm: float, **overrides) -> FbgArrayConfig:
+    """The fbg-array preset at another grating spacing: gratings as long as the preset's but leaving a
+    :data:`GRATING_GAP_MM` gap (1 mm at 2 mm spacing, 4 mm from 5 mm on), the first :data:`END_MARGIN_MM` from the
+    tip; the sparse part beyond the dense one no denser than the dense part."""
+    base = FbgArrayConfig()
+    length = min(base.grating_length_mm, spacing_mm - GRATING_GAP_MM)
+    if not length > 0:
+        raise ValueError(f'fbg-array: a {spacing_mm:g} mm spacing leaves no room for a grating and a '
+                         f'{GRATING_GAP_MM:g} mm gap')
+    kw = dict(spacing_mm=spacing_mm, grating_length_mm=length, first_mm=END_MARGIN_MM + 0.5 * length,
+              proximal_spacing_mm=max(base.proximal_spacing_mm, spacing_mm))
+    return FbgArrayConfig(**{**kw, **overrides})
 
 
 def sensor_config(name: str, **overrides) -> SensorModel:
