@@ -145,7 +145,9 @@ def test_no_core_or_ros_module_imports_a_cli_module(graph):
     found = cli_imports(graph)
     pending = {f.split(':')[0] + ' -> ' + f.split(' -> ')[1] for f in found} & PENDING_CLI_IMPORTS
     bad = [f for f in found if f.split(':')[0] + ' -> ' + f.split(' -> ')[1] not in pending]
-    assert not bad, 'core/ros modules importing CLI modules:\n' + '\n'.join(bad)
+    assert not bad, ('core/ros modules importing CLI modules (take what they need from the core modules the CLI '
+                     'takes it from, e.g. nav_policy.core.policies: DEFAULT_POLICY, load_policy; '
+                     'nav_policy.core.rollout: run_policy_episode):\n' + '\n'.join(bad))
     assert pending == PENDING_CLI_IMPORTS, f'no longer pending (remove): {sorted(PENDING_CLI_IMPORTS - pending)}'
 
 

@@ -252,6 +252,7 @@ def table_markdown(result: dict) -> str:
             lines.append(f"| {a} | {label} | {100 * c['success_rate']:.0f} ({100 * lo:.0f}-{100 * hi:.0f}) | "
                          f"{PAPER_TABLE[a][cond]:.0f} | {100 * c['random_baseline']:.1f} | {meas} |")
     lines.append('')
+    # (result files written before they named their driver were the paper's, then the default)
     lines.append(f"Insertion driver: {result.get('driver', 'paper')}; {result['episodes']} episodes per cell, "
                  f"seed {result['seed']}.")
     return '\n'.join(lines) + '\n'

@@ -1,9 +1,11 @@
 """Evaluation of a navigation policy in an anatomy under a condition, and the paper's Table I.
 
 Each episode: a random target of the anatomy, a random initial rotation, a random motion phase (moving
-conditions) and the training's insertion driver (random variable speed). Reported: success rate with a 95 %
-Wilson interval, the random-action baseline (analytic (1/N) sum 2^-b over the targets, and measured with
-uniformly random actions when asked), mean time to target, per-target breakdown and failure reasons.
+conditions) and the environment's insertion driver (:data:`~nav_policy.core.driver.DEFAULT_DRIVER` unless the
+``EnvConfig`` names another). The policy names (``rule:...``, ``A+B``) are :mod:`.policies`'. Reported:
+success rate with a 95 % Wilson interval, the random-action baseline (analytic (1/N) sum 2^-b over the targets,
+and measured with uniformly random actions when asked), mean time to target, per-target breakdown and failure
+reasons.
 """
 from __future__ import annotations
 
