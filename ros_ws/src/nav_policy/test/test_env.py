@@ -328,7 +328,7 @@ def test_a_wire_prolapsing_at_a_liver_junction_keeps_converging():
     from nav_policy.core.evaluation import EvalSpec, build_scenarios
     scen = build_scenarios(EvalSpec('liver', 'static', 1, seed=0))
     scen.targets = ['T5']
-    env = GuidewireNavEnv(scen)
+    env = GuidewireNavEnv(scen, EnvConfig.with_driver('paper'))      # the driver the regression was found with
     rule = _TurnPastOmega()
     obs, info = env.reset(seed=1003)
     done, longest, bends = False, 0, []
