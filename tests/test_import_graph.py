@@ -120,6 +120,9 @@ PENDING_CLI_IMPORTS = {
     # nav_policy.core.policies (take them from there)
     'nav_policy.ros.nav_policy_node -> nav_policy.cli',
     'nav_policy.ros.nav_policy_node -> nav_policy.evaluation_cli',
+    # fbg_shape's policy samples (collect_policy_samples) take the same two names the same way
+    'fbg_shape.core.evaluation -> nav_policy.cli',
+    'fbg_shape.core.evaluation -> nav_policy.evaluation_cli',
 }
 
 

@@ -16,6 +16,7 @@
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>guidewire_sim</exec_depend>
   <exec_depend>guidewire_bringup</exec_depend>
+  <exec_depend>nav_policy</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
