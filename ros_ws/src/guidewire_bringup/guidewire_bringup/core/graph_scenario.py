@@ -37,6 +37,9 @@ PREDICTED_CENTERLINES = ('liver',)
 START_ORDER = ('fluoro_motion_node', 'fbg_shape_node', 'carm_sim_node', 'nav_policy_node', 'guidewire_sim_node')
 EXECUTABLES = {n: n for n in START_ORDER}
 UNPUBLISHED_CENTERLINES = 'vessels/centerlines_preoperative_only'
+#: with predicted centerlines the controller holds the wire when the newest is older than this (s of sim time;
+#: 7.5 frame periods at 15 Hz)
+PREDICTED_CENTERLINES_MAX_AGE_S = 0.5
 #: parameters that name the anatomy in each node
 ANATOMY_PARAMS = {'guidewire_sim_node': 'anatomy', 'carm_sim_node': 'anatomy', 'fluoro_motion_node': 'anatomy',
                   'nav_policy_node': 'anatomy'}
@@ -163,4 +166,6 @@ def plan_graph(options: GraphOptions) -> GraphPlan:
         nav.append(('vessels/centerlines', UNPUBLISHED_CENTERLINES))
     if centerlines != 'predicted':
         del plan.params['fluoro_motion_node']
+    else:   # frames come at the C-arm's rate: older centerlines mean the motion node stopped
+        plan.params['nav_policy_node']['max_centerlines_age'] = PREDICTED_CENTERLINES_MAX_AGE_S
     return plan

@@ -24,6 +24,10 @@ name                    default    meaning
 ``max_episode_time``    0.0        s of sim time; 0 = derived from the path length: 0.15 s per mm from the
                                    insertion point to the target (3x the time at 20 mm/s), at least 5 s
 ``command_timeout``     0.5        s of sim time without a command -> zero velocities [0, 60]
+``max_push_force``      1.0        N of proximal push above which insertion stops and the wire retracts
+                                   ``retract_mm`` (2 mm at 5 mm/s), then holds until a new command; 0 = off
+``max_insertion_speed`` 0.05       m/s; faster commands are rejected [0.001, 1]
+``max_rotation_speed``  12.566     rad/s; faster commands are rejected [0.01, 100]
 ``max_jammed_steps``    50         non-converged steps in a row that end the episode early as a timeout
                                    (``wire jammed``: the wire cannot move) [1, 100000]
 ``fbg``                 true       publish ``fbg/strain`` and ``guidewire/introducer_pose`` every step
@@ -35,9 +39,14 @@ name                    default    meaning
 Topics (QoS in :mod:`guidewire_bringup.ros.qos`; SI units; geometry in frame ``patient``):
 
 - subscribes ``guidewire_controller/commands`` (``std_msgs/Float64MultiArray`` ``[insertion m/s, rotation
-  rad/s]``, reliable keep-last 10): anything but two finite numbers gets a throttled warning and is ignored; the
-  last valid command is held until ``command_timeout`` of sim time passes without one, then zero (a message
+  rad/s]``, reliable keep-last 10) through the device's safety layer
+  (:mod:`guidewire_bringup.core.device_safety`): anything but two finite numbers within the speed limits gets a
+  throttled warning and is ignored; the last valid command is held until ``command_timeout`` of sim time passes
+  without one, then zero from the next step on (a message
   rclpy cannot take at all is lost with a throttled warning: ``node_util.TolerantExecutor``).
+- ``device/diagnostics`` (``diagnostic_msgs/DiagnosticArray``, reliable keep-last 10): one status ``device:
+  safety`` at every change of the safety state (``ok`` | ``watchdog`` | ``force_limit`` | ``hold``) and every
+  second of sim time; level WARN unless ``ok``; values ``state``, ``reason``, ``bad_commands``.
 - ``/clock`` (``rosgraph_msgs/Clock``, reliable keep-last 1) every step.
 - ``/joint_states`` (``sensor_msgs/JointState``, reliable keep-last 10) every step: joints ``insertion`` (m of
   wire beyond the insertion point) and ``rotation`` (rad); velocity = the applied velocities (m/s, rad/s);
@@ -81,6 +90,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray
 
+from guidewire_bringup.core.device_safety import DeviceSafety, SafetyConfig
 from guidewire_bringup.ros import conversions as conv
 from guidewire_bringup.ros import fbg_msgs, qos
 from guidewire_bringup.ros.node_util import descriptor, run_node
@@ -127,6 +137,13 @@ class GuidewireSimNode(Node):
             fp_range=(0.0, 3600.0)))
         self.declare_parameter('command_timeout', 0.5, descriptor(
             'sim seconds without a command after which the velocities are zeroed', D, fp_range=(0.0, 60.0)))
+        self.declare_parameter('max_push_force', 1.0, descriptor(
+            'proximal push (N) above which insertion stops and the wire retracts; 0 = off', D,
+            fp_range=(0.0, 100.0)))
+        self.declare_parameter('max_insertion_speed', 0.05, descriptor(
+            'fastest insertion command the device takes (m/s)', D, fp_range=(0.001, 1.0)))
+        self.declare_parameter('max_rotation_speed', 4.0 * math.pi, descriptor(
+            'fastest rotation command the device takes (rad/s)', D, fp_range=(0.01, 100.0)))
         self.declare_parameter('max_jammed_steps', MAX_JAMMED_STEPS, descriptor(
             'non-converged simulator steps in a row that end the episode early as a timeout (a jammed wire)', N,
             int_range=(1, 100_000)))
@@ -143,7 +160,8 @@ class GuidewireSimNode(Node):
 
         p = {name: self.get_parameter(name).value for name in (
             'anatomy', 'motion', 'wire', 'dt', 'rate_factor', 'target', 'seed', 'initial_rotation',
-            'max_episode_time', 'command_timeout', 'max_jammed_steps', 'fbg', 'fbg_noise_pm',
+            'max_episode_time', 'command_timeout', 'max_push_force', 'max_insertion_speed', 'max_rotation_speed',
+            'max_jammed_steps', 'fbg', 'fbg_noise_pm',
             'fbg_distal_spacing', 'fbg_proximal_spacing')}
         if p['motion'] not in MOTIONS:
             raise ValueError(f"motion must be one of {', '.join(MOTIONS)}, got {p['motion']!r}")
@@ -181,9 +199,12 @@ class GuidewireSimNode(Node):
         self.sub_commands = self.create_subscription(Float64MultiArray, 'guidewire_controller/commands',
                                                      self._on_command, qos.COMMANDS)
 
-        self.command = (0.0, 0.0)           # mm/s, rad/s
-        self.command_time_s = -math.inf     # sim time of the last valid command
-        self.timed_out = True
+        self.safety = DeviceSafety(SafetyConfig(
+            command_timeout_s=float(p['command_timeout']), max_insertion_mm_s=float(p['max_insertion_speed']) / conv.MM,
+            max_rotation_rad_s=float(p['max_rotation_speed']), max_push_force_n=float(p['max_push_force'])))
+        self.pub_device = self.create_publisher(conv.DiagnosticArray, 'device/diagnostics', qos.DIAGNOSTICS)
+        self._safety_state = None
+        self._safety_report_s = -math.inf
         self.bad_commands = 0
         self.episode = -1
         self.judge: EpisodeJudge | None = None
@@ -218,6 +239,8 @@ class GuidewireSimNode(Node):
         state = self.sim.reset(initial_rotation_rad=rot, time_s=self.sim.time_s) if reset else \
             self.sim.reset(initial_rotation_rad=rot)
         self.episode += 1
+        if reset:
+            self.safety.release()
         if self.fbg is not None:    # an episode's FBG noise depends on its own seed only
             self.fbg.reset(int(self.params['seed']) * 1_000_003 + self.episode)
         self.episode_start_s = self.sim.time_s
@@ -254,27 +277,19 @@ class GuidewireSimNode(Node):
     # ---------------------------------------------------------------------------------- callbacks
     def _on_command(self, msg: Float64MultiArray) -> None:
         try:
-            self.command = conv.parse_command(msg)
+            self.safety.accept(self.sim.time_s, *conv.parse_command(msg))
         except (conv.CommandError, TypeError, ValueError) as exc:
             self.bad_commands += 1
             self.get_logger().warning(f'ignoring command on guidewire_controller/commands: {exc} '
                                       f'({self.bad_commands} ignored so far)', throttle_duration_sec=THROTTLE_S)
             return
-        self.command_time_s = self.sim.time_s
-        if self.timed_out:
-            self.timed_out = False
-            self.get_logger().info('receiving commands', throttle_duration_sec=THROTTLE_S)
 
     def _on_timer(self) -> None:
         sim = self.sim
-        if sim.time_s - self.command_time_s > float(self.params['command_timeout']):
-            if not self.timed_out and math.isfinite(self.command_time_s):
-                self.get_logger().warning(f"no command for {self.params['command_timeout']} s: stopping",
-                                          throttle_duration_sec=THROTTLE_S)
-            self.timed_out = True
-            v, w = 0.0, 0.0
-        else:
-            v, w = self.command
+        state = sim.state
+        safe = self.safety.apply(sim.time_s, state.proximal_force_n if state is not None else 0.0)
+        self._report_safety(safe)
+        v, w = safe.insertion_mm_s, safe.rotation_rad_s
         try:
             result = sim.step(v, w)
         except Exception as exc:   # noqa: BLE001 - a physics failure must never take the node down
@@ -300,6 +315,23 @@ class GuidewireSimNode(Node):
         verdict = self.jam.update(verdict, result.converged, sim.config.dt_s)
         if verdict.outcome != 'running':
             self._end_episode(verdict, state, t)
+
+    def _report_safety(self, safe) -> None:
+        t = self.sim.time_s
+        changed = safe.state != self._safety_state
+        if changed and safe.state != 'ok':
+            self.get_logger().warning(f'device safety: {safe.state} ({safe.reason})', throttle_duration_sec=0.5)
+        elif changed and self._safety_state is not None:
+            self.get_logger().info('device safety: ok (following commands)')
+        if not (changed or t - self._safety_report_s >= 1.0):
+            return
+        self._safety_state, self._safety_report_s = safe.state, t
+        level = conv.DiagnosticStatus.OK if safe.state == 'ok' else conv.DiagnosticStatus.WARN
+        values = {'state': safe.state, 'reason': safe.reason, 'bad_commands': str(self.bad_commands)}
+        status = conv.DiagnosticStatus(level=level, name='device: safety', message=safe.state,
+                                       hardware_id='guidewire_sim_node',
+                                       values=[conv.KeyValue(key=k, value=v) for k, v in values.items()])
+        self.pub_device.publish(conv.DiagnosticArray(header=conv.header(t, ''), status=[status]))
 
     def _publish_fbg(self, t_s: float, state) -> None:
         sample = self.fbg.measure(state)

@@ -31,7 +31,17 @@ name               default                 meaning
 ``seed``           0                       seeds the driver's random insertion speeds (per episode: seed + k)
 ``reset_jump``     5.0                     mm back in one message that mean a new episode
 ``threads``        1                       torch threads of the policy (a small MLP: one is fastest)
+``max_shape_age``  0.1                     s of device time; an older tip shape (or none for that long)
+                                           -> zero command (hold), until a fresh one arrives
+``max_centerlines_age`` 0.0                s; centerlines older than this -> hold; 0 = off (static
+                                           anatomy publishes its centerlines once)
 =================  ======================  ===================================================================
+
+Stale perception (safety): the device's time is the newest ``/joint_states`` stamp; when the newest tip shape is
+older than ``max_shape_age`` by that time, or the newest centerlines older than ``max_centerlines_age``, the node
+commands zero insertion and rotation (at every joint state and shape), says why (a throttled warning and
+``nav_policy/diagnostics``, one ``nav_policy: perception`` status per change: ``ok`` | ``stale``), and resumes
+when fresh data returns; the controller's state does not advance while it holds.
 
 Topics (QoS of :mod:`guidewire_bringup.ros.qos`, so it matches the simulator and the bag tools): subscribes
 ``guidewire/tip_shape`` (``nav_msgs/Path``, best effort), ``vessels/centerlines`` (``MarkerArray``, latched),
@@ -96,9 +106,14 @@ class NavPolicyNode(Node):
             'mm the insertion or the tip goes back in one message that mean a new episode', D,
             fp_range=(0.5, 1000.0)))
         self.declare_parameter('threads', 1, descriptor('torch threads of the policy', N, int_range=(1, 64)))
+        self.declare_parameter('max_shape_age', 0.1, descriptor(
+            'device seconds after which a tip shape is stale (zero command)', D, fp_range=(0.001, 60.0)))
+        self.declare_parameter('max_centerlines_age', 0.0, descriptor(
+            'device seconds after which the centerlines are stale (zero command); 0 = off', D,
+            fp_range=(0.0, 60.0)))
         p = {name: self.get_parameter(name).value for name in (
             'anatomy', 'anatomy_seed', 'wire', 'policy', 'driver', 'dt', 'max_rotation', 'seed', 'reset_jump',
-            'threads')}
+            'threads', 'max_shape_age', 'max_centerlines_age')}
         if p['wire'] not in WIRES:
             raise ValueError(f"wire must be one of {', '.join(WIRES)}, got {p['wire']!r}")
         self.params = p
@@ -128,6 +143,10 @@ class NavPolicyNode(Node):
         self._last_insertion_mm: float | None = None
         self._last_tip_mm: np.ndarray | None = None
         self._last_stamp_s = -math.inf
+        self._device_s = -math.inf           # newest /joint_states stamp: the device's time
+        self._centerlines_stamp_s = -math.inf
+        self._stale_reason: str | None = None
+        self.holds = 0
         self.episodes = 0
         self.steps = 0
         self.dropped = 0
@@ -138,6 +157,7 @@ class NavPolicyNode(Node):
         self.create_subscription(sim_conv.MarkerArray, 'vessels/centerlines', self._on_centerlines, qos.CENTERLINES)
         self.create_subscription(sim_conv.PointStamped, 'navigation/target', self._on_target, qos.TARGET)
         self.create_subscription(sim_conv.JointState, '/joint_states', self._on_joints, qos.JOINT_STATES)
+        self.pub_diag = self.create_publisher(sim_conv.DiagnosticArray, 'nav_policy/diagnostics', qos.DIAGNOSTICS)
         self.get_logger().info(
             f"nav_policy_node ready: anatomy={self.tree.name} ({len(self.tree.branches)} branches, targets "
             f"{[t.name for t in self.tree.targets]}), wire={wire_name}, policy={p['policy']}, driver={p['driver']}")
@@ -155,6 +175,7 @@ class NavPolicyNode(Node):
             self._drop('vessels/centerlines', exc)
             return
         self._centerlines_new = True
+        self._centerlines_stamp_s = max((sim_conv.to_seconds(m.header.stamp) for m in msg.markers), default=0.0)
 
     def _on_target(self, msg) -> None:
         try:
@@ -179,6 +200,12 @@ class NavPolicyNode(Node):
         if self._last_insertion_mm is not None and self._last_insertion_mm - ins > float(self.params['reset_jump']):
             self._restart = True
         self._last_insertion_mm = ins
+        t = conv.stamp_s(msg)
+        if t < self._device_s:          # a replay restarted: the device's time went back
+            self._last_stamp_s = self._centerlines_stamp_s = -math.inf
+        self._device_s = t
+        if self._target_name is not None and self._stale() is not None:
+            self._hold()
 
     def _on_shape(self, msg) -> None:
         try:
@@ -188,6 +215,7 @@ class NavPolicyNode(Node):
             self._drop('guidewire/tip_shape', exc)
             return
         t = conv.stamp_s(msg)
+        self._device_s = max(self._device_s, t)
         tip = shape[-1]
         jump = float(self.params['reset_jump'])
         if t < self._last_stamp_s or (self._last_tip_mm is not None
@@ -196,6 +224,9 @@ class NavPolicyNode(Node):
         self._last_stamp_s, self._last_tip_mm = t, tip
         if self._target_name is None:
             self.get_logger().info('waiting for navigation/target', throttle_duration_sec=THROTTLE_S)
+            return
+        if self._stale() is not None:
+            self._hold()
             return
         if self._restart or not self.controller.running:
             self._start_episode()
@@ -208,6 +239,36 @@ class NavPolicyNode(Node):
         self._centerlines_new = False
         self.steps += 1
         self.pub_commands.publish(conv.command(cmd.insertion_mm_s, cmd.rotation_rad_s))
+
+    def _stale(self) -> str | None:
+        """Why the perception is stale now (None: fresh); reports each change once."""
+        reason = None
+        shape_age = self._device_s - self._last_stamp_s
+        if shape_age > float(self.params['max_shape_age']):
+            reason = (f'tip shape {shape_age:.3f} s old' if math.isfinite(shape_age) else 'no tip shape yet')
+        limit = float(self.params['max_centerlines_age'])
+        cl_age = self._device_s - self._centerlines_stamp_s
+        if reason is None and limit > 0 and cl_age > limit:
+            reason = (f'centerlines {cl_age:.3f} s old' if math.isfinite(cl_age) else 'no centerlines yet')
+        if (reason is None) != (self._stale_reason is None):
+            level = sim_conv.DiagnosticStatus.OK if reason is None else sim_conv.DiagnosticStatus.WARN
+            state = 'ok' if reason is None else 'stale'
+            status = sim_conv.DiagnosticStatus(level=level, name='nav_policy: perception', message=state,
+                                               hardware_id='nav_policy_node',
+                                               values=[sim_conv.KeyValue(key='state', value=state),
+                                                       sim_conv.KeyValue(key='reason', value=reason or '')])
+            self.pub_diag.publish(sim_conv.DiagnosticArray(header=sim_conv.header(max(self._device_s, 0.0), ''),
+                                                           status=[status]))
+            if reason is None:
+                self.get_logger().info('perception fresh again: navigating')
+        if reason is not None:
+            self.get_logger().warning(f'holding the wire (zero command): {reason}', throttle_duration_sec=THROTTLE_S)
+        self._stale_reason = reason
+        return reason
+
+    def _hold(self) -> None:
+        self.holds += 1
+        self.pub_commands.publish(conv.command(0.0, 0.0))
 
     def _start_episode(self) -> None:
         # the wire's reset and the new target arrive on two topics, in either order: a restart within the
