@@ -15,11 +15,36 @@ DEFAULT_MODEL = PACKAGE_DIR / 'models' / 'motion_net.pt'
 
 
 def _error(msg: str) -> int:
-    print(f'gwnav: error: {msg}', file=sys.stderr)
+    """One-line error on stderr (a library's multi-line message folded onto one line); exit status 2."""
+    print(f'gwnav: error: {" ".join(str(msg).split())}', file=sys.stderr)
     return 2
 
 
+def _bad_float(args, *names: str) -> str | None:
+    """The one-line reason when one of the float options ``names`` (dests) is NaN or infinite."""
+    import math
+    for name in names:
+        value = getattr(args, name, None)
+        for v in (value if isinstance(value, (list, tuple)) else [value]):
+            if v is not None and not math.isfinite(v):
+                return f'--{name.replace("_", "-")} must be a finite number, got {v}'
+    return None
+
+
+def _dataset_dir(path: str, what: str) -> str | None:
+    """The one-line reason when ``path`` is not a folder (a missing one is the reader's to report)."""
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        return f'{what} {path}: not a folder'
+    return None
+
+
 def cmd_dataset(args) -> int:
+    bad = _bad_float(args, 'max_amplitude', 'sigma_mm', 'wire_probability', 'noise_probability', 'lao', 'cranial')
+    if bad:
+        return _error(bad)
+    if Path(args.out).exists() and not Path(args.out).is_dir():
+        return _error(f'--out {args.out}: not a folder')
     if args.samples < 1:
         return _error('--samples must be >= 1')
     if args.image_size not in (64, 128, 256):
@@ -60,6 +85,11 @@ def cmd_dataset(args) -> int:
 
 
 def cmd_testseq(args) -> int:
+    bad = _bad_float(args, 'cycles', 'dose', 'lao', 'cranial')
+    if bad:
+        return _error(bad)
+    if Path(args.out).exists() and not Path(args.out).is_dir():
+        return _error(f'--out {args.out}: not a folder')
     if args.image_size not in (64, 128, 256):
         return _error('--image-size must be 64, 128 or 256')
     import dataclasses
@@ -91,6 +121,12 @@ def cmd_testseq(args) -> int:
 
 
 def cmd_train(args) -> int:
+    bad = (_bad_float(args, 'epochs', 'lr', 'width', 'max_minutes') or _dataset_dir(args.data, '--data')
+           or _dataset_dir(args.out, '--out'))
+    if bad:
+        return _error(bad)
+    if args.init_from is not None and not Path(args.init_from).is_file():
+        return _error(f'--init-from {args.init_from}: no such file')
     import dataclasses
 
     from .core.dataset import read_manifest
@@ -110,8 +146,8 @@ def cmd_train(args) -> int:
         summary = train(args.data, args.out, config, net, max_minutes=args.max_minutes,
                         stop_after_steps=args.max_steps, progress=not args.quiet,
                         command=command, init_from=args.init_from)
-    except (ValueError, FloatingPointError) as exc:
-        return _error(str(exc))
+    except (ValueError, FloatingPointError, OSError, KeyError) as exc:
+        return _error(f'{type(exc).__name__}: {exc}' if isinstance(exc, KeyError) else str(exc))
     if args.json:
         print(json.dumps({k: summary[k] for k in ('out', 'step', 'total_steps', 'complete', 'epochs',
                                                    'train_seconds', 'seconds_per_step', 'best_val_tre_inplane_mm',
@@ -125,7 +161,13 @@ def cmd_train(args) -> int:
 
 
 def cmd_eval(args) -> int:
-
+    bad = _dataset_dir(args.out, '--out') or (_dataset_dir(args.sequence, '--sequence') if args.sequence else None)
+    if bad:
+        return _error(bad)
+    if not Path(args.model).is_file():
+        return _error(f'--model {args.model}: no such file')
+    if args.frames is not None and args.frames < 1:
+        return _error('--frames must be >= 1')
     import numpy as np
     import torch
 
@@ -147,12 +189,10 @@ def cmd_eval(args) -> int:
                 build_test_sequence(sequence, config, progress=not args.quiet)
         frames = None
         if args.frames is not None:
-            if args.frames < 1:
-                return _error('--frames must be >= 1')
             # evenly spaced over the whole sequence (not a multiple of the 10-frame breathing period)
             frames = sorted({int(round(v)) for v in np.linspace(0, 49, min(args.frames, 50))})
         result = evaluate_sequence(predictor, sequence, frames, progress=not args.quiet)
-    except ValueError as exc:
+    except (ValueError, OSError) as exc:
         return _error(str(exc))
     out.mkdir(parents=True, exist_ok=True)
     png = plot_sequence(result, out / 'motion_eval.png')

@@ -142,6 +142,9 @@ def _add_fuzz_args(p: argparse.ArgumentParser) -> None:
     p.add_argument('--rate', type=_positive_float, default=200.0, help='messages per second (default 200)')
     p.add_argument('--seed', type=int, default=0)
     p.add_argument('--topics', default=None, help='only these subscribed topics (comma-separated, e.g. /joint_states)')
+    p.add_argument('--exclude-case', dest='exclude_cases', action='append', default=[], metavar='TEXT',
+                   help='leave out the cases whose name contains TEXT (a known culprit, to explore the rest; '
+                        'repeatable), e.g. e+308')
     p.add_argument('--isolate', type=int, default=8,
                    help='on a failure, replay the last N messages one by one into a fresh node to find the one that '
                         'does it (needs a started node; 0: no)')
@@ -205,7 +208,8 @@ def cmd_fuzz(args) -> int:
     topics = tuple(t.strip() for t in args.topics.split(',') if t.strip()) if args.topics else ()
     try:
         cfg = FuzzConfig(count=args.count, rate_hz=args.rate, seed=args.seed, start_timeout_s=args.start_timeout,
-                         check_s=args.check_s, isolate=args.isolate if command else 0, topics=topics)
+                         check_s=args.check_s, isolate=args.isolate if command else 0, topics=topics,
+                         exclude_cases=tuple(args.exclude_cases))
     except ValueError as exc:
         return error(str(exc))
     domain = args.domain_id if args.domain_id is not None else (rp.private_domain_id() if command else None)
@@ -234,6 +238,8 @@ def _add_report_args(p: argparse.ArgumentParser) -> None:
     p.add_argument('--fuzz-count', type=_positive_int, default=LONG_FUZZ_COUNT,
                    help=f'malformed messages per node (default {LONG_FUZZ_COUNT})')
     p.add_argument('--nodes', default=','.join(PRESETS), help='comma-separated node presets to fuzz (default all)')
+    p.add_argument('--exclude-case', dest='exclude_cases', action='append', default=[], metavar='TEXT',
+                   help='fuzz cases to leave out (a name substring; repeatable)')
     p.add_argument('--skip-soak', action='store_true')
     p.add_argument('--skip-fuzz', action='store_true')
     p.add_argument('--seed', type=int, default=0)
@@ -259,7 +265,7 @@ def cmd_report(args) -> int:
     if bad_out:
         return error(bad_out)
     res = run_report(split, None if args.skip_fuzz else args.fuzz_count, nodes, seed=args.seed,
-                     progress=not args.quiet)
+                     progress=not args.quiet, exclude_cases=tuple(args.exclude_cases))
     if args.out:
         write_json_atomic(args.out, res)
     if args.json:

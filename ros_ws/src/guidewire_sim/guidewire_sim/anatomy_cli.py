@@ -23,6 +23,28 @@ def _fail(message: str) -> int:
     raise SystemExit(2)
 
 
+def _load(path: str) -> VesselTree:
+    """The anatomy file, or a one-line error and exit 2 (a folder, an unreadable or non-UTF-8 file included)."""
+    p = Path(path)
+    if p.is_dir():
+        _fail(f'{path}: is a directory, not an anatomy file')
+    try:
+        return VesselTree.load(p)
+    except AnatomyError as exc:
+        _fail(str(exc))
+    except UnicodeDecodeError:
+        _fail(f'{path}: not a text (UTF-8 JSON) file')
+    except OSError as exc:
+        _fail(f'{path}: cannot read ({exc.strerror or exc})')
+
+
+def _check_out_file(path: Path) -> None:
+    if path.is_dir():
+        _fail(f'--out {path}: is a directory')
+    if not path.parent.is_dir():
+        _fail(f'--out {path}: folder {path.parent} does not exist')
+
+
 def _summary(tree: VesselTree) -> list[dict]:
     return [{'name': t.name, 'branch': t.branch, 'bifurcations': tree.bifurcations_to(t.name)} for t in tree.targets]
 
@@ -31,15 +53,21 @@ def cmd_build(args: argparse.Namespace) -> int:
     from guidewire_sim.core.anatomy.ct_trees import build_anatomy
     if args.name not in ANATOMY_NAMES:
         return _fail(f'unknown anatomy {args.name!r} (choose from {", ".join(ANATOMY_NAMES)})')
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        return _fail(f'--out {args.out}: exists and is not a folder')
     t0 = time.perf_counter()
     try:
         tree = build_anatomy(args.name, seed=args.seed)
     except AnatomyError as exc:
         return _fail(str(exc))
-    out = Path(args.out)
-    json_path = tree.save(out / f'{args.name}.json')
-    mesh_path = out / f'{args.name}.stl'
-    tree.to_mesh().export(str(mesh_path))
+    json_path, mesh_path = out / f'{args.name}.json', out / f'{args.name}.stl'
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        _write_atomic(json_path, lambda tmp: tree.save(tmp))
+        _write_atomic(mesh_path, lambda tmp: tree.to_mesh().export(str(tmp), file_type='stl'))
+    except OSError as exc:
+        return _fail(f'--out {args.out}: cannot write ({exc.strerror or exc})')
     seconds = time.perf_counter() - t0
     baseline = tree.random_baseline() if tree.targets else None
     if args.json:
@@ -56,18 +84,31 @@ def cmd_build(args: argparse.Namespace) -> int:
     return 0
 
 
+def _write_atomic(path: Path, write) -> None:
+    """``write(tmp)`` to a temporary name beside ``path``, then rename: never a half-written ``path``."""
+    tmp = path.with_name(f'.{path.stem}.tmp{path.suffix}')
+    try:
+        write(tmp)
+        tmp.replace(path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
 def cmd_show(args: argparse.Namespace) -> int:
     from guidewire_sim.core.anatomy.render import render_tree_png
-    try:
-        tree = VesselTree.load(args.file)
-    except AnatomyError as exc:
-        return _fail(str(exc))
+    tree = _load(args.file)
+    png = Path(args.out) if args.out else Path(args.file).with_suffix('.png')
+    if png.suffix.lower() != '.png':
+        return _fail(f'--out {png}: must be a .png file')
+    _check_out_file(png)
     organ = args.organ
     if organ is None:
         low = tree.name.lower()
         organ = 'heart' if 'heart' in low else 'liver' if 'liver' in low else 'none'
-    png = Path(args.out) if args.out else Path(args.file).with_suffix('.png')
-    render_tree_png(tree, png, organ=None if organ == 'none' else organ)
+    try:
+        _write_atomic(png, lambda tmp: render_tree_png(tree, tmp, organ=None if organ == 'none' else organ))
+    except OSError as exc:
+        return _fail(f'--out {png}: cannot write ({exc.strerror or exc})')
     if args.json:
         print(json.dumps({'file': str(args.file), 'png': str(png), 'organ': organ, 'branches': len(tree.branches),
                           'targets': _summary(tree)}))

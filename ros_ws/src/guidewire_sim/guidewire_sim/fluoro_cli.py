@@ -13,8 +13,24 @@ MODES = ('non-contrast', 'contrast')
 
 
 def _error(msg: str) -> int:
-    print(f'gwnav: error: {msg}', file=sys.stderr)
+    print(f'gwnav: error: {" ".join(str(msg).split())}', file=sys.stderr)
     return 2
+
+
+def _check_outputs(args) -> str | None:
+    """Where ``render`` writes must be writable before any frame is rendered (nothing half-written)."""
+    frames_dir = Path(args.frames_dir)
+    if frames_dir.exists() and not frames_dir.is_dir():
+        return f'--frames-dir {args.frames_dir}: exists and is not a folder'
+    if args.out is not None:
+        out = Path(args.out)
+        if out.is_dir():
+            return f'--out {args.out}: is a directory'
+        if out.suffix.lower() != '.png':
+            return f'--out {args.out}: must be a .png file'
+        if not out.parent.is_dir():
+            return f'--out {args.out}: folder {out.parent} does not exist'
+    return None
 
 
 def _check_common(args) -> str | None:
@@ -38,10 +54,12 @@ def cmd_render(args) -> int:
     bad = _check_common(args)
     if bad is None and not 1 <= args.frames <= 2000:
         bad = '--frames must be in [1, 2000]'
-    if bad is None and not args.cycles > 0:
-        bad = '--cycles must be > 0'
-    if bad is None and not args.dose >= 0:
-        bad = '--dose must be >= 0 (0: no quantum noise)'
+    if bad is None and not 0 < args.cycles < 1e6:
+        bad = f'--cycles must be a finite number > 0, got {args.cycles}'
+    if bad is None and not 0 <= args.dose < 1e15:
+        bad = f'--dose must be a finite number >= 0 (0: no quantum noise), got {args.dose}'
+    if bad is None:
+        bad = _check_outputs(args)
     if bad:
         return _error(bad)
     import numpy as np
@@ -100,7 +118,10 @@ def cmd_render(args) -> int:
         return to_uint8(img, windows[mode])
 
     frames_dir = Path(args.frames_dir)
-    frames_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        frames_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        return _error(f'--frames-dir {args.frames_dir}: cannot create ({exc.strerror or exc})')
     files = []
     render_s = []
     for i, t in enumerate(times):

@@ -46,6 +46,7 @@ class FuzzConfig:
     isolate: int = 8               # on a failure, replay this many of the last messages one by one (0: don't)
     exclude_topics: tuple[str, ...] = INFRA_TOPICS
     topics: tuple[str, ...] = ()   # only these (default: every subscribed topic)
+    exclude_cases: tuple[str, ...] = ()   # leave out the cases whose name contains one of these (known culprits)
 
     def __post_init__(self) -> None:
         if self.count < 1:
@@ -238,7 +239,7 @@ def _discover(graph: Graph, node: str, cfg: FuzzConfig, proc: Proc | None) -> di
     return subs
 
 
-def _plan(subs: dict[str, str], watch: Watch, rng, t_s: float) -> list[tuple[str, object, list]]:
+def _plan(subs: dict[str, str], watch: Watch, rng, t_s: float, exclude=()) -> list[tuple[str, object, list]]:
     """Per topic: (topic, base message, cases)."""
     plan = []
     for topic, ty in sorted(subs.items()):
@@ -248,7 +249,10 @@ def _plan(subs: dict[str, str], watch: Watch, rng, t_s: float) -> list[tuple[str
         n_specific = len(SPECIFIC[ty]()) if ty in SPECIFIC else 0
         generic = cs[n_specific:]
         order = rng.permutation(len(generic))
-        plan.append((topic, base, cs[:n_specific] + [generic[i] for i in order]))
+        cs = [c for c in cs[:n_specific] + [generic[i] for i in order]
+              if not any(x in c[0] for x in exclude)]
+        if cs:
+            plan.append((topic, base, cs))
     return plan
 
 
@@ -294,7 +298,10 @@ def run_fuzz(node: str, cfg: FuzzConfig = FuzzConfig(), command: Sequence[str] |
         while not _live(before) and published and time.monotonic() < end and (proc is None or proc.alive):
             before = watch.window(graph, cfg.check_s)
         live = _live(before)
-        plan = _plan(subs, watch, rng, graph.now_s())
+        plan = _plan(subs, watch, rng, graph.now_s(), cfg.exclude_cases)
+        if not plan:
+            raise ValueError(f'nothing to fuzz: node {node} subscribes to no topic (besides {cfg.exclude_topics}) '
+                             'or every case is excluded')
         pubs = {topic: graph.node.create_publisher(message_class(subs[topic]), topic,
                                                    _publisher_qos(graph, topic, node)) for topic, _, _ in plan}
         for topic, pub in pubs.items():

@@ -49,6 +49,9 @@ def write_json_atomic(path: str, obj) -> None:
         with os.fdopen(fd, 'w') as fh:
             json.dump(jsonable(obj), fh, indent=1)
             fh.write('\n')
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
         os.replace(tmp, p)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

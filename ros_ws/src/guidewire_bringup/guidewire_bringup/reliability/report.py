@@ -74,8 +74,9 @@ def private_domain_id() -> int:
     raise RuntimeError(f'no free ROS domain id in {DOMAIN_IDS.start}..{DOMAIN_IDS.stop - 1}')
 
 
-def fuzz_preset(name: str, cfg, progress: bool = False) -> dict:
-    """Run the fuzzer on preset ``name`` in a private domain; ``{'verdict': 'not_installed'}`` without it."""
+def fuzz_preset(name: str, cfg, progress: bool = False, domain_id: int | None = None) -> dict:
+    """Run the fuzzer on preset ``name`` in ``domain_id`` (default: a private one); ``{'verdict':
+    'not_installed'}`` when its executables are not installed."""
     from guidewire_bringup.reliability.fuzz import run_fuzz
     command, companions = PRESETS[name]
     try:
@@ -83,20 +84,21 @@ def fuzz_preset(name: str, cfg, progress: bool = False) -> dict:
         comps = [resolve_command(c) for c in companions]
     except FileNotFoundError as exc:
         return {'node': name, 'verdict': 'not_installed', 'reason': str(exc), 'messages_sent': 0, 'crashes': 0}
-    return run_fuzz(name, cfg, command=cmd, companions=comps, domain_id=private_domain_id(), progress=progress)
+    return run_fuzz(name, cfg, command=cmd, companions=comps,
+                    domain_id=private_domain_id() if domain_id is None else domain_id, progress=progress)
 
 
 def run_report(soak_split: dict[str, int] | None, fuzz_count: int | None, nodes=tuple(PRESETS), seed: int = 0,
-               progress: bool = False) -> dict:
+               progress: bool = False, exclude_cases: tuple[str, ...] = ()) -> dict:
     """The long forms: the soak over ``soak_split`` (None: skipped) and ``fuzz_count`` messages per node (None:
     skipped); every figure, and ``ok``."""
-    out: dict = {'seed': seed}
+    out: dict = {'seed': seed, 'exclude_cases': list(exclude_cases)}
     if soak_split:
         from guidewire_bringup.reliability.soak import run_soak
         out['soak'] = run_soak(soak_split, seed=seed, progress=progress)
     if fuzz_count:
         from guidewire_bringup.reliability.fuzz import FuzzConfig
-        cfg = FuzzConfig(count=fuzz_count, seed=seed)
+        cfg = FuzzConfig(count=fuzz_count, seed=seed, exclude_cases=exclude_cases)
         out['fuzz'] = {name: fuzz_preset(name, cfg, progress) for name in nodes}
         runs = [r for r in out['fuzz'].values() if r['verdict'] != 'not_installed']
         out['fuzz_messages_sent'] = sum(r['messages_sent'] for r in runs)
