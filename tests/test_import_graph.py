@@ -116,10 +116,6 @@ def cli_imports(graph: dict[str, dict[str, int]]) -> list[str]:
 #: core/ or ros/ modules that still import a CLI module, each waiting for a change by the owner of the file:
 #: the entry must name a real import (the test fails once it is gone, so that the entry goes too)
 PENDING_CLI_IMPORTS = {
-    # nav_policy_node takes DEFAULT_POLICY and load_policy from the CLI modules, which re-export them from
-    # nav_policy.core.policies (take them from there)
-    'nav_policy.ros.nav_policy_node -> nav_policy.cli',
-    'nav_policy.ros.nav_policy_node -> nav_policy.evaluation_cli',
     # fbg_shape's policy samples (collect_policy_samples) take the same two names the same way
     'fbg_shape.core.evaluation -> nav_policy.cli',
     'fbg_shape.core.evaluation -> nav_policy.evaluation_cli',

@@ -84,7 +84,7 @@ class NavPolicyNode(Node):
 
     def __init__(self, **kwargs) -> None:
         super().__init__('nav_policy_node', **kwargs)
-        from nav_policy.cli import DEFAULT_POLICY
+        from nav_policy.core.policies import DEFAULT_POLICY
         S, D, N = ParameterType.PARAMETER_STRING, ParameterType.PARAMETER_DOUBLE, ParameterType.PARAMETER_INTEGER
         self.declare_parameter('anatomy', 'ybif', descriptor(
             'ybif | heart | liver, or a guidewire-anatomy/1 JSON file: topology and radii', S,
@@ -120,15 +120,15 @@ class NavPolicyNode(Node):
 
         import torch
 
-        from guidewire_sim.core.physics.wire import HEART_WIRE, LIVER_WIRE
-        from guidewire_sim.core.scenes import build_tree
-        from nav_policy.evaluation_cli import load_policy
+        from guidewire_sim.core.scenes import WIRES as WIRE_CONFIGS
+        from guidewire_sim.core.scenes import build_tree, choose_wire
+        from nav_policy.core.policies import load_policy
         torch.set_num_threads(int(p['threads']))
         self.tree = build_tree(p['anatomy'], int(p['anatomy_seed']))
         if not self.tree.targets:
             raise ValueError(f'anatomy {self.tree.name!r} has no targets')
-        wire_name = p['wire'] if p['wire'] != 'auto' else ('liver' if p['anatomy'] == 'liver' else 'heart')
-        wire = LIVER_WIRE if wire_name == 'liver' else HEART_WIRE
+        wire_name, _ = choose_wire(p['anatomy'], self.tree, p['wire'])
+        wire = WIRE_CONFIGS[wire_name]
         policy = load_policy(p['policy'])
         config = ControllerConfig(dt_s=float(p['dt']), max_rotation_rad_s=float(p['max_rotation']),
                                   driver=driver_config(p['driver']))
