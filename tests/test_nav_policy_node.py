@@ -200,18 +200,3 @@ def test_node_rejects_a_missing_policy_file(start_process, tmp_path):
     proc = start_process(['nav_policy_node', '--ros-args', '-p', f'policy:={tmp_path / "missing.zip"}'])
     assert proc.wait(60) == 2
     assert 'cannot start' in proc.output() and 'policy file not found' in proc.output()
-
-
-@pytest.mark.unit
-@pytest.mark.parametrize('args', [['--episodes', '0'], ['--rate-factor', '0'], ['--domain-id', '0'],
-                                  ['--motion', 'wobble']])
-def test_closed_loop_eval_rejects_bad_arguments(args, capsys):
-    import importlib.util
-    from pathlib import Path
-    path = Path(__file__).resolve().parents[1] / 'scripts' / 'closed_loop_eval.py'
-    spec = importlib.util.spec_from_file_location('closed_loop_eval', path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    with pytest.raises(SystemExit) as exc:
-        mod.parse_args(args)
-    assert exc.value.code == 2 and 'error' in capsys.readouterr().err

@@ -23,6 +23,7 @@ setup(
             'bag = guidewire_bringup.bag_cli:register_bag',
             'topic = guidewire_bringup.topic_cli:register_topic',
             'viz = guidewire_bringup.viz_cli:register_viz',
+            'reliability = guidewire_bringup.reliability_cli:register_reliability',
         ],
     },
 )
