@@ -89,14 +89,15 @@ def test_every_node_killed_and_restarted_mid_episode(graph):
                       ('carm_sim_node', 'centerlines')):
         k = len(g.got['nav'])
         _kill(g, name)
-        spin_until(lambda: 'stale' in _values(g.got['nav'][k:]), timeout_s=30, node=g.node,
+        spin_until(lambda k=k: 'stale' in _values(g.got['nav'][k:]), timeout_s=30, node=g.node,
                    what=f'the controller holding without {name}')
         assert any(why in r for r in _values(g.got['nav'][k:], 'reason'))
         c = len(g.got['commands'])
-        spin_until(lambda: len(g.got['commands']) > c + 5, timeout_s=10, node=g.node, what='hold commands')
+        spin_until(lambda c=c: len(g.got['commands']) > c + 5, timeout_s=10, node=g.node, what='hold commands')
         assert all(cmd.data[0] == 0.0 and cmd.data[1] == 0.0 for cmd in g.got['commands'][c:c + 5])
         g.start(name)
-        spin_until(lambda: _values(g.got['nav'][k:])[-1:] == ['ok'] and len(_moving(g, c)) > 10, timeout_s=90,
+        spin_until(lambda k=k, c=c: _values(g.got['nav'][k:])[-1:] == ['ok'] and len(_moving(g, c)) > 10,
+                   timeout_s=90,
                    node=g.node, what=f'navigation after {name} restarted')
 
     # the simulator (the clock): after its restart the graph runs episodes again
