@@ -31,7 +31,10 @@ def parse_args(argv):
     p = argparse.ArgumentParser(prog='run_graph.sh', description=__doc__.split('\n\n')[0].replace('\n', ' '),
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument('--anatomy', default='liver', help='heart | liver | ybif | FILE.json (guidewire-anatomy/1)')
-    p.add_argument('--episodes', type=int, default=5, help='episodes to run; 0 = until Ctrl-C')
+    p.add_argument('--episodes', type=int, default=5, help='episodes to run; 0 = until Ctrl-C (or --duration)')
+    p.add_argument('--duration', type=float, default=0.0,
+                   help='stop after this many wall seconds of episodes (0: no limit); a soak run: '
+                        '--episodes 0 --duration 1800')
     p.add_argument('--condition', default='dynamic-update', choices=CONDITIONS, help="Table I's condition")
     p.add_argument('--shape', default='fbg', choices=SHAPES, help='shape the controller sees: FBG or truth')
     p.add_argument('--centerlines', default=None, choices=CENTERLINES,
@@ -49,6 +52,8 @@ def parse_args(argv):
     a = p.parse_args(argv)
     if a.episodes < 0:
         p.error('--episodes must be >= 0')
+    if not (a.duration >= 0 and a.duration < 1e6):
+        p.error('--duration must be in [0, 1e6) s')
     if not 0 <= a.frames <= 12:
         p.error('--frames must be in 0..12')
     return a
@@ -119,6 +124,7 @@ def _run(a, plan, out: Path) -> int:
     executor = SingleThreadedExecutor()
     executor.add_node(monitor)
     recorder = None
+    samples: list[tuple[float, dict]] = []       # (s since the episodes began, rss MiB per node), with --duration
     t_start = time.monotonic()
     wall_episodes = None
     interrupted = False
@@ -137,8 +143,16 @@ def _run(a, plan, out: Path) -> int:
         for proc in procs:
             proc.mark_cpu()
         wall_episodes = time.monotonic()
+        last_usage, soak_period_s = wall_episodes, max(5.0, a.duration / 20.0)
         reported = 0
         while a.episodes == 0 or len(monitor.stats.episodes) < a.episodes:
+            if a.duration and time.monotonic() - wall_episodes >= a.duration:
+                _say(f'run_graph: {a.duration:g} s elapsed, stopping the graph')
+                break
+            if a.duration and time.monotonic() - last_usage >= soak_period_s:
+                samples.append((time.monotonic() - wall_episodes,
+                                {p.name: p.usage().get('rss_mb') for p in procs}))
+                last_usage = time.monotonic()
             executor.spin_once(timeout_sec=0.05)
             eps = monitor.stats.episodes
             while reported < len(eps):
@@ -173,6 +187,8 @@ def _run(a, plan, out: Path) -> int:
                'ros_domain_id': int(os.environ.get('ROS_DOMAIN_ID', '0') or 0)}
     summary = summarize_run(stats, options=options, rtf=rtf, wall_s=wall_s, usage=usage, episodes_wanted=a.episodes)
     summary['interrupted'] = interrupted
+    if a.duration:
+        summary['soak'] = soak_figures(stats, usage, samples, wall_s)
     (out / 'summary.json').write_text(json.dumps(summary, indent=2) + '\n')
     png = plot_run(stats.frames, stats.camera, slices, out / 'run.png',
                    f"{a.anatomy} {a.condition}: shape {a.shape}, centerlines {plan.centerlines} "
@@ -189,6 +205,24 @@ def _run(a, plan, out: Path) -> int:
     if a.json:
         print(json.dumps(summary))
     return 0
+
+
+def soak_figures(stats, usage: dict, samples: list, wall_s: float) -> dict:
+    """Memory growth per node (last sample / first sample after warm-up) and the frame -> centerlines latency
+    p99 in the first and last fifth of the frames."""
+    import numpy as np
+    lat = np.asarray(stats.latency_ms)
+    fifth = max(1, len(lat) // 5)
+    growth = {}
+    if samples:
+        first = samples[0][1]
+        for name, u in usage.items():
+            start, end = first.get(name), u.get('rss_mb')
+            growth[name] = round(100.0 * (end - start) / start, 2) if start and end else None
+    return {'wall_s': round(wall_s, 1), 'episodes': len(stats.episodes),
+            'rss_growth_percent': growth, 'rss_samples': samples,
+            'latency_p99_first_ms': round(float(np.percentile(lat[:fifth], 99)), 3) if len(lat) else None,
+            'latency_p99_last_ms': round(float(np.percentile(lat[-fifth:], 99)), 3) if len(lat) else None}
 
 
 def _wait_on_graph(executor, monitor, proc, procs) -> None:
