@@ -144,6 +144,7 @@ def _dead_end_tree(path):
 def test_force_limit_over_dds_retracts_a_wire_pushed_into_a_dead_end(start_process, ros_node, tmp_path):
     tree = _dead_end_tree(tmp_path / 'dead_end.json')
     proc = start_process(['guidewire_sim_node', '--ros-args', '-p', f'anatomy:={tree}', '-p', 'fbg:=false',
+                          '-p', 'max_push_force:=1.0',
                           '-p', 'rate_factor:=2.0', '-p', 'initial_rotation:=0.0', '-p', 'max_episode_time:=600.0'],
                          name='guidewire_sim_node')
     got, pub, F64 = _sim_topics(ros_node)

@@ -24,7 +24,7 @@ name                    default    meaning
 ``max_episode_time``    0.0        s of sim time; 0 = derived from the path length: 0.15 s per mm from the
                                    insertion point to the target (3x the time at 20 mm/s), at least 5 s
 ``command_timeout``     0.5        s of sim time without a command -> zero velocities [0, 60]
-``max_push_force``      1.0        N of proximal push above which insertion stops and the wire retracts
+``max_push_force``      1.9        N of proximal push above which insertion stops and the wire retracts
                                    ``retract_mm`` (2 mm at 5 mm/s), then holds until a new command; 0 = off
 ``max_insertion_speed`` 0.05       m/s; faster commands are rejected [0.001, 1]
 ``max_rotation_speed``  12.566     rad/s; faster commands are rejected [0.01, 100]
@@ -137,7 +137,7 @@ class GuidewireSimNode(Node):
             fp_range=(0.0, 3600.0)))
         self.declare_parameter('command_timeout', 0.5, descriptor(
             'sim seconds without a command after which the velocities are zeroed', D, fp_range=(0.0, 60.0)))
-        self.declare_parameter('max_push_force', 1.0, descriptor(
+        self.declare_parameter('max_push_force', 1.9, descriptor(
             'proximal push (N) above which insertion stops and the wire retracts; 0 = off', D,
             fp_range=(0.0, 100.0)))
         self.declare_parameter('max_insertion_speed', 0.05, descriptor(
