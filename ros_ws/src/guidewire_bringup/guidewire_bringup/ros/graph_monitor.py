@@ -104,6 +104,7 @@ class GraphMonitor(Node):
         self._pending: dict[float, CapturedFrame] = {}
         self._shape_wall: float | None = None
         self._shape_raw: bytes | None = None
+        self._camera_info = None
         self._last_clock_keep = -math.inf
         self._first_episode: int | None = None
         self._seen: set[int] = set()
@@ -150,7 +151,7 @@ class GraphMonitor(Node):
                 self._shape_raw = data
             if topic == 'fluoro/camera_info' and self.stats.camera is None:
                 self._camera_info = deserialize_message(data, fluoro_msgs.CameraInfo)
-            if topic == 'fluoro/extrinsics' and self.stats.camera is None and hasattr(self, '_camera_info'):
+            if topic == 'fluoro/extrinsics' and self.stats.camera is None and self._camera_info is not None:
                 K, _, _ = fluoro_msgs.intrinsics(self._camera_info)
                 R, t = fluoro_msgs.extrinsic_rt(deserialize_message(data, fluoro_msgs.TransformStamped))
                 self.stats.camera = (K, R, t)
