@@ -9,8 +9,11 @@ The working tree is never touched: ros_ws/src, tests and pyproject.toml are copi
 mutant is planted there (its exact original text must occur once in the file, else the list is stale and the run
 stops), and pytest runs in that folder with PYTHONPATH set to the copy's package roots, ahead of the editable
 installs (checked once: the copy is what gets imported). Numba caches compiled kernels; a mutant of a kernel file
-(``guidewire_sim/core/physics/{rod_kernels,rod_solver,step_kernels}.py``) gets an empty NUMBA_CACHE_DIR of its own
-(numba would otherwise keep stale compiled callers), every other mutant shares one cache warmed by the baseline.
+(``guidewire_sim/core/physics/{rod_kernels,rod_solver,step_kernels}.py``) gets a NUMBA_CACHE_DIR of its own: a copy
+of the baseline's cache without the mutated file's compiled functions and those of every kernel file calling into it
+(numba only notices a change of a function's own file, and would otherwise keep stale compiled callers); every other
+mutant shares the baseline's cache (kernel sources unchanged; a restored file gets its mtime back, which numba's
+cache index is keyed by).
 
 A mutant is *killed* when its tests fail (or error, or time out: reported as such), *survives* when they pass.
 Mutants marked ``equivalent`` (no behaviour change; the reason is in the list) are not run and not counted. Before
@@ -23,6 +26,7 @@ list or a failing baseline.
 from __future__ import annotations
 
 import argparse
+import difflib
 import json
 import os
 import shutil
@@ -36,7 +40,7 @@ HERE = Path(__file__).resolve().parent
 REPO = HERE.parents[1]
 sys.path.insert(0, str(HERE))
 
-from mutants import KERNEL_FILES, MUTANTS, PACKAGE_ROOTS, Mutant  # noqa: E402
+from mutants import DESELECT, KERNEL_DEPENDENTS, KERNEL_FILES, MUTANTS, PACKAGE_ROOTS, Mutant  # noqa: E402
 
 COPY_ITEMS = ('ros_ws/src', 'tests', 'pyproject.toml')
 IGNORE = shutil.ignore_patterns('__pycache__', '*.pyc', '.pytest_cache', '*.egg-info', 'build', 'install', 'log')
@@ -77,6 +81,13 @@ def check_imports(scratch: Path, env: dict) -> None:
             raise SystemExit(f'mutation: {mod} is imported from {path}, not from the scratch copy {scratch}')
 
 
+def one_line_change(original: str, replacement: str) -> bool:
+    """The replacement changes (or deletes) one line of the original; other lines are context for uniqueness."""
+    removed = [ln for ln in difflib.ndiff(original.splitlines(), replacement.splitlines()) if ln.startswith('- ')]
+    added = [ln for ln in difflib.ndiff(original.splitlines(), replacement.splitlines()) if ln.startswith('+ ')]
+    return len(removed) == 1 and len(added) <= 1
+
+
 def validate(mutants: list[Mutant], repo: Path = REPO) -> list[str]:
     """Problems of the list against the files in ``repo`` (empty: valid)."""
     problems, seen = [], set()
@@ -94,8 +105,8 @@ def validate(mutants: list[Mutant], repo: Path = REPO) -> list[str]:
                             f'{m.original!r}')
         if m.original == m.replacement:
             problems.append(f'{m.id}: replacement equals the original')
-        if '\n' in m.original.strip('\n') or '\n' in m.replacement.strip('\n'):
-            problems.append(f'{m.id}: not a one-line mutant')
+        if not one_line_change(m.original, m.replacement):
+            problems.append(f'{m.id}: changes more than one line (lines around it may only be context)')
         for t in m.tests:
             if not (repo / t.split('::')[0]).is_file():
                 problems.append(f'{m.id}: test file {t.split("::")[0]} does not exist')
@@ -109,6 +120,7 @@ def run_pytest(scratch: Path, env: dict, tests: tuple[str, ...], timeout_s: floa
            '-o', 'addopts=-ra --strict-markers --import-mode=importlib']
     if first_failure:
         cmd.append('-x')
+    cmd += [f'--deselect={t}' for t in DESELECT]
     cmd += list(tests)
     t0 = time.monotonic()
     try:
@@ -130,6 +142,21 @@ def _first_failure(out: str) -> str:
     return out.strip().splitlines()[-1][:300] if out.strip() else ''
 
 
+def kernel_cache(kernel_file: str, cache: Path, shared_cache: Path) -> Path:
+    """A mutant's own numba cache: the shared (unmutated) one without the compiled functions of the mutated kernel
+    file and of every kernel file that calls into it (numba would keep those stale callers)."""
+    shutil.rmtree(cache, ignore_errors=True)
+    if shared_cache.is_dir():
+        shutil.copytree(shared_cache, cache)
+    else:
+        cache.mkdir(parents=True)
+    stale = KERNEL_DEPENDENTS[Path(kernel_file).stem]
+    for f in cache.rglob('*'):
+        if f.is_file() and f.name.split('.')[0] in stale:
+            f.unlink()
+    return cache
+
+
 def run_mutant(m: Mutant, scratch: Path, shared_cache: Path, timeout_s: float, tests: tuple[str, ...] | None = None,
                first_failure: bool = True, show: bool = False) -> dict:
     path = scratch / m.file
@@ -138,8 +165,8 @@ def run_mutant(m: Mutant, scratch: Path, shared_cache: Path, timeout_s: float, t
         raise SystemExit(f'mutation: {m.id}: original text not found exactly once in the copy of {m.file}')
     cache = shared_cache
     if m.file in KERNEL_FILES:
-        cache = scratch / '.numba' / m.id
-        shutil.rmtree(cache, ignore_errors=True)
+        cache = kernel_cache(m.file, scratch / '.numba' / m.id, shared_cache)
+    stat = path.stat()
     path.write_text(text.replace(m.original, m.replacement))
     try:
         rc, out, wall = run_pytest(scratch, env_for(scratch, cache), tests or m.tests, timeout_s, first_failure)
@@ -147,6 +174,8 @@ def run_mutant(m: Mutant, scratch: Path, shared_cache: Path, timeout_s: float, t
             print(f'----- {m.id}\n{out[-6000:]}', file=sys.stderr)
     finally:
         path.write_text(text)
+        # numba keys its cache index by the source's mtime: the restored file keeps the shared cache valid
+        os.utime(path, ns=(stat.st_atime_ns, stat.st_mtime_ns))
         if cache is not shared_cache:
             shutil.rmtree(cache, ignore_errors=True)
     if rc is None:

@@ -72,3 +72,21 @@ def test_the_ct_volume_is_converted_voxel_by_voxel():
     densest = np.unravel_index(np.argmax(hu), hu.shape)
     assert mu[densest] == pytest.approx(MU_WATER * (1 + hu[densest] / 1000), rel=REL_TOL)
     assert mu[densest] > MU_BONE                           # the CT holds bone (or contrast) denser than cortical
+
+
+@pytest.mark.unit
+def test_non_contrast_mode_clamps_the_unlabelled_rim_of_the_vessels():
+    """drr.py: in the non-contrast mode a one-voxel rim around the blood pools is clamped to at most native blood
+    where it is unlabelled (the partial-volume voxels of the contrast), and nothing else outside them changes."""
+    from scipy import ndimage
+
+    from guidewire_sim.core.imaging.ct import load_ct
+    from guidewire_sim.core.imaging.drr import VESSEL_STRUCTURES, non_contrast_hu
+    ct = load_ct()
+    hu = non_contrast_hu(ct, 40.0)
+    vessels = np.isin(ct.labels, [ct.structures[n] for n in VESSEL_STRUCTURES if n in ct.structures])
+    rim = ndimage.binary_dilation(vessels, iterations=1) & ~vessels & (ct.labels == 0)
+    assert (ct.hu[rim] > 40).sum() > 1000                     # the contrast bleeds into the rim ...
+    assert hu[rim].max() <= 40.0                              # ... and is clamped there
+    np.testing.assert_array_equal(hu[rim], np.minimum(ct.hu[rim], 40.0))
+    np.testing.assert_array_equal(hu[~vessels & ~rim], ct.hu[~vessels & ~rim])

@@ -116,3 +116,27 @@ def test_the_last_path_branch_has_no_junction_limit(tree):
     assert _verdict(judge, 10.0 * D2).outcome == 'running'
     assert _verdict(judge, (1 - SIDE) * 3.2 * D1).outcome == 'running'
     assert _verdict(judge, (1 + SIDE) * 3.2 * D1).outcome == 'failure'
+
+
+@pytest.mark.unit
+def test_the_time_limit_is_three_times_the_path_at_20_mm_s(judge, tree):
+    """Path to T3: insertion (z = -35) to the origin, 15.5 mm along branch 1, 12 mm along branch 3: 62.5 mm, so
+    3 x 62.5 / 20 = 9.375 s; a short path gets the 5 s floor."""
+    assert judge.path_length_mm == pytest.approx(35.0 + J3_ARC + 12.0)
+    assert judge.time_limit_s == pytest.approx(3.0 * judge.path_length_mm / 20.0)
+    assert judge.evaluate(tree.insertion.point, False, judge.time_limit_s - 0.01).outcome == 'running'
+    assert judge.evaluate(tree.insertion.point, False, judge.time_limit_s).outcome == 'timeout'
+    near = VesselTree('short', Insertion([0, 0, -3], [0, 0, 1]), tree.branches, (Target('T0', 0, [0, 0, -1]),))
+    assert EpisodeJudge(near, 'T0').time_limit_s == 5.0
+
+
+@pytest.mark.unit
+def test_a_jam_is_that_many_non_converged_steps_in_a_row():
+    from guidewire_sim.core.episode import JamWatch, Verdict
+    watch = JamWatch(3)
+    running = Verdict('running')
+    for converged in (False, False, True, False, False):           # a converged step starts the count again
+        assert watch.update(running, converged, 0.01).outcome == 'running'
+    v = watch.update(running, False, 0.01)
+    assert v.outcome == 'timeout' and 'no converged simulator step for 3 steps' in v.reason
+    assert watch.update(Verdict('success', 'done'), False, 0.01).outcome == 'success'   # a verdict stands

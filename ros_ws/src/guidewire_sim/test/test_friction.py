@@ -25,6 +25,9 @@ from guidewire_sim.core.physics.wire import HEART_WIRE
 # ---- tolerances (one place)
 #: the friction force equals -mu N u/|u| up to round-off of the gradient difference (N)
 FORCE_ATOL_N = 1e-12
+#: central differences (h = 1e-7 mm) of the friction energy vs its gradient: round-off ~1e-9 N, a wrong factor in
+#: the energy ~mu N = 1e-2 N
+FD_ATOL_N = 1e-6
 #: relative slip left by a rigid carry: the drag's pull (1e-4 N/mm x 0.2 mm) over the sticking stiffness
 #: (mu N / eps = 10 N/mm) is ~2e-6 mm; a wire that ignored the wall's motion would slip the whole 0.2 mm
 CARRY_SLIP_MM = 1e-4
@@ -58,6 +61,14 @@ def _rod_in_vessel():
 def _gradient(rod, grid, x, x0, wall_disp, mu):
     """Gradient of the step's incremental potential over the free DOFs at ``x`` (the material angles at the step
     start), with friction coefficient ``mu``; per free node (n - c, 3) for the positions."""
+    return _evaluate(rod, grid, x, x0, wall_disp, mu)[1]
+
+
+def _energy(rod, grid, x, x0, wall_disp, mu):
+    return _evaluate(rod, grid, x, x0, wall_disp, mu)[0]
+
+
+def _evaluate(rod, grid, x, x0, wall_disp, mu):
     s = rod.solver
     prm = np.zeros(rs.N_PRM)                  # as Rod.solve fills it, with contact on
     prm[rs.P_DRAG_X], prm[rs.P_DRAG_TH] = s.drag_n_per_mm, s.drag_twist_nmm_per_rad
@@ -69,14 +80,14 @@ def _gradient(rod, grid, x, x0, wall_disp, mu):
     grad = np.zeros(nfree)
     band = np.zeros((nfree, rs.BW + 1))
     theta = rod.theta.copy()
-    rs.evaluate(x.copy(), theta, c, x0, theta.copy(), rod.a1_ref.copy(), rod.t_ref.copy(), d.lbar, d.vor, d.EI,
-                d.GJ, d.EA, d.kbar, prm, g.seg_a, g.seg_b, g.seg_r, g.cell_start, g.cell_items, g.origin, g.h,
-                g.dims, rod.normal_force, rod.friction_normal, wall_disp, True, grad, band,
-                rod.tang, rod.length, rod.a1, rod.m1, rod.m2, rod.sd, rod.nrm, rod.seg, rod.segt,
-                np.empty((2 * n + 1, MAX_CANDIDATES), np.int64), np.full(2 * n + 1, -1, np.int64),
-                np.zeros((2 * n + 1, 3)), rod.sd_hard, np.zeros(n), True)
+    energy = rs.evaluate(x.copy(), theta, c, x0, theta.copy(), rod.a1_ref.copy(), rod.t_ref.copy(), d.lbar, d.vor,
+                         d.EI, d.GJ, d.EA, d.kbar, prm, g.seg_a, g.seg_b, g.seg_r, g.cell_start, g.cell_items, g.origin,
+                         g.h, g.dims, rod.normal_force, rod.friction_normal, wall_disp, True, grad, band,
+                         rod.tang, rod.length, rod.a1, rod.m1, rod.m2, rod.sd, rod.nrm, rod.seg, rod.segt,
+                         np.empty((2 * n + 1, MAX_CANDIDATES), np.int64), np.full(2 * n + 1, -1, np.int64),
+                         np.zeros((2 * n + 1, 3)), rod.sd_hard, np.zeros(n), True)
     nodes = np.arange(c + 1, n + 1)
-    return np.stack([grad[4 * nodes + k - g0] for k in range(3)], axis=1)
+    return energy, np.stack([grad[4 * nodes + k - g0] for k in range(3)], axis=1)
 
 
 def _friction_force(rod, grid, dx, wall_disp):
@@ -187,3 +198,33 @@ def test_simulator_carries_a_wire_resting_on_the_wall_of_a_translating_vessel(ve
         shapes.append(st.positions_mm - motion.shift(sim.time_s))
     offset = float(np.abs(shapes[1] - shapes[0]).max())
     assert offset < SIM_CARRY_SLIP_MM, f'wire slipped {offset:.2e} mm relative to the translating vessel'
+
+
+@pytest.mark.numerical
+def test_friction_energy_and_its_gradient_agree():
+    """The friction potential (sticking and sliding nodes, wall moving) against central finite differences of the
+    step's energy: the line search sees the energy, Newton the gradient."""
+    rod, grid = _rod_in_vessel()
+    rng = np.random.default_rng(3)
+    x0 = rod.x.copy()
+    wall_disp = np.zeros((rod.n + 1, 3))
+    wall_disp[rod.c + 1:] = rng.normal(0.0, 0.02, (rod.n - rod.c, 3))
+    dx = np.zeros((rod.n + 1, 3))
+    dx[rod.c + 1:] = wall_disp[rod.c + 1:] + rng.normal(0.0, 0.02, (rod.n - rod.c, 3))
+    dx[rod.c + 1::2] = wall_disp[rod.c + 1::2] + 2e-4          # every other node sticks (|slip| < eps)
+    x = x0 + dx
+
+    def energy(xe):
+        return _energy(rod, grid, xe, x0, wall_disp, MU) - _energy(rod, grid, xe, x0, wall_disp, 0.0)
+
+    grad = _gradient(rod, grid, x, x0, wall_disp, MU) - _gradient(rod, grid, x, x0, wall_disp, 0.0)
+    h = 1e-7
+    fd = np.zeros_like(grad)
+    for r, i in enumerate(range(rod.c + 1, rod.n + 1)):
+        for k in range(3):
+            xp, xm = x.copy(), x.copy()
+            xp[i, k] += h
+            xm[i, k] -= h
+            fd[r, k] = (energy(xp) - energy(xm)) / (2 * h)
+    assert np.abs(grad).max() > 0.5 * MU * NORMAL_N                 # friction acts
+    np.testing.assert_allclose(fd, grad, rtol=0, atol=FD_ATOL_N)

@@ -1,4 +1,5 @@
-"""Where the observation switches to the next bifurcation on the path, probed just before and just after it.
+"""Where the observation switches to the next bifurcation on the path, probed just before and just after it; and
+lambda (distance to the local goal) and zeta's look-ahead against hand-computed geometry at the bifurcation.
 
 observation.py: the next bifurcation is "the first path junction the tip has not passed by more than one (child)
 diameter -- the same distance at which the episode judge calls a wrong-branch entry a failure". Trees with
@@ -104,3 +105,43 @@ def test_the_switch_at_the_second_bifurcation_uses_its_own_child_diameter():
     assert ob.next_junction == 1 and ob.past_junction_diameters == pytest.approx(1 - SIDE, abs=1e-6)
     _, ob = observe(tree, 'T3', s2 + (1 + SIDE) * d2)
     assert ob.next_junction == 2
+
+
+# ---------------------------------------------------------------------------------------- lambda and zeta
+#: the path polyline and the straight wires here are exact: only round-off
+ATOL = 1e-9
+#: zeta's tangents are chords (+-0.5 mm of wire, +-1 mm of centerline) of straight pieces here: exact up to round-off
+ZETA_ATOL = 1e-6
+
+
+def _straight_wire(tip_z: float) -> np.ndarray:
+    return np.stack([np.zeros(81), np.zeros(81), tip_z + np.linspace(-20.0, 0.0, 81)], axis=1)
+
+
+@pytest.mark.unit
+def test_lambda_is_the_distance_to_a_goal_two_daughter_diameters_past_the_bifurcation():
+    tree = y_tree()
+    goal = 2.0 * 3.0 * _dir(35)                     # 6 mm along daughter 1 from the origin (the bifurcation)
+    b = ObservationBuilder(tree, 'T1', TIP_MM, 0.01)
+    first = b.update(_straight_wire(-8.0), None, 0.0)
+    lam0 = np.linalg.norm(np.array([0.0, 0.0, -8.0]) - goal)
+    assert first.lambda_t == pytest.approx(1.0)
+    ob = b.update(_straight_wire(-3.0), None, 0.0)
+    assert ob.lambda_t == pytest.approx(np.linalg.norm(np.array([0.0, 0.0, -3.0]) - goal) / lam0, abs=ATOL)
+    # drawn far back: the distance grows past twice the entrance distance, lambda stays at its clip (2)
+    far = b.update(_straight_wire(-33.0), None, 0.0)
+    assert np.linalg.norm(np.array([0.0, 0.0, -33.0]) - goal) / lam0 > 2.0
+    assert far.lambda_t == 2.0 and far.vector[6] == pytest.approx(2.0)
+
+
+@pytest.mark.unit
+def test_zeta_looks_one_local_diameter_downstream():
+    """A straight wire up the root, tip 3 mm before the bifurcation: one root diameter (5 mm) downstream is 2 mm
+    into daughter 1, so the tip's zeta is cos 35 deg; the points L/2 and L back look at the root still (zeta 1)."""
+    tree = y_tree()
+    b = ObservationBuilder(tree, 'T1', TIP_MM, 0.01)
+    ob = b.update(_straight_wire(-3.0), None, 0.0)
+    n = b.config.n_tip_points
+    zeta = ob.vector[:n]
+    assert zeta[0] == pytest.approx(math.cos(math.radians(35)), abs=ZETA_ATOL)
+    assert zeta[2] == pytest.approx(1.0, abs=ZETA_ATOL)
