@@ -494,12 +494,11 @@ def collect_policy_samples(episodes: int, sample_every: int = 20, seed: int = PO
                            progress=None, first_episode: int = 100_000) -> list[WireSample]:
     """Wire states of the shipped policy's runs (:data:`POLICY_RUNS`: heart, dynamic-update, the main job's
     driver), every ``sample_every`` control steps; ``progress.update(1)`` per episode. Scene 'heart-policy'."""
-    from nav_policy.cli import DEFAULT_POLICY
     from nav_policy.core.env import EnvConfig, GuidewireNavEnv
     from nav_policy.core.evaluation import EvalSpec, build_scenarios, episode_seeds
+    from nav_policy.core.policies import DEFAULT_POLICY, load_policy
     from nav_policy.core.shape_sources import TrueShapeSource
     from nav_policy.core.training import run_policy_episode
-    from nav_policy.evaluation_cli import load_policy
     spec = EvalSpec(POLICY_RUNS['anatomy'], POLICY_RUNS['condition'], episodes, seed)
     scen = build_scenarios(spec)
     env_config = EnvConfig.with_driver(POLICY_RUNS['driver'])
