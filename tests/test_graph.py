@@ -102,7 +102,9 @@ def test_node_exits_cleanly_on_sigint(start_process, node):
 
 @pytest.mark.parametrize('node, args', [
     ('carm_sim_node', ['-p', 'encoding:=rgb8']),
-    ('fbg_shape_node', ['-p', 'interpolation:=quadratic']),
+    ('fbg_shape_node', ['-p', 'reconstruction:=quadratic']),
+    ('fbg_shape_node', ['-p', 'core_offset_um:=-5.0']),
+    ('guidewire_sim_node', ['-p', 'fbg_sensor:=magic']),
     ('fluoro_motion_node', ['-p', 'model:=/nonexistent/motion_net.pt']),
 ])
 def test_bad_parameter_is_one_line_and_exit_2(start_process, node, args):

@@ -170,14 +170,14 @@ def test_shape_from_the_introducer_pose_matches_the_simulators_reference():
     from fbg_shape.core.stream import StrainToShape
     from guidewire_sim.core.physics.simulator import Simulator
     from guidewire_sim.core.scenes import build_scene
-    from guidewire_sim.core.sensors.fbg import FbgSensor, FibreLayout, SensorConfig
-    from guidewire_sim.ros.guidewire_sim_node import FBG_DISTAL_LENGTH_MM, FBG_FIRST_MM, FBG_SENSED_LENGTH_MM
+    from guidewire_sim.core.sensors.fbg import FbgSensor, SensorConfig
+    from guidewire_sim.core.sensors.models import sensor_config
     scene = build_scene('ybif', moving=False)
     sim = Simulator(scene.motion, wire=scene.wire)
     sim.reset(0.7)
     for _ in range(250):
         sim.step(15.0, 1.0)
-    layout = FibreLayout.graded(1.0, 10.0, FBG_DISTAL_LENGTH_MM, FBG_SENSED_LENGTH_MM, FBG_FIRST_MM)
+    layout = sensor_config('legacy-dense').layout()          # the graph's default sensor
     m = FbgSensor(layout, scene.wire, SensorConfig(noise_pm=0.0, drift_std_k=0.0, seed=0)).measure(sim.state)
     cal = FibreCalibration.from_layout(layout)
     own = reconstruct_shape(m.wavelength_shift_pm, m.arc_length_mm, cal,
@@ -193,20 +193,20 @@ def test_shape_from_the_introducer_pose_matches_the_simulators_reference():
     assert frames.shape == (len(pos), 3, 3)
 
 
-def test_node_fibre_calibration_is_the_simulated_fibres():
-    """The scenario files' fbg_shape_node calibration describes the fibre guidewire_sim_node simulates."""
+def test_scenario_files_give_the_shape_node_the_simulated_fibre():
+    """In every scenario file fbg_shape_node's calibration preset is the sensor guidewire_sim_node simulates, and
+    that preset's calibration describes the simulated fibre (cores, offset, grating length, optics)."""
     import yaml
 
     from fbg_shape.core.fibre import FibreCalibration
-    from fbg_shape.ros.fbg_shape_node import calibration_from_parameters
+    from fbg_shape.core.sensors import calibration_for
     from guidewire_bringup.core.graph_scenario import CONFIG_DIR
-    from guidewire_sim.core.sensors.fbg import FibreLayout
+    from guidewire_sim.core.sensors.models import sensor_config
     for name in ('liver', 'heart', 'ybif'):
         params = yaml.safe_load((CONFIG_DIR / f'{name}.yaml').read_text())
-        sim = params['guidewire_sim_node']['ros__parameters']
-        layout = FibreLayout.graded(sim['fbg_distal_spacing'], sim['fbg_proximal_spacing'], 150.0, 250.0, 1.0)
-        got = calibration_from_parameters(params['fbg_shape_node']['ros__parameters'])
-        want = FibreCalibration.from_layout(layout)
+        sensor = params['guidewire_sim_node']['ros__parameters']['fbg_sensor']
+        assert params['fbg_shape_node']['ros__parameters']['sensor'] == sensor
+        got, want = calibration_for(sensor), FibreCalibration.from_layout(sensor_config(sensor).layout())
         assert got.core_angles_rad == pytest.approx(want.core_angles_rad)
         for key in ('core_offset_mm', 'strain_to_pm', 'grating_length_mm', 'spin_rad_per_mm'):
             assert getattr(got, key) == pytest.approx(getattr(want, key), rel=1e-12), key

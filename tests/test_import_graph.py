@@ -115,11 +115,7 @@ def cli_imports(graph: dict[str, dict[str, int]]) -> list[str]:
 
 #: core/ or ros/ modules that still import a CLI module, each waiting for a change by the owner of the file:
 #: the entry must name a real import (the test fails once it is gone, so that the entry goes too)
-PENDING_CLI_IMPORTS = {
-    # fbg_shape's policy samples (collect_policy_samples) take the same two names the same way
-    'fbg_shape.core.evaluation -> nav_policy.cli',
-    'fbg_shape.core.evaluation -> nav_policy.evaluation_cli',
-}
+PENDING_CLI_IMPORTS: set[str] = set()
 
 
 @pytest.fixture(scope='module')

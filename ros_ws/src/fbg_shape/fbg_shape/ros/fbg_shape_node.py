@@ -7,23 +7,21 @@ proximal pose comes from ``guidewire/introducer_pose`` and the arc length there 
 ``/joint_states``; the newest of each at or before the sample's stamp is used (a sample older than both by more
 than ``max_pose_age`` s of sim time waits for nothing: it is dropped with a throttled warning).
 
-Parameters (read-only after start; the fibre's calibration, as a real interrogator's datasheet gives it):
+Parameters (read-only after start):
 
-========================  ===============  ==========================================================
-name                      default          meaning
-========================  ===============  ==========================================================
-``core_angles_deg``       [0, 120, 240]    outer core angles at the tip (from f1 towards f2)
-``core_offset_um``        35.0             outer cores' distance from the fibre axis
-``centre_core``           true             the last core is a centre core
-``spin_rad_per_mm``       0.0              helical spin of the outer cores
-``bragg_wavelength_nm``   1550.0
-``photoelastic``          0.22             effective photo-elastic coefficient p_e
-``grating_length_mm``     1.0
-``interpolation``         ``linear``       of the curvature between gratings: ``linear`` | ``cubic``
-``reference_depth_mm``    6.0              the fibre's pose is taken this deep inside the introducer
-``step_mm``               0.5              spacing of the published shape
-``max_pose_age``          0.05             s of sim time a sample may be newer than the pose/joints
-========================  ===============  ==========================================================
+========================  ================  =========================================================
+name                      default           meaning
+========================  ================  =========================================================
+``sensor``                ``legacy-dense``  the fibre's calibration preset (:mod:`fbg_shape.core.sensors`):
+                                            ``legacy-dense``, ``fbg-array`` (7 cores), ``ofdr``
+``reconstruction``        ``interpolation`` ``interpolation`` | ``mechanics`` (the wire's rest shape and
+                                            stiffness between gratings)
+``wire``                  ``heart``         the wire ``mechanics`` models: ``heart`` | ``liver``
+``core_offset_um``        NaN               the outer cores' calibrated offset from the axis; NaN = the preset's
+``reference_depth_mm``    6.0               the fibre's pose is taken this deep inside the introducer
+``step_mm``               0.5               spacing of the published shape
+``max_pose_age``          0.05              s of sim time a sample may be newer than the pose/joints
+========================  ================  =========================================================
 
 Topics (QoS :mod:`guidewire_bringup.ros.qos`): subscribes ``fbg/strain`` (``sensor_msgs/PointCloud2``, layout
 :mod:`guidewire_bringup.ros.fbg_msgs`), ``guidewire/introducer_pose`` (``geometry_msgs/PoseStamped``) and
@@ -33,6 +31,7 @@ orientation = the fibre frame f1, f2, t) and ``fbg_shape/diagnostics`` (``diagno
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 
@@ -46,16 +45,6 @@ from guidewire_bringup.ros import fbg_msgs, qos
 from guidewire_bringup.ros.node_util import descriptor, run_node
 
 THROTTLE_S = 2.0
-INTERPOLATIONS = ('linear', 'cubic')
-
-
-def calibration_from_parameters(p: dict):
-    """The :class:`~fbg_shape.core.fibre.FibreCalibration` of the node's parameters."""
-    from fbg_shape.core.fibre import FibreCalibration
-    angles = tuple(math.radians(float(a)) for a in p['core_angles_deg'])
-    strain_to_pm = float(p['bragg_wavelength_nm']) * 1e3 * (1.0 - float(p['photoelastic']))
-    return FibreCalibration(angles, float(p['core_offset_um']) * 1e-3, bool(p['centre_core']),
-                            float(p['spin_rad_per_mm']), strain_to_pm, float(p['grating_length_mm']))
 
 
 class FbgShapeNode(Node):
@@ -63,23 +52,18 @@ class FbgShapeNode(Node):
 
     def __init__(self, **kwargs) -> None:
         super().__init__('fbg_shape_node', **kwargs)
-        from fbg_shape.core.reconstruct import ReconstructionConfig
+        from fbg_shape.core.reconstruct import METHODS
+        from fbg_shape.core.sensors import SENSORS, calibration_for, reconstruction_config
         from fbg_shape.core.stream import StrainToShape, StreamConfig
-        S, D, B = ParameterType.PARAMETER_STRING, ParameterType.PARAMETER_DOUBLE, ParameterType.PARAMETER_BOOL
-        self.declare_parameter('core_angles_deg', [0.0, 120.0, 240.0], descriptor(
-            'outer core angles at the tip (deg)', ParameterType.PARAMETER_DOUBLE_ARRAY))
-        self.declare_parameter('core_offset_um', 35.0, descriptor('outer core offset from the axis (um)', D,
-                                                                   fp_range=(1.0, 1000.0)))
-        self.declare_parameter('centre_core', True, descriptor('the last core is a centre core', B))
-        self.declare_parameter('spin_rad_per_mm', 0.0, descriptor('helical spin of the outer cores', D,
-                                                                   fp_range=(0.0, 10.0)))
-        self.declare_parameter('bragg_wavelength_nm', 1550.0, descriptor('Bragg wavelength', D,
-                                                                          fp_range=(400.0, 2000.0)))
-        self.declare_parameter('photoelastic', 0.22, descriptor('effective photo-elastic coefficient', D,
-                                                                 fp_range=(0.0, 0.99)))
-        self.declare_parameter('grating_length_mm', 1.0, descriptor('grating length', D, fp_range=(0.0, 50.0)))
-        self.declare_parameter('interpolation', 'linear', descriptor('curvature interpolation between gratings', S,
-                                                                     choices=INTERPOLATIONS))
+        S, D = ParameterType.PARAMETER_STRING, ParameterType.PARAMETER_DOUBLE
+        self.declare_parameter('sensor', 'legacy-dense', descriptor('fibre calibration preset', S,
+                                                                    choices=SENSORS))
+        self.declare_parameter('reconstruction', 'interpolation', descriptor(
+            'interpolation | mechanics', S, choices=METHODS))
+        self.declare_parameter('wire', 'heart', descriptor('the wire of the mechanics model: heart | liver', S,
+                                                            choices=('heart', 'liver')))
+        self.declare_parameter('core_offset_um', float('nan'), descriptor(
+            "calibrated offset of the outer cores from the axis (um); NaN = the preset's", D))
         self.declare_parameter('reference_depth_mm', 6.0, descriptor(
             'depth inside the introducer where the fibre pose is taken', D, fp_range=(0.0, 100.0)))
         self.declare_parameter('step_mm', 0.5, descriptor('spacing of the published shape', D,
@@ -88,13 +72,15 @@ class FbgShapeNode(Node):
             's of sim time a strain sample may be newer than the newest introducer pose and joint state', D,
             fp_range=(0.0, 10.0)))
         p = {name: self.get_parameter(name).value for name in (
-            'core_angles_deg', 'core_offset_um', 'centre_core', 'spin_rad_per_mm', 'bragg_wavelength_nm',
-            'photoelastic', 'grating_length_mm', 'interpolation', 'reference_depth_mm', 'step_mm', 'max_pose_age')}
-        if p['interpolation'] not in INTERPOLATIONS:
-            raise ValueError(f"interpolation must be one of {INTERPOLATIONS}, got {p['interpolation']!r}")
+            'sensor', 'reconstruction', 'wire', 'core_offset_um', 'reference_depth_mm', 'step_mm', 'max_pose_age')}
+        if p['wire'] not in ('heart', 'liver'):
+            raise ValueError(f"wire must be heart or liver, got {p['wire']!r}")
         self.params = p
-        self.core = StrainToShape(calibration_from_parameters(p), StreamConfig(
-            ReconstructionConfig(interpolation=p['interpolation']), float(p['reference_depth_mm']),
+        calibration = calibration_for(p['sensor'])
+        if math.isfinite(float(p['core_offset_um'])):
+            calibration = dataclasses.replace(calibration, core_offset_mm=float(p['core_offset_um']) * 1e-3)
+        self.core = StrainToShape(calibration, StreamConfig(
+            reconstruction_config(p['reconstruction'], p['wire']), float(p['reference_depth_mm']),
             float(p['step_mm'])))
 
         self._pose: tuple[float, np.ndarray, np.ndarray] | None = None     # (stamp, point mm, frame)
@@ -109,8 +95,8 @@ class FbgShapeNode(Node):
         self.create_subscription(conv.JointState, '/joint_states', self._on_joints, qos.JOINT_STATES)
         self.create_subscription(fbg_msgs.PointCloud2, 'fbg/strain', self._on_strain, qos.FBG_STRAIN)
         cal = self.core.calibration
-        self.get_logger().info(f'fbg_shape_node ready: {cal.n_cores} cores ({cal.n_outer} outer at '
-                               f"{p['core_offset_um']} um), {p['interpolation']} interpolation")
+        self.get_logger().info(f"fbg_shape_node ready: sensor {p['sensor']} ({cal.n_cores} cores), "
+                               f"{p['reconstruction']} reconstruction")
 
     def _drop(self, topic: str, exc: Exception) -> None:
         self.dropped += 1

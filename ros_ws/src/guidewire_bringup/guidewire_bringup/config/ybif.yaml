@@ -13,9 +13,7 @@ guidewire_sim_node:
     command_timeout: 0.5
     max_jammed_steps: 50
     fbg: true
-    fbg_noise_pm: 1.0
-    fbg_distal_spacing: 1.0
-    fbg_proximal_spacing: 10.0
+    fbg_sensor: legacy-dense
 carm_sim_node:
   ros__parameters:
     use_sim_time: true
@@ -35,14 +33,9 @@ carm_sim_node:
 fbg_shape_node:
   ros__parameters:
     use_sim_time: true
-    core_angles_deg: [0.0, 120.0, 240.0]
-    core_offset_um: 35.0
-    centre_core: true
-    spin_rad_per_mm: 0.0
-    bragg_wavelength_nm: 1550.0
-    photoelastic: 0.22
-    grating_length_mm: 1.0
-    interpolation: linear
+    sensor: legacy-dense
+    reconstruction: interpolation
+    wire: heart
     reference_depth_mm: 6.0
     step_mm: 0.5
     max_pose_age: 0.05

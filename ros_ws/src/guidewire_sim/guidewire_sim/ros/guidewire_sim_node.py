@@ -31,9 +31,10 @@ name                    default    meaning
 ``max_jammed_steps``    50         non-converged steps in a row that end the episode early as a timeout
                                    (``wire jammed``: the wire cannot move) [1, 100000]
 ``fbg``                 true       publish ``fbg/strain`` and ``guidewire/introducer_pose`` every step
-``fbg_noise_pm``        1.0        interrogator white noise (pm, std per reading) [0, 1000]
-``fbg_distal_spacing``  1.0        mm between gratings over the distal 150 mm of the fibre ...
-``fbg_proximal_spacing``10.0       ... and beyond it up to 250 mm from the tip
+``fbg_sensor``          legacy-    the shape sensor in the wire (:mod:`guidewire_sim.core.sensors.models`):
+                        dense      ``legacy-dense`` (4 cores, 1 mm gratings every 1 mm over 150 mm),
+                                   ``fbg-array`` (7 cores, 4 mm gratings every 5 mm), ``ofdr`` (distributed)
+``fbg_noise``           NaN        noise override: pm for the arrays, microstrain for ``ofdr``; NaN = preset's
 ======================  =========  ==========================================================================
 
 Topics (QoS in :mod:`guidewire_bringup.ros.qos`; SI units; geometry in frame ``patient``):
@@ -53,10 +54,10 @@ Topics (QoS in :mod:`guidewire_bringup.ros.qos`; SI units; geometry in frame ``p
   effort = proximal axial force (N, push > 0) and torque (N m). All three arrays are always filled.
 - ``guidewire/shape_truth`` (``nav_msgs/Path``, best effort keep-last 5) every step: one pose per inserted node,
   proximal to tip, metres, orientation = the material frame (m1, m2, tangent) as a quaternion.
-- ``fbg/strain`` (``sensor_msgs/PointCloud2``, reliable keep-last 10) every step: one point per grating,
-  ``tip_distance`` (m) and the Bragg shift of each core ``shift_0..`` (m) (layout:
-  :mod:`guidewire_bringup.ros.fbg_msgs`), from the simulated fibre (3 outer cores at 35 um and a centre core,
-  1 mm gratings; body temperature step, drift and noise), seeded by ``seed`` per episode.
+- ``fbg/strain`` (``sensor_msgs/PointCloud2``, reliable keep-last 10) every step: one point per grating (or
+  OFDR gauge), ``tip_distance`` (m) and the Bragg shift of each core ``shift_0..`` (m) (layout:
+  :mod:`guidewire_bringup.ros.fbg_msgs`), from the simulated fibre of ``fbg_sensor`` (body temperature step,
+  drift and noise; a slower sensor's last sample is repeated until its next update), seeded per episode.
 - ``guidewire/introducer_pose`` (``geometry_msgs/PoseStamped``, reliable keep-last 10) every step: where the wire
   leaves the introducer and the wire's frame there (f1, f2, tangent; the introducer follows the root vessel's
   motion), what a real system knows from the registered introducer and the rotation encoder.
@@ -99,10 +100,7 @@ from guidewire_sim.core.scenes import MOTIONS, WIRES, build_tree, choose_wire, m
 
 ANATOMY_NAMES = ('ybif', 'heart', 'liver')
 WIRE_CHOICES = ('auto', 'heart', 'liver')
-#: the simulated fibre's grating array (with the node's spacings): dense over the distal part where the wire turns
-FBG_DISTAL_LENGTH_MM = 150.0
-FBG_SENSED_LENGTH_MM = 250.0
-FBG_FIRST_MM = 1.0
+FBG_SENSORS = ('legacy-dense', 'fbg-array', 'ofdr')
 CENTERLINE_MOVE_MM = 0.05
 CENTERLINE_MIN_PERIOD_S = 0.05
 THROTTLE_S = 2.0
@@ -150,19 +148,15 @@ class GuidewireSimNode(Node):
 
         self.declare_parameter('fbg', True, descriptor(
             'publish fbg/strain and guidewire/introducer_pose every step', ParameterType.PARAMETER_BOOL))
-        self.declare_parameter('fbg_noise_pm', 1.0, descriptor('FBG interrogator noise (pm, std per reading)', D,
-                                                                fp_range=(0.0, 1000.0)))
-        self.declare_parameter('fbg_distal_spacing', 1.0, descriptor(
-            'mm between FBG gratings over the distal 150 mm', D, fp_range=(0.1, 100.0)))
-        self.declare_parameter('fbg_proximal_spacing', 10.0, descriptor(
-            'mm between FBG gratings beyond the distal 150 mm (up to 250 mm from the tip)', D,
-            fp_range=(0.1, 100.0)))
+        self.declare_parameter('fbg_sensor', 'legacy-dense', descriptor(
+            'shape sensor in the wire: legacy-dense | fbg-array | ofdr', S, choices=FBG_SENSORS))
+        self.declare_parameter('fbg_noise', float('nan'), descriptor(
+            "sensor noise override: pm (arrays) or microstrain (ofdr); NaN = the preset's", D))
 
         p = {name: self.get_parameter(name).value for name in (
             'anatomy', 'motion', 'wire', 'dt', 'rate_factor', 'target', 'seed', 'initial_rotation',
             'max_episode_time', 'command_timeout', 'max_push_force', 'max_insertion_speed', 'max_rotation_speed',
-            'max_jammed_steps', 'fbg', 'fbg_noise_pm',
-            'fbg_distal_spacing', 'fbg_proximal_spacing')}
+            'max_jammed_steps', 'fbg', 'fbg_sensor', 'fbg_noise')}
         if p['motion'] not in MOTIONS:
             raise ValueError(f"motion must be one of {', '.join(MOTIONS)}, got {p['motion']!r}")
         if p['wire'] not in WIRE_CHOICES:
@@ -180,10 +174,15 @@ class GuidewireSimNode(Node):
         self.sim = Simulator(make_motion(self.tree, p['motion']), wire=wire, config=SimConfig(dt_s=float(p['dt'])))
         self.fbg = None
         if p['fbg']:
-            from guidewire_sim.core.sensors.fbg import FbgSensor, FibreLayout, SensorConfig
-            layout = FibreLayout.graded(float(p['fbg_distal_spacing']), float(p['fbg_proximal_spacing']),
-                                        FBG_DISTAL_LENGTH_MM, FBG_SENSED_LENGTH_MM, FBG_FIRST_MM)
-            self.fbg = FbgSensor(layout, wire, SensorConfig(noise_pm=float(p['fbg_noise_pm']), seed=int(p['seed'])))
+            from guidewire_sim.core.sensors.models import make_sensor, sensor_config, with_noise
+            if p['fbg_sensor'] not in FBG_SENSORS:
+                raise ValueError(f"fbg_sensor must be one of {', '.join(FBG_SENSORS)}, got {p['fbg_sensor']!r}")
+            model = sensor_config(p['fbg_sensor'])
+            if math.isfinite(float(p['fbg_noise'])):
+                if float(p['fbg_noise']) < 0:
+                    raise ValueError(f"fbg_noise must be >= 0, got {p['fbg_noise']}")
+                model = with_noise(model, float(p['fbg_noise']))
+            self.fbg = make_sensor(model, wire, int(p['seed']))
         self.moving = float(self.sim.motion.max_displacement_mm) > 0.0
 
         self.pub_clock = self.create_publisher(conv.Clock, '/clock', qos.CLOCK)
@@ -217,7 +216,7 @@ class GuidewireSimNode(Node):
         self.timer = self.create_timer(period, self._on_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(
             f"guidewire_sim_node ready: anatomy={self.tree.name} ({len(self.tree.branches)} branches), "
-            f"motion={p['motion']}, wire={wire_name} ({why}), fbg={'on' if self.fbg else 'off'}, "
+            f"motion={p['motion']}, wire={wire_name} ({why}), fbg={p['fbg_sensor'] if self.fbg else 'off'}, "
             f"dt={p['dt']} s, rate_factor={p['rate_factor']}, "
             f"step period {period * 1e3:.2f} ms wall")
 
