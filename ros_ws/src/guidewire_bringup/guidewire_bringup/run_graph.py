@@ -93,7 +93,8 @@ def main(argv=None) -> int:
 def _run(a, plan, out: Path) -> int:
     import rclpy
     import yaml
-    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
 
     from guidewire_bringup.core.graph_report import plot_run, summarize_run
     from guidewire_bringup.core.processes import NodeProcess, stop_all
@@ -117,7 +118,8 @@ def _run(a, plan, out: Path) -> int:
     frame_period = 1.0 / float(plan.params['carm_sim_node']['rate_hz'])
     shape_topic = 'guidewire/shape_truth' if a.shape == 'truth' else 'guidewire/tip_shape'
 
-    rclpy.init()
+    # no rclpy signal handlers: SIGINT is the runner's KeyboardInterrupt (it stops the nodes, then shuts down)
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     monitor = GraphMonitor(dt_s=float(sim_p['dt']), frame_period_s=frame_period, shape_topic=shape_topic,
                            truth_points=motion.points_at if plan.centerlines == 'predicted' else None,
                            frames=a.frames)
@@ -166,7 +168,7 @@ def _run(a, plan, out: Path) -> int:
                 p = dead[0]
                 raise RunError(f'{p.name} (pid {p.pid}) died with exit code {p.popen.returncode}; last lines of '
                                f'{p.log_path}:\n{p.log_tail()}')
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, ExternalShutdownException):
         interrupted = True
         _say('run_graph: interrupted, stopping the graph')
     finally:

@@ -260,7 +260,8 @@ def test_numba_cache_is_keyed_by_every_kernel_source():
     here = Path(core.__file__).parent
     digest = hashlib.sha1(b''.join((here / f).read_bytes() for f in core._KERNEL_SOURCES)).hexdigest()[:16]
     assert numba.config.CACHE_DIR.endswith(f'numba-{digest}')
-    assert set(core._KERNEL_SOURCES) >= {p.name for p in here.glob('*.py') if '@njit' in p.read_text()}
+    kernels = {p.relative_to(here).as_posix() for p in here.rglob('*.py') if '@njit' in p.read_text()}
+    assert kernels and set(core._KERNEL_SOURCES) >= kernels, kernels
 
 
 @pytest.mark.unit

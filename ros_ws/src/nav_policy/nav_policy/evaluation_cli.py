@@ -35,6 +35,12 @@ def add_eval_commands(sub) -> None:
     e.add_argument('--shape', choices=('truth', 'fbg'), default='truth',
                    help="the controller's wire shape: simulator truth or the FBG reconstruction (default truth)")
     e.add_argument('--fbg-noise-pm', type=float, default=1.0, help='interrogator noise of the FBG fibre (pm)')
+    e.add_argument('--fbg-sensor', choices=('legacy-dense', 'fbg-array', 'ofdr'), default='legacy-dense',
+                   help='with --shape fbg: the shape sensor (legacy-dense: 1 mm gratings; fbg-array: 7 cores, '
+                        '4 mm gratings every 5 mm; ofdr: distributed sensing)')
+    e.add_argument('--fbg-reconstruction', choices=('interpolation', 'mechanics'), default='interpolation',
+                   help='with --shape fbg: curvature between the readings interpolated, or from the wire\'s '
+                        'mechanics (rest shape, stiffness)')
     e.add_argument('--centerlines', choices=('truth', 'predicted'), default='truth',
                    help='dynamic-update: the true current centerlines, or the motion network\'s prediction from '
                         'the simulated fluoroscopy frame (default truth)')
@@ -123,7 +129,8 @@ def _progress(total: int, desc: str):
 def _eval(args) -> int:
     from .core.evaluation import EvalSpec, RandomPolicy, build_scenarios, evaluate
     spec = EvalSpec(args.anatomy, args.condition, args.episodes, args.seed, args.anatomy_seed, args.wire,
-                    args.motion, args.shape, args.fbg_noise_pm, args.centerlines, args.motion_model, args.update_hz)
+                    args.motion, args.shape, args.fbg_noise_pm, args.centerlines, args.motion_model, args.update_hz,
+                    fbg_sensor=args.fbg_sensor, fbg_reconstruction=args.fbg_reconstruction)
     policy = load_policy(args.policy)
     scen = build_scenarios(spec)
     from .core.env import EnvConfig

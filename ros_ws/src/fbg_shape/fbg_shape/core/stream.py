@@ -5,8 +5,8 @@ end: a grating at ``tip_distance`` d sits at ``-d`` and the insertion point at `
 pose is taken ``reference_depth_mm`` inside the introducer, where the wire surely lies straight along the
 introducer's axis (a few rod elements behind the insertion point: the simulator's wire can start to bend at the
 last node behind it, up to one element, 3 mm, inside: telling the reconstruction the wire is straight up to the
-exit, ``straight_until_mm``, raised the replayed tip error from 0.14 to 1.1 mm max); from there :func:`~fbg_shape.core.reconstruct.reconstruct_shape`
-integrates the curvature the gratings read up to the tip.
+exit, ``straight_until_mm``, raised the replayed tip error from 0.14 to 1.1 mm max); from there
+:func:`~fbg_shape.core.reconstruct.reconstruct_shape` integrates the curvature the gratings read up to the tip.
 """
 from __future__ import annotations
 

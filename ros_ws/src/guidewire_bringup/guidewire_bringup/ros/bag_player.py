@@ -16,6 +16,7 @@ import rclpy
 from builtin_interfaces.msg import Time
 from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
@@ -193,6 +194,12 @@ def play(config: PlayConfig, args=None) -> PlayResult:
         if not interrupted:
             node.wait_for_acks()
     except (KeyboardInterrupt, ExternalShutdownException):
+        interrupted = True
+    except _rclpy.RCLError:
+        # SIGINT/SIGTERM shut the context down while a message was being published: that publish fails with
+        # "publisher's context is invalid"; only an error with the context still up is a real one
+        if rclpy.ok():
+            raise
         interrupted = True
     finally:
         elapsed = (t_end if t_end is not None else time.monotonic()) - t_start

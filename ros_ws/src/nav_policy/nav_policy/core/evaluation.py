@@ -68,6 +68,8 @@ class EvalSpec:
     centerlines: str = 'truth'   # dynamic-update: true current centerlines | predicted by the motion network
     motion_model: str | None = None   # motion-network file for 'predicted' (default: the shipped one)
     update_hz: float = 10.0      # fluoroscopy frame rate of the 'predicted' centerline update
+    fbg_sensor: str = 'legacy-dense'          # shape 'fbg': the sensor preset (legacy-dense | fbg-array | ofdr)
+    fbg_reconstruction: str = 'interpolation'  # shape 'fbg': interpolation | mechanics
 
     def __post_init__(self) -> None:
         if self.condition not in CONDITIONS:
@@ -146,7 +148,8 @@ def evaluate(policy, spec: EvalSpec, env_config: EnvConfig = EnvConfig(), progre
     source = None
     if spec.shape == 'fbg':
         from .shape_sources import FbgShapeSource
-        source = FbgShapeSource(scen.wire, noise_pm=spec.fbg_noise_pm, sensed_length_mm=env_config.sensed_length_mm)
+        source = FbgShapeSource(scen.wire, noise_pm=spec.fbg_noise_pm, sensed_length_mm=env_config.sensed_length_mm,
+                                sensor=spec.fbg_sensor, reconstruction=spec.fbg_reconstruction)
     env = GuidewireNavEnv(scen, env_config, shape_source=source)
     results = []
     for s in episode_seeds(spec):

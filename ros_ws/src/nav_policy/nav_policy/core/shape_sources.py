@@ -41,12 +41,9 @@ class TrueShapeSource:
         return wire_shape(state, self.sensed_length_mm)
 
 
-#: environment variables that choose the sensor and reconstruction of ``FbgShapeSource`` when its caller does not
-#: (``gwnav policy eval --shape fbg`` has no flag for them): sensor presets of
-#: ``guidewire_sim.core.sensors.models`` (fbg-array, ofdr, legacy-dense), ``fbg_shape`` methods (interpolation,
-#: mechanics)
-SENSOR_ENV = 'GWNAV_FBG_SENSOR'
-RECONSTRUCTION_ENV = 'GWNAV_FBG_RECONSTRUCTION'
+#: sensor presets of ``guidewire_sim.core.sensors.models`` and ``fbg_shape`` reconstruction methods
+FBG_SENSORS = ('legacy-dense', 'fbg-array', 'ofdr')
+FBG_RECONSTRUCTIONS = ('interpolation', 'mechanics')
 #: without a choice: the 1 mm / 150 mm 4-core design the FBG shape source was first evaluated with
 DEFAULT_SENSOR = 'legacy-dense'
 DEFAULT_RECONSTRUCTION = 'interpolation'
@@ -57,23 +54,24 @@ class FbgShapeSource:
     reconstructed span (reference pose at the introducer -> tip) is shorter, the introducer's straight line
     before the reference pose completes it (the wire lies on it there).
 
-    ``sensor``: a preset of ``guidewire_sim.core.sensors.models`` (None: ``$GWNAV_FBG_SENSOR``, else
-    :data:`DEFAULT_SENSOR`); ``noise_pm`` sets an FBG array's interrogator noise (an OFDR sensor keeps its
-    datasheet noise in microstrain). ``reconstruction``: ``fbg_shape`` method (None: ``$GWNAV_FBG_RECONSTRUCTION``,
-    else :data:`DEFAULT_RECONSTRUCTION`)."""
+    ``sensor``: a preset of ``guidewire_sim.core.sensors.models`` (:data:`FBG_SENSORS`); ``noise_pm`` sets an FBG
+    array's interrogator noise (an OFDR sensor keeps its datasheet noise in microstrain). ``reconstruction``: the
+    ``fbg_shape`` method (:data:`FBG_RECONSTRUCTIONS`)."""
 
     name = 'fbg'
 
     def __init__(self, wire, noise_pm: float = 1.0, sensed_length_mm: float = SENSED_LENGTH_MM,
-                 step_mm: float = 0.5, sensor: str | None = None, reconstruction: str | None = None) -> None:
-        import os
-
+                 step_mm: float = 0.5, sensor: str = DEFAULT_SENSOR,
+                 reconstruction: str = DEFAULT_RECONSTRUCTION) -> None:
         from fbg_shape.core.fibre import FibreCalibration
         from fbg_shape.core.mechanics import WireMechanics
         from fbg_shape.core.reconstruct import ReconstructionConfig
         from guidewire_sim.core.sensors.models import ShapeSensor, sensor_config
-        sensor = sensor or os.environ.get(SENSOR_ENV) or DEFAULT_SENSOR
-        method = reconstruction or os.environ.get(RECONSTRUCTION_ENV) or DEFAULT_RECONSTRUCTION
+        if sensor not in FBG_SENSORS:
+            raise ValueError(f'unknown FBG sensor {sensor!r}; choose from {FBG_SENSORS}')
+        if reconstruction not in FBG_RECONSTRUCTIONS:
+            raise ValueError(f'unknown FBG reconstruction {reconstruction!r}; choose from {FBG_RECONSTRUCTIONS}')
+        method = reconstruction
         self.model = sensor_config(sensor) if sensor == 'ofdr' else sensor_config(sensor, noise_pm=noise_pm)
         self.config = (ReconstructionConfig(method=method, wire=WireMechanics.from_wire(wire))
                        if method != 'interpolation' else ReconstructionConfig(method=method))
