@@ -171,9 +171,14 @@ def print_fuzz(r: dict) -> None:
         print(f'   {t} ({info["type"]}): {info["sent"]} sent, {info["cases"]} cases')
     for t in r['live_topics']:
         print(f'   publishes {t}: {r["before"][t]} before, {r["after"].get(t, 0)} after')
-    if r.get('culprit'):
-        c = r['culprit']
+    c = r.get('culprit')
+    if c and 'topic' in c:
         print(f'   culprit ({c["verdict"]}) on {c["topic"]}, case {c["case"]}: {c["message"]}')
+    elif c:
+        print(f'   {c["verdict"]}: the smallest failing run has {c["messages"]} messages: {"; ".join(c["cases"][:8])}')
+    elif r['verdict'] != 'ok':
+        print('   no single message or run reproduced it in isolation; last messages sent: '
+              + '; '.join(f'{m["topic"]}: {m["case"]}' for m in r.get('last_messages', [])))
 
 
 def cmd_fuzz(args) -> int:
@@ -240,6 +245,8 @@ def _add_report_args(p: argparse.ArgumentParser) -> None:
     p.add_argument('--nodes', default=','.join(PRESETS), help='comma-separated node presets to fuzz (default all)')
     p.add_argument('--exclude-case', dest='exclude_cases', action='append', default=[], metavar='TEXT',
                    help='fuzz cases to leave out (a name substring; repeatable)')
+    p.add_argument('--isolate', type=int, default=8,
+                   help='on a failure, replay the last N messages one by one, then bisect (0: no; default 8)')
     p.add_argument('--skip-soak', action='store_true')
     p.add_argument('--skip-fuzz', action='store_true')
     p.add_argument('--seed', type=int, default=0)
@@ -259,13 +266,15 @@ def cmd_report(args) -> int:
     bad = [n for n in nodes if n not in PRESETS]
     if bad or not nodes:
         return error(f'--nodes: unknown node(s) {bad}; choose from {", ".join(PRESETS)}')
+    if args.isolate < 0:
+        return error(f'--isolate must be >= 0, got {args.isolate}')
     if args.skip_soak and args.skip_fuzz:
         return error('--skip-soak and --skip-fuzz together leave nothing to run')
     bad_out = check_out_path(args.out)
     if bad_out:
         return error(bad_out)
     res = run_report(split, None if args.skip_fuzz else args.fuzz_count, nodes, seed=args.seed,
-                     progress=not args.quiet, exclude_cases=tuple(args.exclude_cases))
+                     progress=not args.quiet, exclude_cases=tuple(args.exclude_cases), isolate=args.isolate)
     if args.out:
         write_json_atomic(args.out, res)
     if args.json:

@@ -33,6 +33,12 @@ from guidewire_bringup.reliability.bases import default_base, restamp
 from guidewire_bringup.reliability.malformed import SPECIFIC, cases, clone, describe, message_class
 
 INFRA_TOPICS = ('/rosout', '/parameter_events')
+#: the node's presence in the graph is checked every this many messages (its process after every one); on a
+#: failure, at least the messages since the last check (+2 in flight) are replayed one by one
+PRESENCE_EVERY = 5
+#: after a publisher matched, the subscriber's side of the discovery may lag: a best-effort reader drops what
+#: arrives before it knows the writer, so the first message waits this long
+MATCH_SETTLE_S = 0.5
 
 
 @dataclass
@@ -155,7 +161,18 @@ class Graph:
         self._clock_sub = self.node.create_subscription(
             Clock, '/clock', on_clock, QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
 
+    def freeze_clock(self) -> None:
+        """Stop following ``/clock`` (the fuzzer's own malformed clocks must not become its stamps): from now on
+        :meth:`now_s` is the last time seen plus the wall time since."""
+        if self._clock_sub is not None:
+            self.node.destroy_subscription(self._clock_sub)
+            self._clock_sub = None
+        self._frozen = (self.clock_s, time.monotonic())
+
     def now_s(self) -> float:
+        frozen = getattr(self, '_frozen', None)
+        if frozen is not None:
+            return (frozen[0] if frozen[0] is not None else time.time()) + (time.monotonic() - frozen[1])
         return self.clock_s if self.clock_s is not None else time.time()
 
 
@@ -171,23 +188,26 @@ def _publisher_qos(graph: Graph, topic: str, node: str):
 
 class Watch:
     """Counts the messages on the target's published topics (raw, best effort: matches every publisher) and keeps
-    the newest real message of the topics it will fuzz (their base messages)."""
+    the newest real message of the topics it will fuzz (their base messages, :meth:`capture`)."""
 
-    def __init__(self, graph: Graph, published: dict[str, str], fuzzed: dict[str, str], target: str) -> None:
+    def __init__(self, graph: Graph, published: dict[str, str]) -> None:
         from rclpy.qos import QoSProfile, ReliabilityPolicy
-        qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
+        self._qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
         self.counts = {t: 0 for t in published}
         self.latest: dict[str, object] = {}
         self._subs = []
         for t, ty in published.items():
             self._subs.append(graph.node.create_subscription(
-                message_class(ty), t, lambda m, t=t: self._count(t), qos, raw=True))
+                message_class(ty), t, lambda m, t=t: self._count(t), self._qos, raw=True))
+
+    def capture(self, graph: Graph, fuzzed: dict[str, str], target: str) -> None:
+        """Keep the newest message other nodes publish on each of ``fuzzed``."""
         for t, ty in fuzzed.items():
             others = [i for i in graph.node.get_publishers_info_by_topic(t)
                       if i.node_name not in (target, graph.node.get_name())]
-            if others and t not in published:
+            if others and t not in self.counts:
                 self._subs.append(graph.node.create_subscription(
-                    message_class(ty), t, lambda m, t=t: self.latest.__setitem__(t, m), qos))
+                    message_class(ty), t, lambda m, t=t: self.latest.__setitem__(t, m), self._qos))
 
     def close(self, graph: Graph) -> None:
         for sub in self._subs:
@@ -201,6 +221,26 @@ class Watch:
         before = dict(self.counts)
         graph.spin(seconds)
         return {t: self.counts[t] - before[t] for t in self.counts}
+
+
+def _ready(graph: Graph, node: str, cfg: FuzzConfig, proc: Proc | None) -> tuple[Watch, dict, dict[str, int]]:
+    """Wait for the node to publish (its constructor done; a controller needs its inputs first): (watch of its
+    published topics, those topics, the baseline window's counts)."""
+    _wait(lambda: graph.present(node), cfg.start_timeout_s, graph, f'node {node} in the graph', proc)
+    end = time.monotonic() + cfg.start_timeout_s
+
+    def own_pubs():
+        return {t: ty for t, ty in graph.publications(node).items() if t not in INFRA_TOPICS}
+    published = own_pubs()
+    watch = Watch(graph, published)
+    before = watch.window(graph, cfg.check_s)
+    while not _live(before) and time.monotonic() < end and (proc is None or proc.alive):
+        if own_pubs() != published:            # publishers still being created
+            watch.close(graph)
+            published = own_pubs()
+            watch = Watch(graph, published)
+        before = watch.window(graph, cfg.check_s)
+    return watch, published, before
 
 
 def _wait(pred, timeout_s: float, graph: Graph, what: str, proc: Proc | None = None) -> None:
@@ -223,14 +263,16 @@ class Sent:
 
 
 def _discover(graph: Graph, node: str, cfg: FuzzConfig, proc: Proc | None) -> dict[str, str]:
-    _wait(lambda: graph.present(node), cfg.start_timeout_s, graph, f'node {node} in the graph', proc)
-    subs, since = graph.subscriptions(node), time.monotonic()
+    """The node's subscriptions (infrastructure topics left out), once unchanged for ``discover_s``."""
+    def own(subs):
+        return {t: ty for t, ty in subs.items() if t not in cfg.exclude_topics}
+    _wait(lambda: own(graph.subscriptions(node)), cfg.start_timeout_s, graph, f'a subscription of node {node}', proc)
+    subs, since = own(graph.subscriptions(node)), time.monotonic()
     while time.monotonic() - since < cfg.discover_s:
         graph.spin(0.1)
-        now = graph.subscriptions(node)
+        now = own(graph.subscriptions(node))
         if now != subs:
             subs, since = now, time.monotonic()
-    subs = {t: ty for t, ty in subs.items() if t not in cfg.exclude_topics}
     if cfg.topics:
         missing = sorted(set(cfg.topics) - set(subs))
         if missing:
@@ -289,14 +331,10 @@ def run_fuzz(node: str, cfg: FuzzConfig = FuzzConfig(), command: Sequence[str] |
         if proc is not None:
             procs.append(proc)
         graph.track_clock()
+        watch, published, before = _ready(graph, node, cfg, proc)
         subs = _discover(graph, node, cfg, proc)
-        published = {t: ty for t, ty in graph.publications(node).items() if t not in INFRA_TOPICS}
-        watch = Watch(graph, published, subs, node)
-        # wait for the node to publish (a controller needs its inputs first), then measure the baseline
-        end = time.monotonic() + cfg.start_timeout_s
-        before = watch.window(graph, cfg.check_s)
-        while not _live(before) and published and time.monotonic() < end and (proc is None or proc.alive):
-            before = watch.window(graph, cfg.check_s)
+        watch.capture(graph, subs, node)
+        graph.spin(min(cfg.check_s, 1.0))
         live = _live(before)
         plan = _plan(subs, watch, rng, graph.now_s(), cfg.exclude_cases)
         if not plan:
@@ -306,6 +344,8 @@ def run_fuzz(node: str, cfg: FuzzConfig = FuzzConfig(), command: Sequence[str] |
                                                    _publisher_qos(graph, topic, node)) for topic, _, _ in plan}
         for topic, pub in pubs.items():
             _wait(lambda pub=pub: pub.get_subscription_count() >= 1, 10.0, graph, f'a match on {topic}')
+        graph.spin(MATCH_SETTLE_S)
+        graph.freeze_clock()
         sent, failure, history = _send(graph, node, proc, plan, pubs, cfg, rng, progress)
         check = _check(graph, node, proc, watch, cfg, live)
         if failure is None and check['verdict'] != 'ok':
@@ -329,8 +369,10 @@ def run_fuzz(node: str, cfg: FuzzConfig = FuzzConfig(), command: Sequence[str] |
             out['node_log_tail'] = proc.tail() if proc is not None else ''
             if proc is not None and cfg.isolate:
                 proc.stop()
-                out['culprit'] = _isolate(graph, node, command, env, log_dir, history[-cfg.isolate:], subs, cfg,
-                                          procs)
+                window = max(cfg.isolate, PRESENCE_EVERY + 2)
+                iso = _Isolation(graph, node, command, env, log_dir, subs, cfg, procs)
+                out['culprit'] = iso.single(history[-window:]) or iso.bisect(history)
+                out['isolation_replays'] = iso.replays
         out['seconds'] = time.monotonic() - t0
         return out
     finally:
@@ -369,8 +411,9 @@ def _send(graph, node, proc, plan, pubs, cfg, rng, progress):
                 bar.update(1)
             next_t += period
             graph.spin(max(0.0, next_t - time.monotonic()))
-            if i % 10 == 9 and ((proc is not None and not proc.alive) or not graph.present(node)):
-                failure = {'verdict': 'crash', 'after_message': i + 1}
+            if (proc is not None and not proc.alive) or (i % PRESENCE_EVERY == PRESENCE_EVERY - 1
+                                                          and not graph.present(node)):
+                failure = {'verdict': 'crash', 'after_message': len(history)}
                 break
     finally:
         if bar is not None:
@@ -378,30 +421,76 @@ def _send(graph, node, proc, plan, pubs, cfg, rng, progress):
     return len(history), failure, history
 
 
-def _isolate(graph, node, command, env, log_dir, candidates: list[Sent], subs, cfg, procs) -> dict | None:
-    """Replay each candidate alone into a fresh node; the first that crashes or silences it."""
-    for cand in candidates:
-        proc = start(command, log_dir, env)
-        procs.append(proc)
+class _Isolation:
+    """Replays of sent messages into a fresh node (started again with ``command``; the companions keep running),
+    to find the message that crashes or silences it."""
+
+    def __init__(self, graph, node, command, env, log_dir, subs, cfg, procs) -> None:
+        self.graph, self.node, self.command, self.env, self.log_dir = graph, node, command, env, log_dir
+        self.subs, self.cfg, self.procs = subs, cfg, procs
+        self.replays = 0
+
+    def replay(self, msgs: list[Sent]) -> dict | None:
+        """The check's verdict after ``msgs`` (None: the node survived them)."""
+        graph, cfg = self.graph, self.cfg
+        self.replays += 1
+        proc = start(self.command, self.log_dir, self.env)
+        self.procs.append(proc)
+        watch = None
+        pubs = {}
         try:
-            _discover(graph, node, cfg, proc)
-            published = {t: ty for t, ty in graph.publications(node).items() if t not in INFRA_TOPICS}
-            watch = Watch(graph, published, {}, node)
-            live = _live(watch.window(graph, cfg.check_s))
-            pub = graph.node.create_publisher(message_class(subs[cand.topic]), cand.topic,
-                                              _publisher_qos(graph, cand.topic, node))
-            _wait(lambda pub=pub: pub.get_subscription_count() >= 1, 10.0, graph, f'a match on {cand.topic}')
-            pub.publish(cand.message)
+            watch, _, before = _ready(graph, self.node, cfg, proc)
+            _discover(graph, self.node, cfg, proc)
+            live = _live(before)
+            for topic in sorted({m.topic for m in msgs}):
+                pubs[topic] = graph.node.create_publisher(message_class(self.subs[topic]), topic,
+                                                          _publisher_qos(graph, topic, self.node))
+                _wait(lambda p=pubs[topic]: p.get_subscription_count() >= 1, 10.0, graph, f'a match on {topic}')
+            graph.spin(MATCH_SETTLE_S)
+            for m in msgs:
+                pubs[m.topic].publish(m.message)
+                graph.spin(1.0 / cfg.rate_hz)
             graph.spin(0.5)
-            check = _check(graph, node, proc, watch, cfg, live)
-            graph.node.destroy_publisher(pub)
-            watch.close(graph)
-            if check['verdict'] != 'ok':
-                return {'topic': cand.topic, 'case': cand.case, 'verdict': check['verdict'],
-                        'message': describe(cand.message, 2000), 'node_log_tail': proc.tail(1500)}
+            check = _check(graph, self.node, proc, watch, cfg, live)
+            if check['verdict'] == 'ok':
+                return None
+            return {'verdict': check['verdict'], 'node_log_tail': proc.tail(1500)}
         except (RuntimeError, TimeoutError) as exc:
-            return {'topic': cand.topic, 'case': cand.case, 'verdict': 'crash', 'error': str(exc)[:500],
-                    'message': describe(cand.message, 2000)}
+            return {'verdict': 'crash', 'error': str(exc)[:500]}
         finally:
+            for p in pubs.values():
+                graph.node.destroy_publisher(p)
+            if watch is not None:
+                watch.close(graph)
             proc.stop()
-    return None
+
+    def _culprit(self, m: Sent, found: dict) -> dict:
+        return {'topic': m.topic, 'case': m.case, 'message': describe(m.message, 2000), **found}
+
+    def single(self, candidates: list[Sent]) -> dict | None:
+        """The first of ``candidates`` that does it alone."""
+        for m in candidates:
+            found = self.replay([m])
+            if found:
+                return self._culprit(m, found)
+        return None
+
+    def bisect(self, history: list[Sent], max_replays: int = 24) -> dict | None:
+        """Halve the whole history while one half alone still does it; a single message at the end is the culprit,
+        else the smallest failing run of messages (``messages``: their cases)."""
+        cands = list(history)
+        if not cands or not self.replay(cands):
+            return None
+        while len(cands) > 1 and self.replays < max_replays:
+            half = len(cands) // 2
+            first, second = cands[:half], cands[half:]
+            if self.replay(first):
+                cands = first
+            elif self.replay(second):
+                cands = second
+            else:
+                break   # it takes messages of both halves together
+        if len(cands) == 1:
+            return self._culprit(cands[0], {'verdict': 'crash or silent', 'found_by': 'bisection'})
+        return {'verdict': 'needs several messages', 'found_by': 'bisection', 'messages': len(cands),
+                'cases': [f'{m.topic}: {m.case}' for m in cands[:50]]}

@@ -16,18 +16,21 @@ import sys
 import tempfile
 from pathlib import Path
 
-SIM = ('guidewire_sim_node', '--ros-args', '-p', 'anatomy:=ybif', '-p', 'target:=random')
-CARM = ('carm_sim_node', '--ros-args', '-p', 'anatomy:=ybif')
+#: the scenario parameter file every preset starts its nodes with (the one scripts/run_graph.sh uses for ybif)
+SCENARIO = Path(__file__).resolve().parents[1] / 'config' / 'ybif.yaml'
+_P = ('--ros-args', '--params-file', str(SCENARIO))
+SIM = ('guidewire_sim_node', *_P)
+CARM = ('carm_sim_node', *_P)
 TRUTH_REMAPS = ('-r', 'guidewire/tip_shape:=guidewire/shape_truth', '-r',
                 'vessels/centerlines:=vessels/centerlines_truth')
 
 #: node -> (its command, companion commands)
 PRESETS: dict[str, tuple[tuple[str, ...], tuple[tuple[str, ...], ...]]] = {
     'guidewire_sim_node': (SIM, ()),
-    'nav_policy_node': (('nav_policy_node', '--ros-args', '-p', 'anatomy:=ybif', *TRUTH_REMAPS), (SIM,)),
+    'nav_policy_node': (('nav_policy_node', *_P, *TRUTH_REMAPS), (SIM,)),
     'carm_sim_node': (CARM, (SIM,)),
-    'fbg_shape_node': (('fbg_shape_node', '--ros-args', '-p', 'anatomy:=ybif'), (SIM,)),
-    'fluoro_motion_node': (('fluoro_motion_node', '--ros-args', '-p', 'anatomy:=ybif'), (SIM, CARM)),
+    'fbg_shape_node': (('fbg_shape_node', *_P), (SIM,)),
+    'fluoro_motion_node': (('fluoro_motion_node', *_P), (SIM, CARM)),
 }
 
 #: messages per node in the long form of the fuzzer
@@ -89,7 +92,7 @@ def fuzz_preset(name: str, cfg, progress: bool = False, domain_id: int | None = 
 
 
 def run_report(soak_split: dict[str, int] | None, fuzz_count: int | None, nodes=tuple(PRESETS), seed: int = 0,
-               progress: bool = False, exclude_cases: tuple[str, ...] = ()) -> dict:
+               progress: bool = False, exclude_cases: tuple[str, ...] = (), isolate: int = 8) -> dict:
     """The long forms: the soak over ``soak_split`` (None: skipped) and ``fuzz_count`` messages per node (None:
     skipped); every figure, and ``ok``."""
     out: dict = {'seed': seed, 'exclude_cases': list(exclude_cases)}
@@ -98,7 +101,7 @@ def run_report(soak_split: dict[str, int] | None, fuzz_count: int | None, nodes=
         out['soak'] = run_soak(soak_split, seed=seed, progress=progress)
     if fuzz_count:
         from guidewire_bringup.reliability.fuzz import FuzzConfig
-        cfg = FuzzConfig(count=fuzz_count, seed=seed, exclude_cases=exclude_cases)
+        cfg = FuzzConfig(count=fuzz_count, seed=seed, exclude_cases=exclude_cases, isolate=isolate)
         out['fuzz'] = {name: fuzz_preset(name, cfg, progress) for name in nodes}
         runs = [r for r in out['fuzz'].values() if r['verdict'] != 'not_installed']
         out['fuzz_messages_sent'] = sum(r['messages_sent'] for r in runs)
