@@ -32,6 +32,16 @@ from std_msgs.msg import Float64MultiArray
 from guidewire_bringup.ros import conversions as conv
 from guidewire_bringup.ros import fbg_msgs, fluoro_msgs, qos
 
+#: the observer's own queue depth: it must never be the one that loses a message it then reports as lost
+OBSERVER_DEPTH = 500
+
+
+def deep(profile):
+    """``profile`` with a keep-last depth of :data:`OBSERVER_DEPTH` (same reliability and durability)."""
+    from rclpy.qos import QoSProfile
+    return QoSProfile(history=profile.history, depth=max(OBSERVER_DEPTH, profile.depth),
+                      reliability=profile.reliability, durability=profile.durability)
+
 
 def raw_stamp_s(data: bytes, offset: int = 4) -> float:
     """The ``builtin_interfaces/Time`` at ``offset`` of a little-endian CDR message (a header's stamp is first)."""
@@ -122,17 +132,17 @@ class GraphMonitor(Node):
                    ('fbg_shape/diagnostics', DiagnosticArray, qos.DIAGNOSTICS, 4)]
         for topic, mtype, profile, off in streams:
             self.stats.topics[topic] = TopicStat(expected.get(topic))
-            self.create_subscription(mtype, topic, self._counter(topic, off), profile, raw=True)
+            self.create_subscription(mtype, topic, self._counter(topic, off), deep(profile), raw=True)
         self.stats.topics['fluoro/image'] = TopicStat(expected['fluoro/image'])
-        self.create_subscription(fluoro_msgs.Image, 'fluoro/image', self._on_image, qos.FLUORO, raw=True)
+        self.create_subscription(fluoro_msgs.Image, 'fluoro/image', self._on_image, deep(qos.FLUORO), raw=True)
         self.stats.topics['vessels/centerlines'] = TopicStat()
-        self.create_subscription(conv.MarkerArray, 'vessels/centerlines', self._on_centerlines, qos.CENTERLINES,
-                                 raw=True)
+        self.create_subscription(conv.MarkerArray, 'vessels/centerlines', self._on_centerlines,
+                                 deep(qos.CENTERLINES), raw=True)
         self.stats.topics['guidewire_controller/commands'] = TopicStat()
-        self.create_subscription(Float64MultiArray, 'guidewire_controller/commands', self._on_command, qos.COMMANDS,
-                                 raw=True)
+        self.create_subscription(Float64MultiArray, 'guidewire_controller/commands', self._on_command,
+                                 deep(qos.COMMANDS), raw=True)
         self.stats.topics['/clock'] = TopicStat()
-        self.create_subscription(Clock, '/clock', self._on_clock, qos.CLOCK, raw=True)
+        self.create_subscription(Clock, '/clock', self._on_clock, deep(qos.CLOCK), raw=True)
         self.stats.topics['navigation/episode'] = TopicStat()
         self.create_subscription(DiagnosticArray, 'navigation/episode', self._on_episode, qos.EPISODE)
         self._shape_topic = shape_topic
