@@ -15,7 +15,7 @@ set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 venv="$root/.venv"
 py="${PYTHON:-python3}"
-packages=(guidewire_sim fluoro_motion nav_policy fbg_shape guidewire_bringup)
+packages=(guidewire_common guidewire_sim fluoro_motion nav_policy fbg_shape guidewire_bringup)
 
 force=0
 deps_only=0

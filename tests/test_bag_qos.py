@@ -5,8 +5,8 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.interfaces import QosDurability, QosReliability
 
 from guidewire_bringup.core.bag_write import qos_profile
-from guidewire_bringup.ros import qos as graph_qos
 from guidewire_bringup.ros.bag_qos import message_class, publisher_qos, subscription_qos, to_bag_qos
+from guidewire_common.ros import qos as graph_qos
 
 
 @pytest.mark.unit

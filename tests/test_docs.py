@@ -5,7 +5,7 @@
 - Every relative link and image of every documentation file resolves to a file or folder in the repository.
 - No documentation file points at ``../shared`` (a clone does not have it).
 - Every ``gwnav GROUP [COMMAND]`` the README names exists in the help of ``gwnav`` and of its group.
-- No ``TODO(...)`` marker is left (skipped while the figures of issue 36 are pending).
+- No ``TODO(...)`` marker is left.
 """
 from __future__ import annotations
 
@@ -20,10 +20,6 @@ ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / 'README.md'
 README_MAX_BYTES = 10 * 1024
 PACKAGE_README_MAX_BYTES = 8 * 1024
-#: package READMEs that other work is still shrinking: xfail (not strict) instead of failing CI meanwhile
-SIZE_PENDING = {'ros_ws/src/fbg_shape/README.md': 'rewritten with the FBG models of issue 41'}
-#: gwnav groups the README announces and the node-graph work (issue 36) is adding: skipped while absent
-GROUPS_PENDING = {'bag', 'topic', 'viz'}
 
 
 def _rel(p: Path) -> str:
@@ -54,16 +50,14 @@ def test_readme_size():
 
 
 @pytest.mark.parametrize('path', package_readmes(), ids=_rel)
-def test_package_readme_size(path, request):
-    if _rel(path) in SIZE_PENDING:
-        request.applymarker(pytest.mark.xfail(reason=SIZE_PENDING[_rel(path)], strict=False))
+def test_package_readme_size(path):
     size = path.stat().st_size
     assert size <= PACKAGE_README_MAX_BYTES, f'{_rel(path)} is {size} bytes (> {PACKAGE_README_MAX_BYTES})'
 
 
 def test_every_package_has_a_readme():
     for pkg in sorted((ROOT / 'ros_ws' / 'src').iterdir()):
-        if (pkg / 'package.xml').is_file() and pkg.name != 'guidewire_bringup':   # its own, from issue 36
+        if (pkg / 'package.xml').is_file():
             assert (pkg / 'README.md').is_file(), f'{pkg.name} has no README.md'
 
 
@@ -137,8 +131,6 @@ def _choices(parser) -> dict:
 @pytest.mark.parametrize('group, command', sorted(gwnav_commands(README.read_text()), key=str))
 def test_readme_gwnav_commands_exist(gwnav_parser, group, command):
     groups = _choices(gwnav_parser)
-    if group not in groups and group in GROUPS_PENDING:
-        pytest.skip(f'gwnav {group}: announced, not installed yet')
     assert group in groups and group in gwnav_parser.format_help(), f'no group `gwnav {group}` in gwnav --help'
     if command is None:
         return
@@ -149,7 +141,6 @@ def test_readme_gwnav_commands_exist(gwnav_parser, group, command):
 
 
 # ------------------------------------------------------------------------------------------- pending figures
-@pytest.mark.skip(reason='figures of issue 36 pending')
 @pytest.mark.parametrize('path', doc_files(), ids=_rel)
 def test_no_todo_left(path):
     todos = [line.strip() for line in path.read_text().splitlines() if 'TODO(' in line]

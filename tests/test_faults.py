@@ -23,8 +23,8 @@ def graph(start_process, ros_node, tmp_path):
     from std_msgs.msg import Float64MultiArray
 
     from guidewire_bringup.core.graph_scenario import GraphOptions, plan_graph
-    from guidewire_bringup.ros import conversions as conv
-    from guidewire_bringup.ros import qos
+    from guidewire_common.ros import conversions as conv
+    from guidewire_common.ros import qos
     plan = plan_graph(GraphOptions(anatomy='ybif', condition='static', centerlines='predicted', seed=5))
     plan.params['guidewire_sim_node']['max_episode_time'] = 120.0      # one long episode: faults land mid-episode
     params = tmp_path / 'params.yaml'

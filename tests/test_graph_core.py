@@ -11,8 +11,8 @@ import pytest
 import torch
 from rclpy.serialization import serialize_message
 
-from guidewire_bringup.ros import conversions as conv
-from guidewire_bringup.ros import fbg_msgs, fluoro_msgs
+from guidewire_common.ros import conversions as conv
+from guidewire_common.ros import fbg_msgs, fluoro_msgs
 from guidewire_sim.core.imaging.carm import CArm, CArmConfig
 
 # ------------------------------------------------------------------------------------------------ C-arm messages

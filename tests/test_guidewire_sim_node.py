@@ -28,7 +28,7 @@ def _ybif():
 # ------------------------------------------------------------------------------------------------ conversions
 @pytest.mark.unit
 def test_quaternion_from_frame_known_rotations():
-    from guidewire_bringup.ros.conversions import quaternions_from_frames
+    from guidewire_common.ros.conversions import quaternions_from_frames
     np.testing.assert_allclose(quaternions_from_frames(np.eye(3)), [0, 0, 0, 1], atol=1e-12)
     # 90 deg about z: m1 = y, m2 = -x, t = z
     q = quaternions_from_frames(_rot([0, 0, 1], math.pi / 2))
@@ -40,7 +40,7 @@ def test_quaternion_from_frame_known_rotations():
 
 @pytest.mark.unit
 def test_quaternion_round_trip_many_frames():
-    from guidewire_bringup.ros.conversions import quaternions_from_frames, rotation_from_quaternion
+    from guidewire_common.ros.conversions import quaternions_from_frames, rotation_from_quaternion
     rng = np.random.default_rng(3)
     frames = np.array([_rot(rng.normal(size=3), a) for a in rng.uniform(-math.pi, math.pi, 200)]
                       + [_rot(rng.normal(size=3), math.pi) for _ in range(20)])
@@ -54,7 +54,7 @@ def test_quaternion_round_trip_many_frames():
 
 @pytest.mark.unit
 def test_shape_path_in_metres_with_material_frames():
-    from guidewire_bringup.ros.conversions import path_positions_m, quaternions_from_frames, shape_path, to_seconds
+    from guidewire_common.ros.conversions import path_positions_m, quaternions_from_frames, shape_path, to_seconds
     n = 6
     pos_mm = np.stack([np.zeros(n + 1), np.zeros(n + 1), np.arange(n + 1) * 2.0 - 5.0], axis=1)
     frames = np.array([_rot([0, 0, 1], 0.1 * i) for i in range(n)])
@@ -75,7 +75,7 @@ def test_shape_path_in_metres_with_material_frames():
 def test_joint_state_command_and_stamp_conversions():
     from std_msgs.msg import Float64MultiArray
 
-    from guidewire_bringup.ros.conversions import CommandError, joint_state, parse_command, stamp
+    from guidewire_common.ros.conversions import CommandError, joint_state, parse_command, stamp
     js = joint_state(2.5, 40.0, 1.5, (20.0, -0.5), 0.25, 3.0)
     assert list(js.name) == ['insertion', 'rotation']
     np.testing.assert_allclose(js.position, [0.04, 1.5])
@@ -93,7 +93,7 @@ def test_joint_state_command_and_stamp_conversions():
 def test_centerline_markers_target_and_episode_messages():
     from visualization_msgs.msg import Marker
 
-    from guidewire_bringup.ros.conversions import centerline_markers, episode_fields, episode_status, point_stamped
+    from guidewire_common.ros.conversions import centerline_markers, episode_fields, episode_status, point_stamped
     tree = _ybif()
     ma = centerline_markers(0.0, tree.branches)
     assert [m.id for m in ma.markers] == [b.id for b in tree.branches]
@@ -170,7 +170,7 @@ def test_node_runs_publishes_si_and_survives_bad_commands(start_process, ros_nod
     from std_msgs.msg import Float64MultiArray
     from visualization_msgs.msg import MarkerArray
 
-    from guidewire_bringup.ros import qos
+    from guidewire_common.ros import qos
 
     tree = _ybif()
     proc = start_process(NODE_CMD, name='guidewire_sim_node')
@@ -238,7 +238,7 @@ def test_node_runs_publishes_si_and_survives_bad_commands(start_process, ros_nod
     target = got['target'][-1]
     assert target.header.frame_id == 'patient'
     np.testing.assert_allclose([target.point.x, target.point.y, target.point.z], tree.targets[0].point * 1e-3)
-    from guidewire_bringup.ros.conversions import episode_fields
+    from guidewire_common.ros.conversions import episode_fields
     fields = episode_fields(got['episode'][-1])
     assert fields['target'] == tree.targets[0].name and fields['outcome'] in ('running', 'success', 'failure',
                                                                                  'timeout')
@@ -271,8 +271,8 @@ def test_node_ends_an_episode_early_when_the_wire_is_jammed(ros_context, ros_nod
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.parameter import Parameter
 
-    from guidewire_bringup.ros import qos
-    from guidewire_bringup.ros.conversions import episode_fields
+    from guidewire_common.ros import qos
+    from guidewire_common.ros.conversions import episode_fields
     from guidewire_sim.ros.guidewire_sim_node import GuidewireSimNode
 
     episodes = []

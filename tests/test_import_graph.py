@@ -18,7 +18,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 #: the workspace packages: ros_ws/src/<name>/<name>/
-PACKAGES = ('guidewire_sim', 'fluoro_motion', 'nav_policy', 'fbg_shape', 'guidewire_bringup')
+PACKAGES = ('guidewire_common', 'guidewire_sim', 'fluoro_motion', 'nav_policy', 'fbg_shape', 'guidewire_bringup')
 
 
 def package_modules(root: Path = ROOT) -> dict[str, Path]:

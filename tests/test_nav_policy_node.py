@@ -19,7 +19,7 @@ def _ybif():
 
 
 def _markers(tree, points_by_branch=None, t_s=1.0):
-    from guidewire_bringup.ros.conversions import centerline_markers
+    from guidewire_common.ros.conversions import centerline_markers
 
     class B:
         def __init__(self, b, pts):
@@ -59,7 +59,7 @@ def test_centerline_markers_to_points_round_trip_and_errors():
 def test_shape_target_joint_and_command_conversions():
     from sensor_msgs.msg import JointState
 
-    from guidewire_bringup.ros.conversions import parse_command, point_stamped, shape_path
+    from guidewire_common.ros.conversions import parse_command, point_stamped, shape_path
     from nav_policy.ros.conversions import InputError, command, insertion_mm, point_mm, shape_mm
     pos = np.stack([np.zeros(5), np.zeros(5), np.arange(5) * 2.0], axis=1)
     path = shape_path(0.5, pos, np.repeat(np.eye(3)[None], 4, axis=0))
@@ -90,8 +90,8 @@ def test_node_commands_from_its_inputs_and_drops_malformed_ones(ros_context, ros
     from std_msgs.msg import Float64MultiArray
     from visualization_msgs.msg import MarkerArray
 
-    from guidewire_bringup.ros import qos
-    from guidewire_bringup.ros.conversions import point_stamped, shape_path
+    from guidewire_common.ros import qos
+    from guidewire_common.ros.conversions import point_stamped, shape_path
     from nav_policy.ros.nav_policy_node import NavPolicyNode
 
     tree = _ybif()
@@ -166,8 +166,8 @@ def test_closed_loop_with_the_simulator_reaches_the_targets(start_process, ros_n
     from diagnostic_msgs.msg import DiagnosticArray
     from std_msgs.msg import Float64MultiArray
 
-    from guidewire_bringup.ros import qos
-    from guidewire_bringup.ros.conversions import episode_fields
+    from guidewire_common.ros import qos
+    from guidewire_common.ros.conversions import episode_fields
     episodes, commands = [], []
     sub_ep = ros_node.create_subscription(DiagnosticArray, 'navigation/episode', episodes.append, qos.EPISODE)
     sub_cmd = ros_node.create_subscription(Float64MultiArray, 'guidewire_controller/commands', commands.append,

@@ -28,7 +28,7 @@ def tolerant_node(ros_context):
     """``make(name, logger=None)``: a node spun by its own ``TolerantExecutor``; both torn down after."""
     from rclpy.node import Node
 
-    from guidewire_bringup.ros.node_util import TolerantExecutor
+    from guidewire_common.ros.node_util import TolerantExecutor
     made = []
 
     def make(name, logger=None):

@@ -14,7 +14,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 SRC = ROOT / 'ros_ws' / 'src'
-PACKAGES = ('guidewire_sim', 'fluoro_motion', 'nav_policy', 'fbg_shape', 'guidewire_bringup')
+PACKAGES = ('guidewire_common', 'guidewire_sim', 'fluoro_motion', 'nav_policy', 'fbg_shape', 'guidewire_bringup')
 
 
 def declared(package_xml: Path) -> dict[str, set[str]]:
@@ -64,6 +64,49 @@ def test_every_workspace_package_has_a_package_xml():
 def test_imports_of_workspace_packages_are_declared():
     bad = undeclared()
     assert not bad, 'undeclared dependencies (add them to package.xml):\n' + '\n'.join(bad)
+
+
+def package_cycles(src: Path = SRC, packages=PACKAGES) -> list[list[str]]:
+    """Cycles of the packages' ``<exec_depend>`` graph (colcon refuses to build a workspace with one)."""
+    graph = {p: sorted(declared(src / p / 'package.xml')['exec'] & set(packages) - {p}) for p in packages}
+    cycles, state = [], {}
+
+    def visit(node, stack):
+        state[node] = 'open'
+        for nxt in graph[node]:
+            if state.get(nxt) == 'open':
+                ring = stack[stack.index(nxt):]
+                k = ring.index(min(ring))            # one spelling per cycle: from its smallest name
+                cycles.append(ring[k:] + ring[:k] + [ring[k]])
+            elif nxt not in state:
+                visit(nxt, stack + [nxt])
+        state[node] = 'done'
+    for p in packages:
+        if p not in state:
+            visit(p, [p])
+    return cycles
+
+
+#: the one package cycle left: fbg_shape's evaluation harness (``gwnav fbg eval``) runs the shipped policy for
+#: wire states, while nav_policy's FBG shape source reconstructs with fbg_shape. The entry must name a real cycle
+#: (the test fails once it is gone, so that the entry goes too).
+PENDING_CYCLES = [['fbg_shape', 'nav_policy', 'fbg_shape']]
+
+
+def test_package_dependencies_have_no_cycle():
+    found = package_cycles()
+    assert [c for c in found if c not in PENDING_CYCLES] == [], f'package dependency cycles: {found}'
+    assert all(c in found for c in PENDING_CYCLES), 'a pending cycle is gone: remove it from PENDING_CYCLES'
+    deps = declared(SRC / 'guidewire_common' / 'package.xml')['exec']
+    assert not deps & set(PACKAGES), 'guidewire_common must depend on no other workspace package'
+
+
+def test_the_cycle_check_finds_a_cycle(tmp_path):
+    for name, dep in (('a', 'b'), ('b', 'c'), ('c', 'a'), ('d', 'a')):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / 'package.xml').write_text(f'<package format="3"><name>{name}</name>'
+                                                     f'<exec_depend>{dep}</exec_depend></package>')
+    assert package_cycles(tmp_path, ('a', 'b', 'c', 'd')) == [['a', 'b', 'c', 'a']]
 
 
 @pytest.mark.parametrize('code, depends, want', [

@@ -1,6 +1,6 @@
 """Property-based tests (hypothesis) on the input boundaries of the cores: FBG reconstruction
 (``fbg_shape.core.reconstruct.reconstruct_shape``), the observation (``nav_policy.core.observation``) and the
-command conversions (``guidewire_bringup.ros.conversions`` and ``nav_policy.ros.conversions``).
+command conversions (``guidewire_common.ros.conversions`` and ``nav_policy.ros.conversions``).
 
 The properties: malformed input (NaN/Inf where no NaN is allowed, wrong shapes, wrong lengths) raises a
 ``ValueError`` with a message, never another exception; finite input gives finite output (within the
@@ -16,6 +16,16 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
 pytestmark = pytest.mark.unit
+
+
+def _conversions():
+    """The shared ROS conversions (guidewire_common.ros since the shared layer moved there; guidewire_bringup.ros
+    before)."""
+    try:
+        from guidewire_common.ros import conversions
+    except ImportError:
+        from guidewire_bringup.ros import conversions
+    return conversions
 SETTINGS = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow,
                                                                            HealthCheck.function_scoped_fixture])
 ANY_FLOAT = st.floats(allow_nan=True, allow_infinity=True, width=64)
@@ -198,7 +208,7 @@ def test_parse_command_takes_two_finite_numbers_or_raises_command_error(data):
     whose conversion to mm/s overflows are the xfail below.)"""
     from std_msgs.msg import Float64MultiArray
 
-    from guidewire_bringup.ros.conversions import MM, CommandError, parse_command
+    from guidewire_common.ros.conversions import MM, CommandError, parse_command
     msg = Float64MultiArray(data=data)
     ok = len(data) == 2 and all(math.isfinite(v) for v in data)
     if ok and abs(data[0]) / MM == math.inf:
@@ -218,16 +228,16 @@ def test_parse_command_takes_two_finite_numbers_or_raises_command_error(data):
 def test_parse_command_rejects_overflow():
     from std_msgs.msg import Float64MultiArray
 
-    from guidewire_bringup.ros.conversions import CommandError, parse_command
+    from guidewire_common.ros.conversions import CommandError, parse_command
     with pytest.raises(CommandError):
-        parse_command(Float64MultiArray(data=[1e308, 0.5]))
+        c.parse_command(Float64MultiArray(data=[1e308, 0.5]))
 
 
 @SETTINGS
 @given(st.floats(-1e6, 1e6), st.floats(-1e6, 1e6))
 def test_command_round_trip(v_mm_s, w):
     """nav_policy's command() -> guidewire_sim's parse_command() gives the numbers back."""
-    from guidewire_bringup.ros.conversions import parse_command
+    from guidewire_common.ros.conversions import parse_command
     from nav_policy.ros.conversions import command
     v2, w2 = parse_command(command(v_mm_s, w))
     assert v2 == pytest.approx(v_mm_s, rel=1e-12, abs=1e-9) and w2 == w
@@ -246,7 +256,7 @@ def test_command_rejects_non_finite(v, w):
 @given(st.one_of(st.floats(-1e9, 2.0 ** 31 - 2), st.just(math.nan)))
 def test_stamp_round_trips_a_time_or_raises_a_value_error(t):
     """``stamp(t)``: t >= 0 (to the nanosecond) round-trips; a negative or NaN time is a ValueError."""
-    from guidewire_bringup.ros.conversions import stamp, to_seconds
+    from guidewire_common.ros.conversions import stamp, to_seconds
     if t >= -0.5e-9:
         assert to_seconds(stamp(t)) == pytest.approx(max(t, 0.0), abs=1e-9, rel=1e-15)
     else:
@@ -258,6 +268,6 @@ def test_stamp_round_trips_a_time_or_raises_a_value_error(t):
 @pytest.mark.xfail(strict=True, reason='stamp(inf) and stamp(1e300) raise OverflowError, stamp(2**31) returns a Time '
                                        'whose sec does not fit int32: a ValueError expected')
 def test_stamp_rejects_a_time_beyond_int32_seconds(t):
-    from guidewire_bringup.ros.conversions import stamp
+    from guidewire_common.ros.conversions import stamp
     with pytest.raises(ValueError):
         stamp(t)

@@ -279,7 +279,7 @@ def test_fluoro_motion_replay_shipped_network_meets_the_threshold_zeroed_fails(s
                                                                              domain, tmp_path):
     from visualization_msgs.msg import MarkerArray
 
-    from guidewire_bringup.ros import qos
+    from guidewire_common.ros import qos
     from nav_policy.ros.conversions import centerline_points_mm
 
     zeroed = zeroed_model(tmp_path / 'zeroed.pt')
@@ -327,7 +327,7 @@ def test_fluoro_motion_replay_shipped_network_meets_the_threshold_zeroed_fails(s
 def test_fbg_shape_replay_tip_error_below_half_a_millimetre(start_process, ros_node_factory, domain):
     from nav_msgs.msg import Path as PathMsg
 
-    from guidewire_bringup.ros import qos
+    from guidewire_common.ros import qos
     from nav_policy.ros.conversions import shape_mm
 
     good = start_node(start_process, domain, 'fbg_shape_node', '--params-file', str(PARAMS), name='fbg_shape')

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from ros_helpers import spin_until, wait_for_subscription_count
 
-from guidewire_bringup.core.device_safety import DeviceSafety, SafetyConfig
+from guidewire_common.core.device_safety import DeviceSafety, SafetyConfig
 
 # ------------------------------------------------------------------------------------------------ core
 
@@ -66,7 +66,7 @@ def _sim_topics(ros_node):
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64MultiArray
 
-    from guidewire_bringup.ros import qos
+    from guidewire_common.ros import qos
     got = {'joints': [], 'device': []}
     ros_node.create_subscription(JointState, '/joint_states', got['joints'].append, qos.JOINT_STATES)
     ros_node.create_subscription(DiagnosticArray, 'device/diagnostics', got['device'].append, qos.DIAGNOSTICS)
@@ -177,8 +177,8 @@ def test_controller_holds_on_stale_perception_and_resumes(start_process, ros_nod
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64MultiArray
 
-    from guidewire_bringup.ros import conversions as conv
-    from guidewire_bringup.ros import qos
+    from guidewire_common.ros import conversions as conv
+    from guidewire_common.ros import qos
     from guidewire_sim.core.physics.simulator import Simulator
     from guidewire_sim.core.scenes import build_scene
     proc = start_process(['nav_policy_node', '--ros-args', '-p', 'anatomy:=ybif',

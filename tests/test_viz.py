@@ -10,9 +10,7 @@ import time
 import pytest
 import websockets
 
-from guidewire_bringup.ros import qos as graph_qos
 from guidewire_bringup.ros.bag_bench import make_message
-from guidewire_bringup.ros.conversions import episode_status, point_stamped
 from guidewire_bringup.ros.viz_bridge import (
     CENTERLINE_TOPICS,
     EPISODE_TOPIC,
@@ -26,6 +24,8 @@ from guidewire_bringup.ros.viz_bridge import (
     target_update,
 )
 from guidewire_bringup.viz_cli import layout_path
+from guidewire_common.ros import qos as graph_qos
+from guidewire_common.ros.conversions import episode_status, point_stamped
 
 GWNAV = [sys.executable, '-m', 'guidewire_bringup.cli']
 PUBLISHER = [sys.executable, '-m', 'guidewire_bringup.ros.bag_bench', 'publish']

@@ -15,7 +15,7 @@
   <exec_depend>visualization_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>guidewire_sim</exec_depend>
-  <exec_depend>guidewire_bringup</exec_depend>
+  <exec_depend>guidewire_common</exec_depend>
   <exec_depend>nav_policy</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
 

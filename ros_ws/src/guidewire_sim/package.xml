@@ -14,10 +14,11 @@
   <exec_depend>nav_msgs</exec_depend>
   <exec_depend>visualization_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
-  <exec_depend>guidewire_bringup</exec_depend>
+  <exec_depend>guidewire_common</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
+  <test_depend>guidewire_bringup</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

@@ -16,7 +16,7 @@
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>guidewire_sim</exec_depend>
   <exec_depend>fluoro_motion</exec_depend>
-  <exec_depend>guidewire_bringup</exec_depend>
+  <exec_depend>guidewire_common</exec_depend>
   <exec_depend>fbg_shape</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
 

@@ -161,8 +161,8 @@ def _add_fuzz_args(p: argparse.ArgumentParser) -> None:
 
 
 def print_fuzz(r: dict) -> None:
-    if r['verdict'] == 'not_installed':
-        print(f'{r["node"]}: not installed ({r["reason"]})')
+    if r['verdict'] in ('not_installed', 'did_not_start'):
+        print(f'{r["node"]}: {r["verdict"].replace("_", " ")} ({r["reason"]})')
         return
     print(f'{r["node"]}: {r["verdict"].upper()}  {r["messages_sent"]} malformed messages on '
           f'{len(r["topics"])} topic(s), {r["crashes"]} crash(es); alive {r["alive"]}, in graph {r["in_graph"]}, '

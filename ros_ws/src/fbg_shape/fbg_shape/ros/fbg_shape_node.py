@@ -23,8 +23,8 @@ name                      default           meaning
 ``max_pose_age``          0.05              s of sim time a sample may be newer than the pose/joints
 ========================  ================  =========================================================
 
-Topics (QoS :mod:`guidewire_bringup.ros.qos`): subscribes ``fbg/strain`` (``sensor_msgs/PointCloud2``, layout
-:mod:`guidewire_bringup.ros.fbg_msgs`), ``guidewire/introducer_pose`` (``geometry_msgs/PoseStamped``) and
+Topics (QoS :mod:`guidewire_common.ros.qos`): subscribes ``fbg/strain`` (``sensor_msgs/PointCloud2``, layout
+:mod:`guidewire_common.ros.fbg_msgs`), ``guidewire/introducer_pose`` (``geometry_msgs/PoseStamped``) and
 ``/joint_states``; publishes ``guidewire/tip_shape`` (``nav_msgs/Path``, ``patient``, metres, proximal -> distal,
 orientation = the fibre frame f1, f2, t) and ``fbg_shape/diagnostics`` (``diagnostic_msgs/DiagnosticArray``,
 ``reconstruction_ms`` and ``dropped`` every second of sim time).
@@ -40,9 +40,9 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterType
 from rclpy.node import Node
 
-from guidewire_bringup.ros import conversions as conv
-from guidewire_bringup.ros import fbg_msgs, qos
-from guidewire_bringup.ros.node_util import descriptor, run_node
+from guidewire_common.ros import conversions as conv
+from guidewire_common.ros import fbg_msgs, qos
+from guidewire_common.ros.node_util import descriptor, run_node
 
 THROTTLE_S = 2.0
 

@@ -18,7 +18,7 @@ name              default               meaning
 ``threads``       1                     torch threads (the graph shares the machine's cores)
 ================  ====================  =============================================================
 
-Topics (QoS :mod:`guidewire_bringup.ros.qos`): subscribes ``fluoro/image``, ``fluoro/camera_info``,
+Topics (QoS :mod:`guidewire_common.ros.qos`): subscribes ``fluoro/image``, ``fluoro/camera_info``,
 ``fluoro/extrinsics``; publishes ``vessels/centerlines`` (``visualization_msgs/MarkerArray``, one ``LINE_STRIP``
 per branch, ``id`` = branch id, metres, latched) and ``fluoro_motion/diagnostics``
 (``diagnostic_msgs/DiagnosticArray``, one status ``fluoro_motion: frame`` per frame, stamped like the frame,
@@ -35,9 +35,9 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterType
 from rclpy.node import Node
 
-from guidewire_bringup.ros import conversions as conv
-from guidewire_bringup.ros import fluoro_msgs, qos
-from guidewire_bringup.ros.node_util import descriptor, run_node
+from guidewire_common.ros import conversions as conv
+from guidewire_common.ros import fluoro_msgs, qos
+from guidewire_common.ros.node_util import descriptor, run_node
 
 THROTTLE_S = 2.0
 DIAGNOSTIC_NAME = 'fluoro_motion: frame'

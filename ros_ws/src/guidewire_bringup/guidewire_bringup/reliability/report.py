@@ -87,8 +87,13 @@ def fuzz_preset(name: str, cfg, progress: bool = False, domain_id: int | None = 
         comps = [resolve_command(c) for c in companions]
     except FileNotFoundError as exc:
         return {'node': name, 'verdict': 'not_installed', 'reason': str(exc), 'messages_sent': 0, 'crashes': 0}
-    return run_fuzz(name, cfg, command=cmd, companions=comps,
-                    domain_id=private_domain_id() if domain_id is None else domain_id, progress=progress)
+    try:
+        return run_fuzz(name, cfg, command=cmd, companions=comps,
+                        domain_id=private_domain_id() if domain_id is None else domain_id, progress=progress)
+    except (RuntimeError, TimeoutError) as exc:    # the node did not start (or never published): no fuzzing done
+        lines = str(exc).strip().splitlines()
+        return {'node': name, 'verdict': 'did_not_start', 'reason': lines[0] if lines else type(exc).__name__,
+                'log_tail': '\n'.join(lines[-5:]), 'messages_sent': 0, 'crashes': 0}
 
 
 def run_report(soak_split: dict[str, int] | None, fuzz_count: int | None, nodes=tuple(PRESETS), seed: int = 0,
@@ -103,7 +108,7 @@ def run_report(soak_split: dict[str, int] | None, fuzz_count: int | None, nodes=
         from guidewire_bringup.reliability.fuzz import FuzzConfig
         cfg = FuzzConfig(count=fuzz_count, seed=seed, exclude_cases=exclude_cases, isolate=isolate)
         out['fuzz'] = {name: fuzz_preset(name, cfg, progress) for name in nodes}
-        runs = [r for r in out['fuzz'].values() if r['verdict'] != 'not_installed']
+        runs = [r for r in out['fuzz'].values() if r['verdict'] not in ('not_installed', 'did_not_start')]
         out['fuzz_messages_sent'] = sum(r['messages_sent'] for r in runs)
         out['fuzz_crashes'] = sum(r['crashes'] for r in runs)
         out['fuzz_failures'] = sorted(n for n, r in out['fuzz'].items() if r['verdict'] not in ('ok', 'not_installed'))

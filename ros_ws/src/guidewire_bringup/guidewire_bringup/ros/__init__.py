@@ -1,2 +1,2 @@
-"""The ROS layer every node shares: QoS per stream (qos), node start-up and parameter helpers (node_util), and message
-conversions of the common topics (conversions). Nodes of every package import these; nothing here imports a core."""
+"""Thin rclpy parts of guidewire_bringup: the bag recorder and player, topic tools, the Foxglove bridge and the
+run script's graph monitor."""

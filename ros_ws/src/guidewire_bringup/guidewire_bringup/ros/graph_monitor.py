@@ -29,8 +29,8 @@ from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64MultiArray
 
-from guidewire_bringup.ros import conversions as conv
-from guidewire_bringup.ros import fbg_msgs, fluoro_msgs, qos
+from guidewire_common.ros import conversions as conv
+from guidewire_common.ros import fbg_msgs, fluoro_msgs, qos
 
 #: the observer's own queue depth: it must never be the one that loses a message it then reports as lost
 OBSERVER_DEPTH = 500

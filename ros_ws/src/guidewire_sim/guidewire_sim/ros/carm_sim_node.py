@@ -27,9 +27,9 @@ name               default     meaning
 ``threads``        1           torch threads (one: the graph shares the machine's cores; two contend)
 =================  ==========  =================================================================================
 
-Topics (QoS :mod:`guidewire_bringup.ros.qos`): subscribes ``/clock`` (through ``use_sim_time``) and
+Topics (QoS :mod:`guidewire_common.ros.qos`): subscribes ``/clock`` (through ``use_sim_time``) and
 ``guidewire/shape_truth`` (``nav_msgs/Path``, best effort); publishes ``fluoro/image`` (``sensor_msgs/Image``,
-frame ``fluoro_optical``, layout :mod:`guidewire_bringup.ros.fluoro_msgs`), ``fluoro/camera_info``
+frame ``fluoro_optical``, layout :mod:`guidewire_common.ros.fluoro_msgs`), ``fluoro/camera_info``
 (``sensor_msgs/CameraInfo``) and ``fluoro/extrinsics`` (``geometry_msgs/TransformStamped``, ``patient`` ->
 ``fluoro_optical``), one of each per frame with the same stamp. A malformed wire shape is dropped with a
 throttled warning (the frame shows the last good one); a frame that fails to render is skipped, logged.
@@ -42,9 +42,9 @@ import numpy as np
 from rcl_interfaces.msg import ParameterType
 from rclpy.node import Node
 
-from guidewire_bringup.ros import conversions as conv
-from guidewire_bringup.ros import fluoro_msgs, qos
-from guidewire_bringup.ros.node_util import descriptor, run_node
+from guidewire_common.ros import conversions as conv
+from guidewire_common.ros import fluoro_msgs, qos
+from guidewire_common.ros.node_util import descriptor, run_node
 from guidewire_sim.core.imaging.carm_device import BINNINGS, CArmDeviceConfig, SimulatedCArm
 from guidewire_sim.core.scenes import MOTIONS, build_tree, make_motion
 

@@ -37,11 +37,11 @@ name                    default    meaning
 ``fbg_noise``           NaN        noise override: pm for the arrays, microstrain for ``ofdr``; NaN = preset's
 ======================  =========  ==========================================================================
 
-Topics (QoS in :mod:`guidewire_bringup.ros.qos`; SI units; geometry in frame ``patient``):
+Topics (QoS in :mod:`guidewire_common.ros.qos`; SI units; geometry in frame ``patient``):
 
 - subscribes ``guidewire_controller/commands`` (``std_msgs/Float64MultiArray`` ``[insertion m/s, rotation
   rad/s]``, reliable keep-last 10) through the device's safety layer
-  (:mod:`guidewire_bringup.core.device_safety`): anything but two finite numbers within the speed limits gets a
+  (:mod:`guidewire_common.core.device_safety`): anything but two finite numbers within the speed limits gets a
   throttled warning and is ignored; the last valid command is held until ``command_timeout`` of sim time passes
   without one, then zero from the next step on (a message
   rclpy cannot take at all is lost with a throttled warning: ``node_util.TolerantExecutor``).
@@ -56,7 +56,7 @@ Topics (QoS in :mod:`guidewire_bringup.ros.qos`; SI units; geometry in frame ``p
   proximal to tip, metres, orientation = the material frame (m1, m2, tangent) as a quaternion.
 - ``fbg/strain`` (``sensor_msgs/PointCloud2``, reliable keep-last 10) every step: one point per grating (or
   OFDR gauge), ``tip_distance`` (m) and the Bragg shift of each core ``shift_0..`` (m) (layout:
-  :mod:`guidewire_bringup.ros.fbg_msgs`), from the simulated fibre of ``fbg_sensor`` (body temperature step,
+  :mod:`guidewire_common.ros.fbg_msgs`), from the simulated fibre of ``fbg_sensor`` (body temperature step,
   drift and noise; a slower sensor's last sample is repeated until its next update), seeded per episode.
 - ``guidewire/introducer_pose`` (``geometry_msgs/PoseStamped``, reliable keep-last 10) every step: where the wire
   leaves the introducer and the wire's frame there (f1, f2, tangent; the introducer follows the root vessel's
@@ -91,10 +91,10 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray
 
-from guidewire_bringup.core.device_safety import DeviceSafety, SafetyConfig
-from guidewire_bringup.ros import conversions as conv
-from guidewire_bringup.ros import fbg_msgs, qos
-from guidewire_bringup.ros.node_util import descriptor, run_node
+from guidewire_common.core.device_safety import DeviceSafety, SafetyConfig
+from guidewire_common.ros import conversions as conv
+from guidewire_common.ros import fbg_msgs, qos
+from guidewire_common.ros.node_util import descriptor, run_node
 from guidewire_sim.core.episode import MAX_JAMMED_STEPS, EpisodeJudge, JamWatch, Verdict
 from guidewire_sim.core.scenes import MOTIONS, WIRES, build_tree, choose_wire, make_motion
 

@@ -14,7 +14,7 @@ import numpy as np
 from std_msgs.msg import Float64MultiArray
 from visualization_msgs.msg import Marker
 
-from guidewire_bringup.ros.conversions import MM, PATIENT_FRAME, path_positions_m, to_seconds
+from guidewire_common.ros.conversions import MM, PATIENT_FRAME, path_positions_m, to_seconds
 
 
 class InputError(ValueError):

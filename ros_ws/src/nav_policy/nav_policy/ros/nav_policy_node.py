@@ -43,7 +43,7 @@ commands zero insertion and rotation (at every joint state and shape), says why 
 ``nav_policy/diagnostics``, one ``nav_policy: perception`` status per change: ``ok`` | ``stale``), and resumes
 when fresh data returns; the controller's state does not advance while it holds.
 
-Topics (QoS of :mod:`guidewire_bringup.ros.qos`, so it matches the simulator and the bag tools): subscribes
+Topics (QoS of :mod:`guidewire_common.ros.qos`, so it matches the simulator and the bag tools): subscribes
 ``guidewire/tip_shape`` (``nav_msgs/Path``, best effort), ``vessels/centerlines`` (``MarkerArray``, latched),
 ``navigation/target`` (``PointStamped``, latched), ``/joint_states``; publishes ``guidewire_controller/commands``
 (reliable keep-last 10). In simulation remap the first two to ``guidewire/shape_truth`` and
@@ -59,9 +59,9 @@ import numpy as np
 from rcl_interfaces.msg import ParameterType
 from rclpy.node import Node
 
-from guidewire_bringup.ros import conversions as sim_conv
-from guidewire_bringup.ros import qos
-from guidewire_bringup.ros.node_util import descriptor, run_node
+from guidewire_common.ros import conversions as sim_conv
+from guidewire_common.ros import qos
+from guidewire_common.ros.node_util import descriptor, run_node
 from nav_policy.core.controller import (
     DEFAULT_DRIVER,
     ControllerConfig,

@@ -18,7 +18,7 @@ import numpy as np
 from geometry_msgs.msg import TransformStamped
 from sensor_msgs.msg import CameraInfo, Image
 
-from guidewire_bringup.ros.conversions import MM, PATIENT_FRAME, header, rotation_from_quaternion
+from guidewire_common.ros.conversions import MM, PATIENT_FRAME, header, rotation_from_quaternion
 
 OPTICAL_FRAME = 'fluoro_optical'
 ENCODINGS = ('32FC1', 'mono16')
@@ -88,7 +88,7 @@ def camera_info_msg(t_s: float, K: np.ndarray, width: int, height: int, frame_id
 def extrinsics_msg(t_s: float, source_mm: np.ndarray, camera_axes: np.ndarray) -> TransformStamped:
     """``geometry_msgs/TransformStamped`` ``patient`` -> ``fluoro_optical``: the source position (m) and the
     camera axes (3, 3; columns x, y, z in the patient frame) as a quaternion."""
-    from guidewire_bringup.ros.conversions import quaternions_from_frames
+    from guidewire_common.ros.conversions import quaternions_from_frames
     msg = TransformStamped(header=header(t_s, PATIENT_FRAME), child_frame_id=OPTICAL_FRAME)
     x, y, z = (float(v) * MM for v in np.asarray(source_mm, float))
     msg.transform.translation.x, msg.transform.translation.y, msg.transform.translation.z = x, y, z

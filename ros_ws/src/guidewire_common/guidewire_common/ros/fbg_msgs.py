@@ -19,7 +19,7 @@ import numpy as np
 from geometry_msgs.msg import PoseStamped
 from sensor_msgs.msg import PointCloud2, PointField
 
-from guidewire_bringup.ros.conversions import (
+from guidewire_common.ros.conversions import (
     MM,
     PATIENT_FRAME,
     header,
