@@ -17,15 +17,6 @@ from hypothesis.extra import numpy as hnp
 
 pytestmark = pytest.mark.unit
 
-
-def _conversions():
-    """The shared ROS conversions (guidewire_common.ros since the shared layer moved there; guidewire_bringup.ros
-    before)."""
-    try:
-        from guidewire_common.ros import conversions
-    except ImportError:
-        from guidewire_bringup.ros import conversions
-    return conversions
 SETTINGS = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow,
                                                                            HealthCheck.function_scoped_fixture])
 ANY_FLOAT = st.floats(allow_nan=True, allow_infinity=True, width=64)
@@ -230,7 +221,7 @@ def test_parse_command_rejects_overflow():
 
     from guidewire_common.ros.conversions import CommandError, parse_command
     with pytest.raises(CommandError):
-        c.parse_command(Float64MultiArray(data=[1e308, 0.5]))
+        parse_command(Float64MultiArray(data=[1e308, 0.5]))
 
 
 @SETTINGS
