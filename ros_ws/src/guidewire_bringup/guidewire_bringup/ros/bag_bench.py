@@ -29,8 +29,8 @@ from sensor_msgs.msg import Image, JointState
 from std_msgs.msg import Header
 from visualization_msgs.msg import Marker, MarkerArray
 
-from . import qos as graph_qos
-from .conversions import stamp
+from guidewire_common.ros import qos as graph_qos
+from guidewire_common.ros.conversions import stamp
 
 IMAGE_SIZE = 256
 

@@ -20,10 +20,11 @@ from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
+from guidewire_common.ros.qos import CLOCK
+
 from ..core.bag_read import Bag, open_bag
 from ..core.bag_write import BagError
 from .bag_qos import message_class, publisher_qos
-from .qos import CLOCK
 
 CLOCK_TOPIC = '/clock'
 MAX_SLEEP_S = 0.05          # the loop wakes at least this often (signals, clock ticks)
