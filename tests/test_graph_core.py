@@ -193,6 +193,17 @@ def test_shape_from_the_introducer_pose_matches_the_simulators_reference():
     assert frames.shape == (len(pos), 3, 3)
 
 
+def test_published_shape_is_fine_over_the_sensed_length_and_coarse_behind():
+    from fbg_shape.core.stream import StreamConfig, sample_arcs
+    a = sample_arcs(-150.0, StreamConfig(step_mm=0.5, fine_length_mm=40.0, coarse_step_mm=2.0))
+    assert a[0] == -150.0 and a[-1] == 0.0 and np.all(np.diff(a) > 0)
+    gaps = np.diff(a)
+    assert np.allclose(gaps[a[1:] > -40.0 + 1e-9], 0.5) and np.allclose(gaps[a[1:] <= -40.0 + 1e-9], 2.0)
+    assert len(a) == 55 + 80 + 1
+    short = sample_arcs(-10.0, StreamConfig())
+    assert np.allclose(np.diff(short), 0.5) and short[0] == -10.0
+
+
 def test_scenario_files_give_the_shape_node_the_simulated_fibre():
     """In every scenario file fbg_shape_node's calibration preset is the sensor guidewire_sim_node simulates, and
     that preset's calibration describes the simulated fibre (cores, offset, grating length, optics)."""

@@ -25,18 +25,24 @@ class StreamConfig:
 
     reconstruction: ReconstructionConfig = field(default_factory=ReconstructionConfig)
     reference_depth_mm: float = 6.0   #: the reference pose this far inside the introducer (two 3 mm elements)
-    step_mm: float = 0.5              #: spacing of the published shape, from the insertion point to the tip
+    step_mm: float = 0.5              #: spacing of the published shape over its distal ``fine_length_mm`` ...
+    fine_length_mm: float = 40.0      #: ... (more than the controller's 30 mm sensed length) ...
+    coarse_step_mm: float = 2.0       #: ... and behind it, back to the insertion point (fewer poses to send)
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.reference_depth_mm) and 0.0 <= self.reference_depth_mm <= 100.0):
             raise ValueError(f'reference_depth_mm must be in [0, 100], got {self.reference_depth_mm}')
-        if not (math.isfinite(self.step_mm) and 0.05 <= self.step_mm <= 10.0):
-            raise ValueError(f'step_mm must be in [0.05, 10], got {self.step_mm}')
+        for name in ('step_mm', 'coarse_step_mm'):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and 0.05 <= v <= 10.0):
+                raise ValueError(f'{name} must be in [0.05, 10], got {v}')
+        if not (math.isfinite(self.fine_length_mm) and self.fine_length_mm >= 0.0):
+            raise ValueError(f'fine_length_mm must be >= 0, got {self.fine_length_mm}')
 
 
 class StrainToShape:
     """``shape(...)``: positions (K, 3) mm and frames (K, 3, 3) (columns f1, f2, t) from the insertion point to
-    the tip, every ``step_mm``."""
+    the tip: every ``coarse_step_mm`` up to ``fine_length_mm`` before the tip, every ``step_mm`` from there."""
 
     def __init__(self, calibration: FibreCalibration, config: StreamConfig = StreamConfig()) -> None:
         self.calibration = calibration
@@ -56,7 +62,14 @@ class StrainToShape:
                             np.asarray(introducer_point_mm, float) - depth * frame[:, 2], frame)
         order = np.argsort(-d)                     # proximal first: increasing arc length
         est = reconstruct_shape(shift[order], -d[order], self.calibration, ref, 0.0, self.config.reconstruction)
-        start = -float(insertion_mm)
-        n = max(2, int(math.ceil(-start / self.config.step_mm)) + 1)
-        s = np.linspace(start, 0.0, n)
-        return est.pose_at(s)
+        return est.pose_at(sample_arcs(-float(insertion_mm), self.config))
+
+
+def sample_arcs(start_mm: float, config: StreamConfig) -> np.ndarray:
+    """Increasing arc lengths from ``start_mm`` (< 0) to the tip (0): coarse, then fine over the distal part."""
+    split = max(start_mm, -config.fine_length_mm)
+    fine = np.linspace(split, 0.0, max(2, int(math.ceil(-split / config.step_mm)) + 1))
+    if split <= start_mm + 1e-9:
+        return fine
+    coarse = np.linspace(start_mm, split, max(2, int(math.ceil((split - start_mm) / config.coarse_step_mm)) + 1))
+    return np.concatenate([coarse[:-1], fine])

@@ -19,7 +19,7 @@ name                      default           meaning
 ``wire``                  ``heart``         the wire ``mechanics`` models: ``heart`` | ``liver``
 ``core_offset_um``        NaN               the outer cores' calibrated offset from the axis; NaN = the preset's
 ``reference_depth_mm``    6.0               the fibre's pose is taken this deep inside the introducer
-``step_mm``               0.5               spacing of the published shape
+``step_mm``               0.5               spacing of the published shape over its distal 40 mm (2 mm behind)
 ``max_pose_age``          0.05              s of sim time a sample may be newer than the pose/joints
 ========================  ================  =========================================================
 
