@@ -196,7 +196,7 @@ def test_observation_rejects_a_non_finite_action(ybif):
 @example([0.01, 0.0, 0.0])
 def test_parse_command_takes_two_finite_numbers_or_raises_command_error(data):
     """Any data: exactly two finite numbers give finite (mm/s, rad/s), anything else a CommandError. (Values
-    whose conversion to mm/s overflows are the xfail below.)"""
+    whose conversion to mm/s overflows are refused too.)"""
     from std_msgs.msg import Float64MultiArray
 
     from guidewire_common.ros.conversions import MM, CommandError, parse_command
@@ -213,9 +213,6 @@ def test_parse_command_takes_two_finite_numbers_or_raises_command_error(data):
             parse_command(msg)
 
 
-@pytest.mark.xfail(strict=True, reason='parse_command([1e308, 0.5]) returns (inf, 0.5): 1e308 m/s is finite, in '
-                                       'mm/s it overflows; guidewire_sim_node then fails every step and stops '
-                                       'publishing (found by gwnav reliability fuzz)')
 def test_parse_command_rejects_overflow():
     from std_msgs.msg import Float64MultiArray
 
@@ -235,8 +232,6 @@ def test_command_round_trip(v_mm_s, w):
 
 
 @pytest.mark.parametrize('v, w', [(math.nan, 0.0), (0.0, math.inf), (-math.inf, 1.0)])
-@pytest.mark.xfail(strict=True, reason="nav_policy.ros.conversions.command() puts non-finite values in the message "
-                                       "instead of rejecting them")
 def test_command_rejects_non_finite(v, w):
     from nav_policy.ros.conversions import command
     with pytest.raises(ValueError):
@@ -256,8 +251,6 @@ def test_stamp_round_trips_a_time_or_raises_a_value_error(t):
 
 
 @pytest.mark.parametrize('t', [math.inf, 1e300, 2.0 ** 31], ids=repr)
-@pytest.mark.xfail(strict=True, reason='stamp(inf) and stamp(1e300) raise OverflowError, stamp(2**31) returns a Time '
-                                       'whose sec does not fit int32: a ValueError expected')
 def test_stamp_rejects_a_time_beyond_int32_seconds(t):
     from guidewire_common.ros.conversions import stamp
     with pytest.raises(ValueError):

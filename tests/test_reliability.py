@@ -156,10 +156,6 @@ NEGATIVE_CLOCK = ('clock: negative', 'clock.sec=-2147483648')
 
 
 @pytest.mark.ros
-@pytest.mark.xfail(strict=True, reason='a /clock message with a negative time, Clock(clock=Time(sec=-1, nanosec=0)), '
-                                       "crashes nav_policy_node (and carm_sim_node, fbg_shape_node, "
-                                       "fluoro_motion_node): rclpy's TimeSource.clock_callback raises ValueError "
-                                       "'Seconds value must not be negative' out of spin")
 def test_fuzzer_short_form_nav_policy_node_survives_a_negative_clock(ros_domain_id):
     from guidewire_bringup.reliability.fuzz import FuzzConfig
     from guidewire_bringup.reliability.report import fuzz_preset
@@ -169,7 +165,7 @@ def test_fuzzer_short_form_nav_policy_node_survives_a_negative_clock(ros_domain_
 
 @pytest.mark.ros
 def test_fuzzer_short_form_nav_policy_node_survives_and_keeps_commanding(ros_domain_id):
-    """Every input topic but the negative clocks (the xfail above)."""
+    """Every input topic but the negative clocks (their own test above)."""
     from guidewire_bringup.reliability.fuzz import FuzzConfig
     from guidewire_bringup.reliability.report import fuzz_preset
     res = _fuzz(fuzz_preset, 'nav_policy_node', FuzzConfig(count=200, isolate=0, exclude_cases=NEGATIVE_CLOCK),

@@ -34,6 +34,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from collections import deque
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -45,6 +46,17 @@ from guidewire_common.ros import fbg_msgs, qos
 from guidewire_common.ros.node_util import descriptor, run_node
 
 THROTTLE_S = 2.0
+#: poses and joint states kept to match samples by stamp (1 s at the simulator's 100 Hz)
+HISTORY = 100
+
+
+def _newest_at(history, t_s: float):
+    """The newest entry (stamp first) of ``history`` stamped at or before ``t_s`` (None: none)."""
+    best = None
+    for entry in history:
+        if entry[0] <= t_s + 1e-9 and (best is None or entry[0] >= best[0]):
+            best = entry
+    return best
 
 
 class FbgShapeNode(Node):
@@ -83,8 +95,10 @@ class FbgShapeNode(Node):
             reconstruction_config(p['reconstruction'], p['wire']), float(p['reference_depth_mm']),
             float(p['step_mm'])))
 
-        self._pose: tuple[float, np.ndarray, np.ndarray] | None = None     # (stamp, point mm, frame)
-        self._insertion: tuple[float, float] | None = None                  # (stamp, mm)
+        # recent introducer poses (stamp, point mm, frame) and insertions (stamp, mm): each sample takes the newest
+        # at or before its own stamp, so a message stamped in the future or out of order cannot stall the stream
+        self._poses: deque = deque(maxlen=HISTORY)
+        self._insertions: deque = deque(maxlen=HISTORY)
         self.samples = 0
         self.dropped = 0
         self._recon_ms: list[float] = []
@@ -106,10 +120,11 @@ class FbgShapeNode(Node):
     def _on_pose(self, msg) -> None:
         try:
             point, frame = fbg_msgs.parse_introducer(msg)
+            t = conv.input_stamp_s(msg.header.stamp, 'introducer pose')
         except ValueError as exc:
             self._drop('guidewire/introducer_pose', exc)
             return
-        self._pose = (conv.to_seconds(msg.header.stamp), point, frame)
+        self._poses.append((t, point, frame))
 
     def _on_joints(self, msg) -> None:
         try:
@@ -117,30 +132,31 @@ class FbgShapeNode(Node):
             ins = float(msg.position[names.index('insertion')]) / conv.MM
             if not math.isfinite(ins):
                 raise ValueError('non-finite insertion')
+            t = conv.input_stamp_s(msg.header.stamp, 'joint state')
         except (ValueError, IndexError) as exc:
             self._drop('/joint_states', ValueError(f'no usable insertion joint ({exc})'))
             return
-        self._insertion = (conv.to_seconds(msg.header.stamp), ins)
+        self._insertions.append((t, ins))
 
     def _on_strain(self, msg) -> None:
         try:
             tip_distance, shift = fbg_msgs.parse_strain(msg)
+            t_s = conv.input_stamp_s(msg.header.stamp, 'strain sample')
         except ValueError as exc:
             self._drop('fbg/strain', exc)
             return
-        t_s = conv.to_seconds(msg.header.stamp)
-        if self._pose is None or self._insertion is None:
-            self.get_logger().info('waiting for guidewire/introducer_pose and /joint_states',
-                                   throttle_duration_sec=THROTTLE_S)
+        pose, insertion = _newest_at(self._poses, t_s), _newest_at(self._insertions, t_s)
+        if pose is None or insertion is None:
+            self.get_logger().info('waiting for guidewire/introducer_pose and /joint_states at or before the '
+                                   'sample\'s stamp', throttle_duration_sec=THROTTLE_S)
             return
-        age = t_s - min(self._pose[0], self._insertion[0])
+        age = t_s - min(pose[0], insertion[0])
         if age > float(self.params['max_pose_age']):
             self._drop('fbg/strain', ValueError(f'the introducer pose / joints are {age:.3f} s older than the sample'))
             return
         start = time.perf_counter()
         try:
-            positions, frames = self.core.shape(tip_distance, shift, self._insertion[1], self._pose[1],
-                                                self._pose[2])
+            positions, frames = self.core.shape(tip_distance, shift, insertion[1], pose[1], pose[2])
         except ValueError as exc:
             self._drop('fbg/strain', exc)
             return

@@ -131,6 +131,7 @@ class FluoroMotionNode(Node):
         arrived = time.perf_counter()
         try:
             image = fluoro_msgs.image_array(msg)
+            t_s = conv.input_stamp_s(msg.header.stamp, 'frame')
         except ValueError as exc:
             self._drop('fluoro/image', exc)
             return
@@ -147,7 +148,6 @@ class FluoroMotionNode(Node):
             self._drop('fluoro/image', exc)
             return
         inference_ms = (time.perf_counter() - t0) * 1e3
-        t_s = conv.to_seconds(msg.header.stamp)
         branches = [_BranchView(bid, points[sl], self._radii[bid]) for bid, sl in self._slices]
         self.pub_centerlines.publish(conv.centerline_markers(t_s, branches, color=(0.1, 0.6, 0.95, 1.0)))
         self.frames += 1

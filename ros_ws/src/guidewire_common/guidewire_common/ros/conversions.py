@@ -32,9 +32,17 @@ class CommandError(ValueError):
 
 
 # ------------------------------------------------------------------------------------------------ time
+#: a stamp's seconds are an int32: times from 0 up to (not including) this many seconds can be stamped
+MAX_STAMP_S = 2.0 ** 31 - 1
+
+
 def stamp(t_s: float) -> Time:
-    """``builtin_interfaces/Time`` for ``t_s`` seconds (>= 0), rounded to the nanosecond."""
-    ns = int(round(float(t_s) * 1e9))
+    """``builtin_interfaces/Time`` for ``t_s`` seconds in [0, :data:`MAX_STAMP_S`), rounded to the nanosecond;
+    ValueError for a negative, non-finite or too large time."""
+    t = float(t_s)
+    if not math.isfinite(t) or t >= MAX_STAMP_S:
+        raise ValueError(f'time {t_s} cannot be stamped (0 <= t < {MAX_STAMP_S:.0f} s)')
+    ns = int(round(t * 1e9))
     if ns < 0:
         raise ValueError(f'negative time {t_s}')
     return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
@@ -42,6 +50,17 @@ def stamp(t_s: float) -> Time:
 
 def to_seconds(t: Time) -> float:
     return t.sec + t.nanosec * 1e-9
+
+
+def input_stamp_s(t: Time, what: str = 'message') -> float:
+    """The seconds of an input message's stamp; ValueError unless it is a time this graph can use again
+    (0 <= t < :data:`MAX_STAMP_S`, nanoseconds below one second): a node re-stamps its outputs with it."""
+    if t.sec < 0 or t.nanosec >= 1_000_000_000:
+        raise ValueError(f'{what} has an invalid stamp (sec {t.sec}, nanosec {t.nanosec})')
+    s = to_seconds(t)
+    if s >= MAX_STAMP_S:
+        raise ValueError(f'{what} is stamped {s:.0f} s, beyond what this graph can stamp')
+    return s
 
 
 def header(t_s: float, frame_id: str = '') -> Header:
@@ -64,6 +83,8 @@ def parse_command(msg) -> tuple[float, float]:
     v, w = float(data[0]), float(data[1])
     if not (math.isfinite(v) and math.isfinite(w)):
         raise CommandError(f'non-finite command [{v}, {w}]')
+    if not math.isfinite(v / MM):
+        raise CommandError(f'insertion {v} m/s overflows in mm/s')
     return v / MM, w
 
 

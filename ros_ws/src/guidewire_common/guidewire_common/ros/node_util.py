@@ -14,9 +14,10 @@ from __future__ import annotations
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
-from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.exceptions import InvalidHandle, ParameterException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor, await_or_execute
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.subscription import Subscription
 
 
 def descriptor(description: str, ptype: int, *, fp_range=None, int_range=None,
@@ -50,6 +51,8 @@ class TolerantExecutor(SingleThreadedExecutor):
         self._logger = logger if logger is not None else rclpy.logging.get_logger('tolerant_executor')
 
     def _take_subscription(self, sub):
+        if sub.topic_name == '/clock' and not sub.raw:
+            return self._take_clock(sub)
         try:
             return super()._take_subscription(sub)
         except RuntimeError as exc:                 # RCLError is one too
@@ -61,6 +64,35 @@ class TolerantExecutor(SingleThreadedExecutor):
                 f'lost a message on {topic}: rclpy could not take it ({exc}); '
                 f'{self.failed_takes[topic]} lost on this topic so far', throttle_duration_sec=self.THROTTLE_S)
             return None
+
+
+    def _take_clock(self, sub):
+        """rclpy's sim-time source raises out of spin on a ``/clock`` before 0 (``ValueError: Seconds value must
+        not be negative``), which ends the node: such a clock message is dropped here, with a warning. The rest is
+        rclpy's own take (``Executor._take_subscription``)."""
+        try:
+            with sub.handle:
+                msg_info = sub.handle.take_message(sub.msg_type, sub.raw)
+        except InvalidHandle:
+            return None
+        except RuntimeError as exc:
+            if not self._context.ok():
+                return None
+            self._logger.warning(f'lost a message on /clock: {exc}', throttle_duration_sec=self.THROTTLE_S)
+            return None
+        if msg_info is None:
+            return None
+        clock = msg_info[0].clock
+        if clock.sec < 0 or clock.nanosec >= 1_000_000_000:
+            self.failed_takes['/clock'] = self.failed_takes.get('/clock', 0) + 1
+            self._logger.warning(f'dropping a /clock message with an invalid time (sec {clock.sec}, nanosec '
+                                 f'{clock.nanosec})', throttle_duration_sec=self.THROTTLE_S)
+            return None
+        msg_tuple = (msg_info[0],) if sub._callback_type is Subscription.CallbackType.MessageOnly else msg_info
+
+        async def _execute():
+            await await_or_execute(sub.callback, *msg_tuple)
+        return _execute
 
 
 def spin_tolerant(node) -> None:

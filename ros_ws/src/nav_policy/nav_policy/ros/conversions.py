@@ -14,7 +14,7 @@ import numpy as np
 from std_msgs.msg import Float64MultiArray
 from visualization_msgs.msg import Marker
 
-from guidewire_common.ros.conversions import MM, PATIENT_FRAME, path_positions_m, to_seconds
+from guidewire_common.ros.conversions import MM, PATIENT_FRAME, input_stamp_s, path_positions_m
 
 
 class InputError(ValueError):
@@ -27,7 +27,11 @@ def _check_frame(frame_id: str, what: str) -> None:
 
 
 def stamp_s(msg) -> float:
-    return to_seconds(msg.header.stamp)
+    """The header stamp in seconds; :class:`InputError` for a stamp the graph cannot use (negative, too large)."""
+    try:
+        return input_stamp_s(msg.header.stamp)
+    except ValueError as exc:
+        raise InputError(str(exc)) from exc
 
 
 def shape_mm(msg) -> np.ndarray:
@@ -91,4 +95,7 @@ def insertion_mm(msg) -> float:
 
 def command(insertion_mm_s: float, rotation_rad_s: float) -> Float64MultiArray:
     """``[insertion m/s, rotation rad/s]`` (the ros2_control forward-velocity-controller convention)."""
-    return Float64MultiArray(data=[float(insertion_mm_s) * MM, float(rotation_rad_s)])
+    v, w = float(insertion_mm_s) * MM, float(rotation_rad_s)
+    if not (math.isfinite(v) and math.isfinite(w)):
+        raise ValueError(f'non-finite command [{insertion_mm_s} mm/s, {rotation_rad_s} rad/s]')
+    return Float64MultiArray(data=[v, w])

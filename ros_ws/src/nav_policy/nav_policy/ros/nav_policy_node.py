@@ -175,7 +175,8 @@ class NavPolicyNode(Node):
             self._drop('vessels/centerlines', exc)
             return
         self._centerlines_new = True
-        self._centerlines_stamp_s = max((sim_conv.to_seconds(m.header.stamp) for m in msg.markers), default=0.0)
+        self._centerlines_stamp_s = max((sim_conv.to_seconds(m.header.stamp) for m in msg.markers
+                                         if 0 <= m.header.stamp.sec), default=0.0)
 
     def _on_target(self, msg) -> None:
         try:
@@ -194,13 +195,13 @@ class NavPolicyNode(Node):
     def _on_joints(self, msg) -> None:
         try:
             ins = conv.insertion_mm(msg)
+            t = conv.stamp_s(msg)
         except ValueError as exc:
             self._drop('/joint_states', exc)
             return
         if self._last_insertion_mm is not None and self._last_insertion_mm - ins > float(self.params['reset_jump']):
             self._restart = True
         self._last_insertion_mm = ins
-        t = conv.stamp_s(msg)
         if t < self._device_s:          # a replay restarted: the device's time went back
             self._last_stamp_s = self._centerlines_stamp_s = -math.inf
         self._device_s = t
@@ -211,11 +212,10 @@ class NavPolicyNode(Node):
         try:
             shape = sensed_shape(conv.shape_mm(msg), self.insertion_direction,
                                  self.controller.config.sensed_length_mm)
+            t = conv.stamp_s(msg)
         except ValueError as exc:
             self._drop('guidewire/tip_shape', exc)
             return
-        t = conv.stamp_s(msg)
-        self._device_s = max(self._device_s, t)
         tip = shape[-1]
         jump = float(self.params['reset_jump'])
         if t < self._last_stamp_s or (self._last_tip_mm is not None
@@ -238,7 +238,11 @@ class NavPolicyNode(Node):
             return
         self._centerlines_new = False
         self.steps += 1
-        self.pub_commands.publish(conv.command(cmd.insertion_mm_s, cmd.rotation_rad_s))
+        try:
+            self.pub_commands.publish(conv.command(cmd.insertion_mm_s, cmd.rotation_rad_s))
+        except ValueError as exc:      # never send a non-finite command: hold instead
+            self.get_logger().error(f'controller output not sent: {exc}; holding', throttle_duration_sec=THROTTLE_S)
+            self._hold()
 
     def _stale(self) -> str | None:
         """Why the perception is stale now (None: fresh); reports each change once."""
