@@ -35,6 +35,10 @@ def descriptor(description: str, ptype: int, *, fp_range=None, int_range=None,
     return d
 
 
+#: a /clock at or beyond this many seconds is dropped: the nodes could not stamp their outputs with it (int32)
+MAX_CLOCK_SEC = 2 ** 31 - 2
+
+
 class TolerantExecutor(SingleThreadedExecutor):
     """A ``SingleThreadedExecutor`` whose failed *takes* drop the one message instead of raising out of spin.
 
@@ -83,7 +87,7 @@ class TolerantExecutor(SingleThreadedExecutor):
         if msg_info is None:
             return None
         clock = msg_info[0].clock
-        if clock.sec < 0 or clock.nanosec >= 1_000_000_000:
+        if clock.sec < 0 or clock.nanosec >= 1_000_000_000 or clock.sec >= MAX_CLOCK_SEC:
             self.failed_takes['/clock'] = self.failed_takes.get('/clock', 0) + 1
             self._logger.warning(f'dropping a /clock message with an invalid time (sec {clock.sec}, nanosec '
                                  f'{clock.nanosec})', throttle_duration_sec=self.THROTTLE_S)

@@ -144,10 +144,15 @@ class CArmSimNode(Node):
             self.get_logger().error(f'frame at t={t_s:.3f} s failed: {exc!r}', throttle_duration_sec=THROTTLE_S)
             return
         self.render_ms.append((time.perf_counter() - start) * 1e3)
-        self.pub_image.publish(fluoro_msgs.image_msg(t_s, image, self.params['encoding']))
-        self.pub_info.publish(fluoro_msgs.camera_info_msg(t_s, self._K, self._w, self._h))
-        self.pub_extrinsics.publish(fluoro_msgs.extrinsics_msg(t_s, self.device.carm.source_mm,
-                                                               self.device.carm.camera_axes))
+        try:
+            msgs = (fluoro_msgs.image_msg(t_s, image, self.params['encoding']),
+                    fluoro_msgs.camera_info_msg(t_s, self._K, self._w, self._h),
+                    fluoro_msgs.extrinsics_msg(t_s, self.device.carm.source_mm, self.device.carm.camera_axes))
+        except ValueError as exc:      # a clock this graph cannot stamp with
+            self.get_logger().error(f'frame at t={t_s:.3f} s not sent: {exc}', throttle_duration_sec=THROTTLE_S)
+            return
+        for pub, msg in zip((self.pub_image, self.pub_info, self.pub_extrinsics), msgs):
+            pub.publish(msg)
         if self.device.frames == 1:
             self.get_logger().info(f'first frame at t={t_s:.3f} s ({self.render_ms[-1]:.1f} ms to render)')
 
