@@ -208,10 +208,11 @@ def test_controller_holds_on_stale_perception_and_resumes(start_process, ros_nod
         return [kv.value for m in diag for s in m.status for kv in s.values if kv.key == 'state']
     spin_until(lambda: tick(True) or len(cmds) > 20 and abs(cmds[-1].data[0]) > 0, timeout_s=60, node=ros_node,
                what='commands while the shape is fresh')
-    spin_until(lambda: tick(False) or 'stale' in states(), timeout_s=30, node=ros_node, what='the stale hold')
-    n = len(cmds)
-    spin_until(lambda: tick(False) or len(cmds) > n + 10, timeout_s=30, node=ros_node, what='hold commands')
-    assert all(c.data[0] == 0.0 and c.data[1] == 0.0 for c in cmds[n:])
+    k = len(states())        # (a 'stale' before the first shape came is not this one)
+    spin_until(lambda: tick(False) or 'stale' in states()[k:], timeout_s=30, node=ros_node, what='the stale hold')
+    n = len(cmds)            # commands computed before the hold may still be on their way: judge the last ten
+    spin_until(lambda: tick(False) or len(cmds) > n + 20, timeout_s=30, node=ros_node, what='hold commands')
+    assert all(c.data[0] == 0.0 and c.data[1] == 0.0 for c in cmds[-10:])
     spin_until(lambda: tick(True) or states()[-1] == 'ok', timeout_s=30, node=ros_node, what='fresh again')
     m = len(cmds)
     spin_until(lambda: tick(True) or len(cmds) > m + 10, timeout_s=30, node=ros_node, what='navigating again')

@@ -52,7 +52,7 @@ def test_list_echo_hz_on_a_live_publisher(start_process):
     pub = start_process([*PUBLISHER, '--duration', '60', '--topics', '/joint_states', '/fluoro/image'],
                         name='publisher')
     pub.wait_for_output('publishing', 20)
-    listed = json.loads(run('topic', 'list', '--json', '--wait', '2').stdout)['topics']
+    listed = json.loads(run('topic', 'list', '--json', '--wait', '8').stdout)['topics']   # discovery under load
     by_name = {t['name']: t for t in listed}
     assert by_name['/fluoro/image']['types'] == ['sensor_msgs/msg/Image']
     assert by_name['/joint_states']['publishers'] == 1

@@ -89,7 +89,7 @@ def _add_soak_args(p: argparse.ArgumentParser) -> None:
     p.add_argument('--split', default=None,
                    help='steps per scene, e.g. ybif=600000,liver=250000,heart=150000 (overrides --scenes/--steps)')
     p.add_argument('--long', action='store_true', help='the long form: 10^6 steps (ybif 600k, liver 250k, heart 150k)')
-    p.add_argument('--seed', type=int, default=0)
+    p.add_argument('--seed', type=int, default=0, help='seed of the random commands or malformed messages (default 0)')
     p.add_argument('--static', action='store_true', help='no vessel motion (default: each scene moves)')
     p.add_argument('--tolerance', type=float, default=CONTACT_TOLERANCE_MM,
                    help=f'contact tolerance in mm beyond the lumen (default {CONTACT_TOLERANCE_MM})')
@@ -140,7 +140,7 @@ def _add_fuzz_args(p: argparse.ArgumentParser) -> None:
                    help='a companion command started first (a quoted command line; repeatable)')
     p.add_argument('--count', type=_positive_int, default=200, help='malformed messages to send (default 200)')
     p.add_argument('--rate', type=_positive_float, default=200.0, help='messages per second (default 200)')
-    p.add_argument('--seed', type=int, default=0)
+    p.add_argument('--seed', type=int, default=0, help='seed of the random commands or malformed messages (default 0)')
     p.add_argument('--topics', default=None, help='only these subscribed topics (comma-separated, e.g. /joint_states)')
     p.add_argument('--exclude-case', dest='exclude_cases', action='append', default=[], metavar='TEXT',
                    help='leave out the cases whose name contains TEXT (a known culprit, to explore the rest; '
@@ -247,9 +247,9 @@ def _add_report_args(p: argparse.ArgumentParser) -> None:
                    help='fuzz cases to leave out (a name substring; repeatable)')
     p.add_argument('--isolate', type=int, default=8,
                    help='on a failure, replay the last N messages one by one, then bisect (0: no; default 8)')
-    p.add_argument('--skip-soak', action='store_true')
-    p.add_argument('--skip-fuzz', action='store_true')
-    p.add_argument('--seed', type=int, default=0)
+    p.add_argument('--skip-soak', action='store_true', help='leave out the simulator soak')
+    p.add_argument('--skip-fuzz', action='store_true', help='leave out the fuzzer')
+    p.add_argument('--seed', type=int, default=0, help='seed of the random commands or malformed messages (default 0)')
     p.add_argument('--out', default=None, help='also write the JSON result to this file (written atomically)')
     p.add_argument('--json', action='store_true', help='print one JSON object on stdout')
     p.add_argument('--quiet', action='store_true', help='no progress bars')

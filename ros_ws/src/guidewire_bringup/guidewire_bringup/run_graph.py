@@ -83,6 +83,9 @@ def main(argv=None) -> int:
     def on_term(signum, frame):
         raise KeyboardInterrupt
     signal.signal(signal.SIGTERM, on_term)
+    # Python leaves SIGINT ignored when it started so (a background job of a non-interactive shell): Ctrl-C /
+    # SIGINT must always stop the graph
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         return _run(a, plan, out)
     except RunError as exc:
