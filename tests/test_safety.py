@@ -217,4 +217,6 @@ def test_controller_holds_on_stale_perception_and_resumes(start_process, ros_nod
     m = len(cmds)
     spin_until(lambda: tick(True) or len(cmds) > m + 10, timeout_s=30, node=ros_node, what='navigating again')
     assert any(abs(c.data[0]) > 0 for c in cmds[m:])
-    proc.wait_for_output(r'holding the wire \(zero command\): tip shape', timeout_s=5)
+    reasons = [kv.value for m in diag for s in m.status for kv in s.values if kv.key == 'reason']
+    assert any(r.startswith('tip shape') and r.endswith('s old') for r in reasons), reasons   # says why
+    proc.wait_for_output(r'holding the wire \(zero command\)', timeout_s=5)
