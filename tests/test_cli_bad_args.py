@@ -9,8 +9,8 @@ option; every argument that names a file or folder (by its name: anatomy, policy
 Every case runs the real command function, in a forked child (so the heavy imports happen once, and a command
 that accepts the input and starts working is stopped at the timeout and fails the case).
 
-Cases that fail in CLIs other engineers are editing are strict xfails (:data:`KNOWN_FAILURES`): the owner removes
-the entry with the fix.
+A case that fails in a CLI another engineer is editing is a strict xfail while listed in :data:`KNOWN_FAILURES`
+(empty now): the owner removes the entry with the fix.
 """
 from __future__ import annotations
 
@@ -176,23 +176,11 @@ def cases():
 
 CASES = cases()
 
-_NAN_TREE = 'NaN gives "lengths, diameter_mm and spacing_mm must be > 0" (does not name the option)'
-_RUNS = 'accepts NaN and starts working (killed at the timeout)'
-#: case id -> why it fails today (CLIs other engineers own: fbg_shape/cli.py, nav_policy/cli.py and its
-#: evaluation_cli.py, guidewire_sim/cli.py; strict xfail until they fix it; the fbg eval NaN cases were fixed
-#: upstream while this test was written)
-KNOWN_FAILURES: dict[str, str] = {
-    'policy train: --inlet-mm nan': _NAN_TREE,
-    'policy train: --outlet-mm nan': _NAN_TREE,
-    'policy train: --bc-weight nan': _RUNS + ' (SAC training)',
-    'policy train: --bc-hold-weight nan': _RUNS + ' (SAC training)',
-    'policy eval: --fbg-noise-pm nan': _RUNS + ' (the evaluation episodes)',
-    **{f'policy eval: --motion-model {case}': _RUNS + ' (the file is not checked unless --centerlines predicted: a '
-       'missing or bad --motion-model is silently ignored)' for case in FILE_CASES},
-    'policy eval: --anatomy directory': 'a directory as --anatomy: IsADirectoryError traceback, exit 1',
-    'sim run: --rotation nan': 'ValueError "non-finite command (20.0, nan)" traceback from the simulator, exit 1',
-    'sim run: --anatomy binary': 'a non-UTF-8 --anatomy file: UnicodeDecodeError traceback, exit 1 (VesselTree.load)',
-}
+_RUNS = 'accepts the bad input and starts working (killed at the timeout)'
+#: case id -> why it fails today, in a CLI someone else owns (a strict xfail until they fix it; the entry goes with
+#: the fix; a reason starting with _RUNS also marks the case slow). Empty: every case passes (the last entries, the
+#: NaN and file cases of policy train, policy eval and sim run, went with their fixes)
+KNOWN_FAILURES: dict[str, str] = {}
 #: the known failures that run until the timeout
 KNOWN_SLOW = {k for k, why in KNOWN_FAILURES.items() if why.startswith(_RUNS)}
 

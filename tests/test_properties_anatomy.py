@@ -3,8 +3,9 @@
 radius, a child off its parent, an unknown target branch, cycles, duplicate ids, ...) either loads into exactly the
 tree the file describes or raises ``AnatomyError``; never another exception, never a silently different tree.
 
-Defects the loader mishandles today are listed in :data:`KNOWN_DEFECTS` (the random test leaves them out) and
-pinned one by one by strict xfail tests below: the owner of ``anatomy/tree.py`` removes an entry with the fix."""
+Ids, parents and target branches that are not JSON integers (a string, NaN, infinity, 1.5, true/false) were once
+mishandled (a ValueError or OverflowError, or silently coerced: true read as 1, 1.5 truncated); the random test
+covers them and :func:`test_a_non_integer_id_raises_anatomy_error` pins each one alone."""
 from __future__ import annotations
 
 import copy
@@ -109,22 +110,6 @@ def _mutations(d: dict):
     return out
 
 
-#: mutation kinds (by prefix after the index) the loader mishandles today -> what it does instead
-KNOWN_DEFECTS = {
-    "branch='abc'": "int('abc') raises ValueError, not AnatomyError",
-    'branch=nan': 'int(nan) raises ValueError (not AnatomyError)',
-    'branch=inf': 'int(inf) raises OverflowError',
-    'branch=1.5': 'a target branch of 1.5 is silently truncated to branch 1',
-    'branch=True': 'a target branch of true is silently read as branch 1',
-    'id=True': 'a branch id of true loads as id True (== 1) and saves back as true',
-    'parent=False': 'a parent of false is silently read as parent 0',
-}
-
-
-def _known(kind: str) -> bool:
-    return any(kind.endswith(' ' + key) for key in KNOWN_DEFECTS)
-
-
 def _same_tree(tree: VesselTree, d: dict) -> None:
     """The loaded tree is exactly the one ``d`` describes (no value dropped, coerced or reordered)."""
     by_id = {b['id']: b for b in d['branches']}
@@ -149,8 +134,7 @@ def test_a_valid_tree_loads_exactly(d):
 @SETTINGS
 @given(valid_trees(), st.data())
 def test_a_defective_tree_raises_anatomy_error_or_loads_exactly(d, data):
-    muts = [m for m in _mutations(d) if not _known(m[0])]
-    kind, mutate = data.draw(st.sampled_from(muts), label='defect')
+    kind, mutate = data.draw(st.sampled_from(_mutations(d)), label='defect')
     bad = copy.deepcopy(d)
     if mutate is None:
         bad = [bad]
@@ -177,13 +161,12 @@ def test_a_truncated_file_raises_anatomy_error(tmp_path_factory, d, cut):
         VesselTree.load(path)
 
 
-@pytest.mark.xfail(strict=True, reason='VesselTree.load of a file that is not UTF-8 raises UnicodeDecodeError, '
-                                       'not AnatomyError')
 def test_a_binary_file_raises_anatomy_error(tmp_path):
     path = tmp_path / 'tree.json'
     path.write_bytes(b'\xff\xfe\x00garbage' + json.dumps(_one_tree()).encode())
-    with pytest.raises(AnatomyError):
+    with pytest.raises(AnatomyError, match='not a UTF-8 text file') as exc:
         VesselTree.load(path)
+    assert '\n' not in str(exc.value)
 
 
 def test_a_missing_file_raises_anatomy_error(tmp_path):
@@ -191,10 +174,10 @@ def test_a_missing_file_raises_anatomy_error(tmp_path):
         VesselTree.load(tmp_path / 'missing.json')
 
 
-@pytest.mark.xfail(strict=True, reason='VesselTree.load of a directory raises IsADirectoryError, not AnatomyError')
 def test_a_directory_raises_anatomy_error(tmp_path):
-    with pytest.raises(AnatomyError):
+    with pytest.raises(AnatomyError, match='is a directory') as exc:
         VesselTree.load(tmp_path)
+    assert '\n' not in str(exc.value)
 
 
 def _one_tree() -> dict:
@@ -205,17 +188,17 @@ def _one_tree() -> dict:
             'targets': [{'name': 'T1', 'branch': 1, 'point': [5, 0, 15]}]}
 
 
-@pytest.mark.parametrize('key', [pytest.param(k, marks=pytest.mark.xfail(strict=True, reason=why))
-                                 for k, why in KNOWN_DEFECTS.items()])
-def test_known_defect_raises_anatomy_error(key):
-    """Each defect of :data:`KNOWN_DEFECTS` alone (strict xfail: once the loader is fixed it XPASSes, and the
-    entry must go, so the random test covers it again)."""
+@pytest.mark.parametrize('field, value', [('branch', 'abc'), ('branch', math.nan), ('branch', math.inf),
+                                          ('branch', 1.5), ('branch', True), ('branch', 1.0), ('id', True),
+                                          ('id', 1.0), ('parent', False), ('parent', 0.0)])
+def test_a_non_integer_id_raises_anatomy_error(field, value):
+    """A target branch, branch id or parent that is not a JSON integer (bool and float, even integral, are not)
+    raises a one-line AnatomyError: never int() of it, never true read as 1 or 1.5 truncated to 1."""
     d = _one_tree()
-    field, _, text = key.partition('=')
-    value = {"'abc'": 'abc', 'nan': math.nan, 'inf': math.inf, '1.5': 1.5, 'True': True, 'False': False}[text]
     if field == 'branch':
         d['targets'][0]['branch'] = value
     else:
         d['branches'][1][field] = value
-    with pytest.raises(AnatomyError):
+    with pytest.raises(AnatomyError) as exc:
         VesselTree.from_dict(d)
+    assert '\n' not in str(exc.value)

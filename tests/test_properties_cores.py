@@ -2,9 +2,9 @@
 (``fbg_shape.core.reconstruct.reconstruct_shape``), the observation (``nav_policy.core.observation``) and the
 command conversions (``guidewire_common.ros.conversions`` and ``nav_policy.ros.conversions``).
 
-The properties: malformed input (NaN/Inf where no NaN is allowed, wrong shapes, wrong lengths) raises a
-``ValueError`` with a message, never another exception; finite input gives finite output (within the
-observation space for the observation). What the cores get wrong today is pinned by strict xfail tests."""
+The properties: malformed input (NaN/Inf where no NaN is allowed, wrong shapes, wrong lengths, readings beyond
+any physical value) raises a ``ValueError`` with a message, never another exception; other finite input gives
+finite output (within the observation space for the observation)."""
 from __future__ import annotations
 
 import math
@@ -74,17 +74,24 @@ def test_fbg_any_readings_give_a_finite_shape_or_a_value_error(args):
     _assert_finite_shape(est)
 
 
-@pytest.mark.xfail(strict=True, reason='reconstruct_shape of huge finite readings (1e200 pm; hypothesis found '
-                                       '5.6e175) returns NaN positions instead of a ValueError')
-def test_fbg_huge_finite_readings_give_a_finite_shape_or_a_value_error():
+@pytest.mark.parametrize('value', [1e200, 5.6e175, -1e7])
+def test_fbg_huge_finite_readings_raise_a_value_error(value):
+    """A finite reading beyond ``MAX_ABS_SHIFT_PM`` is corrupt: a one-line ValueError, not NaN positions (1e200
+    overflowed the fit; hypothesis found 5.6e175)."""
     from fbg_shape.core.reconstruct import reconstruct_shape
     cal, arc, ref = _fbg_setup(2, 1.0, 2.0)
-    try:
-        with np.errstate(all='ignore'):
-            est = reconstruct_shape(np.full((2, cal.n_cores), 1e200), arc, cal, ref, 2.0)
-    except ValueError:
-        return
-    _assert_finite_shape(est)
+    shift = np.zeros((2, cal.n_cores))
+    shift[1, 0] = value
+    with pytest.raises(ValueError, match='not a physical reading') as exc:
+        reconstruct_shape(shift, arc, cal, ref, 2.0)
+    assert '\n' not in str(exc.value)
+
+
+def test_fbg_readings_at_the_bound_give_a_finite_shape():
+    from fbg_shape.core.reconstruct import MAX_ABS_SHIFT_PM, reconstruct_shape
+    cal, arc, ref = _fbg_setup(3, 1.0, 3.0)
+    shift = MAX_ABS_SHIFT_PM * (-1.0) ** np.add.outer(np.arange(3), np.arange(cal.n_cores))
+    _assert_finite_shape(reconstruct_shape(shift, arc, cal, ref, 3.0))
 
 
 @SETTINGS
@@ -178,13 +185,13 @@ def test_observation_of_malformed_shapes_raises_a_value_error(ybif, shape, as_ce
     pytest.fail(f'no ValueError for a malformed {"centerline" if as_centerlines else "wire"} array {shape.shape}')
 
 
-@pytest.mark.xfail(strict=True, reason='ObservationBuilder.update takes a NaN action: np.clip(nan) puts NaN in the '
-                                       'observation vector (a_t) instead of a ValueError')
-def test_observation_rejects_a_non_finite_action(ybif):
+@pytest.mark.parametrize('action', [math.nan, math.inf, -math.inf])
+def test_observation_rejects_a_non_finite_action(ybif, action):
     b = _builder(ybif)
     good = np.column_stack([np.zeros(20), np.zeros(20), np.linspace(0.0, 19.0, 20)])
-    with pytest.raises(ValueError):
-        b.update(good, None, math.nan)
+    with pytest.raises(ValueError, match='action must be finite'):
+        b.update(good, None, action)
+    assert np.all(np.isfinite(b.update(good, None, 0.5).vector))
 
 
 # ------------------------------------------------------------------------------------------------ commands

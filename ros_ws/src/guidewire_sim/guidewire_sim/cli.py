@@ -64,6 +64,8 @@ def cmd_bench(args) -> int:
 
 
 def cmd_run(args) -> int:
+    if args.rotation is not None and not math.isfinite(args.rotation):
+        return _error(f'--rotation must be a finite number, got {args.rotation}')
     import numpy as np
 
     from guidewire_sim.core.anatomy.tree import AnatomyError, VesselTree

@@ -3,7 +3,9 @@ from __future__ import annotations
 
 import argparse
 import functools
+import math
 import sys
+from pathlib import Path
 
 
 def cli_errors(func):
@@ -32,3 +34,24 @@ def nonneg_int(text: str) -> int:
     if v < 0:
         raise ValueError(f'must be >= 0, got {v}')
     return v
+
+
+def check_finite(args, *names: str) -> None:
+    """ValueError naming the option when one of the float options ``names`` (dests; each value of an ``nargs``
+    list) is NaN or infinite: checked before the command starts, whether or not the option is used then."""
+    for name in names:
+        value = getattr(args, name, None)
+        for v in value if isinstance(value, (list, tuple)) else [value]:
+            if v is not None and not math.isfinite(v):
+                raise ValueError(f'--{name.replace("_", "-")} must be a finite number, got {v}')
+
+
+def check_file(path: str | None, option: str) -> None:
+    """ValueError naming ``option`` when ``path`` is given but is not an existing file (a folder or nothing)."""
+    if path is None:
+        return
+    p = Path(path)
+    if p.is_dir():
+        raise ValueError(f'{option} {path}: is a folder, not a file')
+    if not p.is_file():
+        raise ValueError(f'{option} {path}: no such file')

@@ -8,7 +8,7 @@ import shlex
 import sys
 from pathlib import Path
 
-from .arguments import cli_errors, positive_int
+from .arguments import check_finite, cli_errors, positive_int
 from .core.driver import DEFAULT_DRIVER, DRIVER_HELP, DRIVERS
 from .core.policies import DEFAULT_POLICY  # noqa: F401  (re-exported: the node and tests take it from here)
 from .core.precision import MATMUL_PRECISIONS, SAC_UPDATES
@@ -96,6 +96,12 @@ def register_policy(subparsers) -> None:
 
 
 def _train(args) -> int:
+    # every float option, used or not (--bc-weight without --warm-start too): a NaN must not start a training run
+    check_finite(args, 'learning_rate', 'chain_probability', 'period_range_s', 'inlet_mm', 'outlet_mm', 'nu_max_deg',
+                 'bc_weight', 'bc_hold_weight')
+    for name in ('inlet_mm', 'outlet_mm'):
+        if getattr(args, name) is not None and getattr(args, name) <= 0:
+            raise ValueError(f'--{name.replace("_", "-")} must be > 0, got {getattr(args, name)}')
     from .core.scenarios import ProceduralConfig
     from .core.training import SacConfig, TrainConfig, train
     if args.eval_episodes < 0 or args.learning_starts < 0:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from .arguments import cli_errors, nonneg_int, positive_int
+from .arguments import check_file, check_finite, cli_errors, nonneg_int, positive_int
 from .core.driver import DEFAULT_DRIVER, DRIVER_HELP, DRIVERS
 from .core.policies import DEFAULT_POLICY, load_policy
 
@@ -127,6 +127,21 @@ def _progress(total: int, desc: str):
 
 
 def _eval(args) -> int:
+    # checked whether or not they are used (--fbg-noise-pm without --shape fbg, --motion-model without
+    # --centerlines predicted): a bad value the user gave is an error, never silently ignored
+    check_finite(args, 'fbg_noise_pm', 'update_hz')
+    if args.fbg_noise_pm < 0:
+        raise ValueError(f'--fbg-noise-pm must be >= 0, got {args.fbg_noise_pm}')
+    if args.motion_model is not None:
+        check_file(args.motion_model, '--motion-model')
+        from fluoro_motion.core.model_io import load_model
+        try:
+            load_model(args.motion_model)
+        except ValueError as exc:
+            raise ValueError(f'--motion-model {exc}') from None
+        except (KeyError, TypeError) as exc:        # a model dict with missing or foreign fields
+            raise ValueError(f'--motion-model {args.motion_model}: not a motion-network model file '
+                             f'({type(exc).__name__}: {exc})') from None
     from .core.evaluation import EvalSpec, RandomPolicy, build_scenarios, evaluate
     spec = EvalSpec(args.anatomy, args.condition, args.episodes, args.seed, args.anatomy_seed, args.wire,
                     args.motion, args.shape, args.fbg_noise_pm, args.centerlines, args.motion_model, args.update_hz,

@@ -42,6 +42,10 @@ INTERPOLATIONS = ('linear', 'cubic', 'nearest')
 METHODS = ('interpolation', 'mechanics')
 #: a grating reaching into the introducer is used when at least this fraction of it lies beyond the reference
 MIN_STRADDLE_FRACTION = 0.25
+#: largest |Bragg shift| (pm) taken as a reading: 1 um, two thirds of a 1550 nm Bragg wavelength and ~80 % strain
+#: at ~1.2 pm/microstrain, far past the ~5 % at which silica fibre breaks (and ~1e4 pm for a 1000 K swing); a
+#: larger finite value is a corrupt reading (huge values would also overflow the fit into NaN positions)
+MAX_ABS_SHIFT_PM = 1.0e6
 
 
 @dataclass(frozen=True)
@@ -248,6 +252,10 @@ def _check_inputs(shift: np.ndarray, arc: np.ndarray, calibration: FibreCalibrat
         raise ValueError('grating arc lengths must be strictly increasing (proximal to distal)')
     if np.any(np.isinf(shift)):
         raise ValueError('wavelength shifts contain +-inf (mark a lost reading with NaN)')
+    largest = float(np.nanmax(np.abs(shift), initial=0.0))
+    if largest > MAX_ABS_SHIFT_PM:
+        raise ValueError(f'a wavelength shift of {largest:.3g} pm is beyond +-{MAX_ABS_SHIFT_PM:.0e} pm: '
+                         f'not a physical reading')
     if not math.isfinite(tip_arc_length_mm) or tip_arc_length_mm <= reference.arc_length_mm:
         raise ValueError(f'tip arc length {tip_arc_length_mm} must be finite and beyond the reference '
                          f'({reference.arc_length_mm})')

@@ -146,8 +146,14 @@ class ObservationBuilder:
 
     def update(self, shape_mm: np.ndarray, centerline_points_mm: np.ndarray | None, action: float) -> Observation:
         """Omega now. ``shape_mm`` (K, 3) the wire proximal -> distal (at least the curved tip);
-        ``centerline_points_mm`` (P, 3) the controller's centerlines (None: unchanged since the last call)."""
+        ``centerline_points_mm`` (P, 3) the controller's centerlines (None: unchanged since the last call);
+        ``action`` the last action a_t (finite; clipped to [-1, 1]). Raises ValueError on a non-finite action
+        (checked first, nothing changes then) or a malformed shape or centerlines."""
         cfg = self.config
+        a = float(action)
+        if not math.isfinite(a):
+            raise ValueError(f'action must be finite, got {action!r}')
+        a = min(max(a, -1.0), 1.0)
         shape = np.asarray(shape_mm, float)
         if shape.ndim != 2 or shape.shape[1] != 3 or len(shape) < 2:
             raise ValueError(f'wire shape must be (K >= 2, 3), got {shape.shape}')
@@ -210,7 +216,6 @@ class ObservationBuilder:
         self._tip_prev = tip.copy()
         self._history.append((zeta, lam))
         zeta_old, lam_old = self._history[0]
-        a = float(np.clip(action, -1.0, 1.0))
         vec = np.concatenate([zeta, zeta_old, [lam, lam_old, a, omega, dv]]).astype(np.float32)
         if k < njunc:
             diameter = path.junctions[k].diameter_mm

@@ -395,7 +395,7 @@ class VesselTree:
             for i, b in enumerate(data['branches']):
                 if not isinstance(b, dict) or not {'id', 'parent', 'points', 'radius'} <= b.keys():
                     raise AnatomyError(f'branches[{i}]: needs id, parent, points, radius')
-                if not isinstance(b['id'], int) or (b['parent'] is not None and not isinstance(b['parent'], int)):
+                if not _is_int(b['id']) or (b['parent'] is not None and not _is_int(b['parent'])):
                     raise AnatomyError(f'branches[{i}]: id and parent must be integers (parent may be null)')
                 branches.append(Branch(b['id'], b['parent'], _as_array(b['points'], f'branch {b["id"]} points'),
                                        _as_array(b['radius'], f'branch {b["id"]} radius')))
@@ -403,7 +403,9 @@ class VesselTree:
             for i, t in enumerate(data.get('targets', [])):
                 if not isinstance(t, dict) or not {'name', 'branch', 'point'} <= t.keys():
                     raise AnatomyError(f'targets[{i}]: needs name, branch, point')
-                targets.append(Target(str(t['name']), int(t['branch']), _as_array(t['point'], f'target {i}')))
+                if not _is_int(t['branch']):
+                    raise AnatomyError(f'targets[{i}]: branch must be an integer, got {t["branch"]!r}')
+                targets.append(Target(str(t['name']), t['branch'], _as_array(t['point'], f'target {i}')))
         except (KeyError, TypeError) as exc:
             raise AnatomyError(f'malformed anatomy: {exc}') from None
         return cls(str(data['name']), insertion, tuple(branches), tuple(targets))
@@ -412,11 +414,17 @@ class VesselTree:
     def load(cls, path: str | Path) -> VesselTree:
         path = Path(path)
         try:
-            data = json.loads(path.read_text())
+            data = json.loads(path.read_text(encoding='utf-8'))
         except FileNotFoundError:
             raise AnatomyError(f'{path}: no such file') from None
+        except IsADirectoryError:
+            raise AnatomyError(f'{path}: is a directory, not an anatomy file') from None
+        except UnicodeDecodeError as exc:
+            raise AnatomyError(f'{path}: not a UTF-8 text file (byte {exc.start})') from None
         except json.JSONDecodeError as exc:
             raise AnatomyError(f'{path}: not valid JSON ({exc.msg} at line {exc.lineno})') from None
+        except OSError as exc:
+            raise AnatomyError(f'{path}: cannot read ({exc.strerror or exc})') from None
         try:
             return cls.from_dict(data)
         except AnatomyError as exc:
@@ -434,6 +442,11 @@ class VesselTree:
         import trimesh
         meshes = [tube_mesh(b.points, b.radius, sections) for b in self.branches]
         return trimesh.util.concatenate(meshes)
+
+
+def _is_int(value) -> bool:
+    """A JSON integer: ``int`` but not ``bool`` (true/false are not ids) and not a float, even an integral one."""
+    return isinstance(value, int) and not isinstance(value, bool)
 
 
 def _as_array(value, what: str) -> np.ndarray:
