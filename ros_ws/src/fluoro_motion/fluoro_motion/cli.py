@@ -168,12 +168,22 @@ def cmd_eval(args) -> int:
         return _error(f'--model {args.model}: no such file')
     if args.frames is not None and args.frames < 1:
         return _error('--frames must be >= 1')
+    from .core.patients import MAX_TEST_PATIENTS
+    if not 0 <= args.patients <= MAX_TEST_PATIENTS:
+        return _error(f'--patients must be in [0, {MAX_TEST_PATIENTS}], got {args.patients}')
+    if not 1 <= args.patient_frames <= 10_000:
+        return _error(f'--patient-frames must be in [1, 10000], got {args.patient_frames}')
+    if args.patients_dir is not None and args.patients:
+        bad = _dataset_dir(args.patients_dir, '--patients-dir')
+        if bad:
+            return _error(bad)
     import numpy as np
     import torch
 
-    from .core.evaluation import evaluate_sequence, plot_sequence
+    from .core.evaluation import evaluate_patients, evaluate_sequence, plot_patients, plot_sequence
     from .core.model_io import MotionPredictor, load_model, training_data_config
-    from .core.testseq import BreathingSequenceConfig, build_test_sequence
+    from .core.patients import PatientFamilyConfig, held_out_patient
+    from .core.testseq import BreathingSequenceConfig, build_test_sequence, ensure_patient_sequences
     torch.set_num_threads(1)
     out = Path(args.out)
     try:
@@ -192,12 +202,28 @@ def cmd_eval(args) -> int:
             # evenly spaced over the whole sequence (not a multiple of the 10-frame breathing period)
             frames = sorted({int(round(v)) for v in np.linspace(0, 49, min(args.frames, 50))})
         result = evaluate_sequence(predictor, sequence, frames, progress=not args.quiet)
+        patients = None
+        if args.patients:
+            data = training_data_config(provenance)
+            family = PatientFamilyConfig()
+            base = BreathingSequenceConfig(frames=args.patient_frames, image_binning=data.image_binning,
+                                           carm=data.carm)
+            cohort = [held_out_patient(i, family) for i in range(args.patients)]
+            root = Path(args.patients_dir) if args.patients_dir is not None else out / 'patients'
+            dirs = ensure_patient_sequences(root, cohort, base, progress=not args.quiet)
+            patients = evaluate_patients(predictor, [d for d, _ in dirs], progress=not args.quiet)
+            patients.update({'family': family.to_dict(), 'dir': str(root),
+                             'rendered_now': sum(new for _, new in dirs),
+                             'sequence_config': {**base.to_dict(), 'seed': 'the patient seed'}})
     except (ValueError, OSError) as exc:
         return _error(str(exc))
     out.mkdir(parents=True, exist_ok=True)
     png = plot_sequence(result, out / 'motion_eval.png')
     result.pop('_arrays')
     result.update({'model': str(args.model), 'figure': str(png)})
+    if patients is not None:
+        patients['figure'] = str(plot_patients(patients, result, out / 'motion_eval_patients.png'))
+        result['held_out_patients'] = patients
     (out / 'motion_eval.json').write_text(json.dumps(result, indent=1))
     if args.json:
         print(json.dumps(result))
@@ -208,6 +234,11 @@ def cmd_eval(args) -> int:
         print(f'{result["frames"]} frames: centerline TRE {t["mean"]:.2f} +- {t["std"]:.2f} mm ({ax}), mesh TRE '
               f'{m["mean"]:.2f} +- {m["std"]:.2f} mm, displacement {d["mean"]:.2f} +- {d["std"]:.2f} mm; '
               f'inference {result["inference_ms"]:.1f} ms/frame on 1 core ({result["precision"]}); {png}')
+        if patients is not None:
+            t, d = patients['pooled']['tre_centerline_mm'], patients['pooled']['displacement_mm']
+            ax = ', '.join(f'{k} {v:.2f}' for k, v in t['axis'].items())
+            print(f'{patients["patients"]} held-out patients: centerline TRE {t["mean"]:.2f} +- {t["std"]:.2f} mm '
+                  f'({ax}), displacement {d["mean"]:.2f} +- {d["std"]:.2f} mm; {patients["figure"]}')
     return 0
 
 
@@ -292,7 +323,9 @@ def add_eval_command(sub) -> None:
                        description='Predict the displacement field from every frame of the breathing test sequence '
                                    '(5 cycles, 50 frames, never used in training); TRE of the hepatic-vein '
                                    'centerlines and mesh, per axis, against the uncorrected displacement; '
-                                   'inference time on one core. Writes motion_eval.json and motion_eval.png.')
+                                   'inference time on one core. Writes motion_eval.json and motion_eval.png. '
+                                   'With --patients N, also the same on N held-out breathing patients (per '
+                                   'patient and pooled; motion_eval_patients.png).')
     p.add_argument('--model', default=str(DEFAULT_MODEL), help='model file (default: the shipped weights)')
     p.add_argument('--sequence', default=None,
                    help='test-sequence folder (default: render it into OUT/testseq for the model\'s C-arm pose)')
@@ -301,6 +334,16 @@ def add_eval_command(sub) -> None:
     p.add_argument('--seed', type=int, default=0, help='noise seed of a rendered sequence (default 0)')
     p.add_argument('--along-ray', choices=('zero', 'keep'), default='zero',
                    help='along-ray component of the prediction: zero (default; unobservable) or keep')
+    p.add_argument('--patients', type=int, default=0, metavar='N',
+                   help='also evaluate N held-out breathing patients (0, the default: off): periods 3-6 s, IS '
+                        '8-25 mm, AP 2-12 mm, LR 0-4 mm, axis lags, irregular cycles, drift; seeds 10000+i, '
+                        'kept for testing. Their sequences are rendered into --patients-dir and reused when '
+                        'present with the same configuration; adds held_out_patients to the JSON and '
+                        'motion_eval_patients.png')
+    p.add_argument('--patient-frames', type=int, default=50, metavar='F',
+                   help='frames per patient over 5 nominal breathing cycles (default 50)')
+    p.add_argument('--patients-dir', default=None, metavar='DIR',
+                   help='folder of the patients\' sequences, one subfolder per patient (default OUT/patients)')
     p.add_argument('--precision', choices=('auto', 'bf16', 'fp32'), default='auto',
                    help='inference precision, timed and evaluated: auto (default: bf16 where the CPU has native '
                         'bf16 convolutions, else fp32), bf16 or fp32')

@@ -10,6 +10,9 @@ vertices are moved by it (trilinear, ``p -> p + u(p)``) and compared with their 
 * inference time of one frame on one core (:func:`fluoro_motion.core.network.measure_inference_ms`) of the
   network :meth:`MotionPredictor.predict` runs, at the precision whose TRE is reported (``precision``).
 
+:func:`evaluate_patients` does the same on held-out breathing patients' sequences (:mod:`fluoro_motion.core.patients`),
+per patient and pooled over all their points; :func:`plot_patients` draws TRE and displacement per axis.
+
 Keys (ARCHITECTURE.md): ``tre_centerline_mm``, ``tre_mesh_mm``, ``tre_axis_mm``, ``mean_displacement_mm``,
 ``inference_ms``.
 """
@@ -130,5 +133,91 @@ def plot_sequence(result: dict, png_path: str | Path) -> Path:
     ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(png_path, dpi=110)
+    plt.close(fig)
+    return Path(png_path)
+
+
+# ------------------------------------------------------------------------------------- held-out patients
+def _axis_summary(diff: np.ndarray) -> dict:
+    """``{'mean', 'std', 'axis', 'ap_is'}`` of (N, 3) point differences (mm); ``ap_is``: the error without its
+    LR component (the lateral view's rays run nearly along LR)."""
+    e = point_errors(diff, np.zeros_like(diff))
+    return {**_summary(e), 'ap_is_mean': float(np.linalg.norm(diff[:, 1:], axis=1).mean())}
+
+
+def evaluate_patients(predictor: MotionPredictor, sequence_dirs: list, progress: bool = False) -> dict:
+    """The network on each held-out patient's sequence (:func:`fluoro_motion.core.testseq.build_patient_sequence`):
+    per patient and pooled over all their points and frames, the centerline TRE (mean, std, per axis, and without
+    the LR component: ``ap_is_mean``), the mesh TRE and the uncorrected displacement (JSON-ready)."""
+    per, pooled = [], {'tre': [], 'mesh': [], 'disp': []}
+    it = list(sequence_dirs)
+    if progress:
+        from tqdm import tqdm
+        it = tqdm(it, desc='patients eval', unit='patient', dynamic_ncols=True)
+    for d in it:
+        manifest, _ = load_test_sequence(d)
+        res = evaluate_sequence(predictor, d, timing_repeats=0, progress=False)
+        a = res['_arrays']
+        diff = (a['cl_pred'] - a['cl_true']).reshape(-1, 3)
+        disp = (a['cl_true'] - a['cl_rest'][None]).reshape(-1, 3)
+        pooled['tre'].append(diff)
+        pooled['disp'].append(disp)
+        mesh = res['tre_mesh_mm']
+        pooled['mesh'].append((mesh['mean'], mesh['std'], a['cl_true'].shape[0]))
+        motion = manifest['motion']
+        p = motion.get('patient', {})
+        per.append({
+            'index': p.get('index'), 'seed': p.get('seed'), 'sequence': str(d), 'frames': res['frames'],
+            'breathing': {k: p.get(k) for k in ('amplitude_mm', 'period_s', 'axis_lag_s', 'drift_mm_per_min')},
+            'cycle_periods_s': motion.get('cycle_periods_s'), 'inhale_depths': motion.get('inhale_depths'),
+            'jacobian_min': motion.get('jacobian', {}).get('min'),
+            'tre_centerline_mm': _axis_summary(diff), 'tre_mesh_mm': mesh,
+            'displacement_mm': _axis_summary(disp)})
+    if not per:
+        raise ValueError('no patient sequences to evaluate')
+    tre, disp = np.concatenate(pooled['tre']), np.concatenate(pooled['disp'])
+    means = np.array([x['tre_centerline_mm']['mean'] for x in per])
+    return {'patients': len(per), 'frames_per_patient': [x['frames'] for x in per],
+            'pooled': {'tre_centerline_mm': _axis_summary(tre), 'displacement_mm': _axis_summary(disp),
+                       'tre_centerline_patient_means_mm': {'min': float(means.min()), 'max': float(means.max()),
+                                                           'std': float(means.std())}},
+            'per_patient': per}
+
+
+def plot_patients(patients: dict, single: dict | None, png_path: str | Path) -> Path:
+    """Per patient (and the single test sequence, and pooled): bars of the mean uncorrected displacement per axis
+    (light) and the network's TRE per axis (dark)."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    rows = []
+    if single is not None:
+        rows.append(('test seq.', single['mean_displacement_mm']['centerline'], single['tre_centerline_mm']))
+    for p in patients['per_patient']:
+        rows.append((f'P{p["index"]}', p['displacement_mm'], p['tre_centerline_mm']))
+    pool = patients['pooled']
+    rows.append(('pooled', pool['displacement_mm'], pool['tre_centerline_mm']))
+    colors = {'LR': 'tab:grey', 'AP': 'tab:purple', 'IS': 'tab:red'}
+    x = np.arange(len(rows))
+    fig, axes = plt.subplots(2, 1, figsize=(max(7.0, 0.62 * len(rows) + 2), 6.2), sharex=True)
+    for ax, which, title in ((axes[0], 1, 'mean displacement per axis (no correction)'),
+                             (axes[1], 2, 'network TRE per axis (centerlines)')):
+        for j, name in enumerate(('LR', 'AP', 'IS')):
+            vals = [r[which]['axis'][name] for r in rows]
+            ax.bar(x + (j - 1) * 0.27, vals, 0.27, color=colors[name], alpha=1.0 if which == 2 else 0.55,
+                   label=name)
+        tot = [r[which]['mean'] for r in rows]
+        ax.plot(x, tot, 'k_', ms=14, mew=2, label='|3D| mean')
+        ax.set_ylim(0, 1.25 * max(tot + [v for r in rows for v in r[which]['axis'].values()]))
+        ax.set_ylabel('mm')
+        ax.set_title(title, fontsize=10)
+        ax.grid(axis='y', alpha=0.3)
+        ax.legend(fontsize=8, ncol=4, loc='upper left')
+    axes[1].set_xticks(x, [r[0] for r in rows], fontsize=8)
+    t = pool['tre_centerline_mm']
+    fig.suptitle(f'{patients["patients"]} held-out breathing patients: pooled TRE {t["mean"]:.2f} +- {t["std"]:.2f}'
+                 f' mm (LR {t["axis"]["LR"]:.2f}, AP {t["axis"]["AP"]:.2f}, IS {t["axis"]["IS"]:.2f})', fontsize=10)
+    fig.tight_layout()
+    fig.savefig(png_path, dpi=90)
     plt.close(fig)
     return Path(png_path)
