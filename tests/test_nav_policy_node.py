@@ -56,6 +56,21 @@ def test_centerline_markers_to_points_round_trip_and_errors():
 
 
 @pytest.mark.unit
+def test_branch_slices_split_a_flat_point_array_into_the_markers_the_decoder_reads_back():
+    """What fluoro_motion_node publishes (a ``BranchLine`` per ``branch_slices``) decodes to the same points."""
+    from guidewire_common.ros.conversions import BranchLine, branch_slices, centerline_markers
+    from nav_policy.ros.conversions import centerline_points_mm
+    tree = _ybif()
+    pts = tree.all_points() + np.array([1.0, -2.0, 3.0])
+    slices = branch_slices(tree)
+    assert [bid for bid, _ in slices] == [b.id for b in tree.branches]
+    assert [sl.stop - sl.start for _, sl in slices] == [len(b.points) for b in tree.branches]
+    assert slices[0][1].start == 0 and slices[-1][1].stop == len(pts)
+    msg = centerline_markers(0.5, [BranchLine(bid, pts[sl], 1.0) for bid, sl in slices])
+    np.testing.assert_allclose(centerline_points_mm(msg, tree), pts, atol=1e-9)
+
+
+@pytest.mark.unit
 def test_shape_target_joint_and_command_conversions():
     from sensor_msgs.msg import JointState
 

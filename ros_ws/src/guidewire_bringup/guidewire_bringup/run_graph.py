@@ -41,6 +41,9 @@ def parse_args(argv):
                    help='centerlines the controller sees (default: predicted for the liver\'s dynamic-update, '
                         'truth for the other dynamic-update scenes, rest otherwise)')
     p.add_argument('--rate-factor', type=float, default=1.0, help='sim seconds per wall second')
+    p.add_argument('--catch-up-steps', type=int, default=0,
+                   help="steps the simulator may add to a late tick to keep sim time to the wall clock (0: a loaded "
+                        "machine runs slower than --rate-factor; a soak at real time: 4)")
     p.add_argument('--seed', type=int, default=0, help="seed of initial rotations, targets, noise and (heart, liver) "
                                                        "the tree's growth (0: Table I's trees)")
     p.add_argument('--policy', default=None, help='policy of nav_policy_node (default: the shipped one)')
@@ -68,7 +71,8 @@ def main(argv=None) -> int:
     from guidewire_bringup.core.graph_scenario import GraphOptions, ScenarioError, plan_graph
     try:
         options = GraphOptions(anatomy=a.anatomy, condition=a.condition, shape=a.shape, centerlines=a.centerlines,
-                               rate_factor=a.rate_factor, seed=a.seed, policy=a.policy, driver=a.driver)
+                               rate_factor=a.rate_factor, catch_up_steps=a.catch_up_steps, seed=a.seed,
+                               policy=a.policy, driver=a.driver)
         plan = plan_graph(options)
     except ScenarioError as exc:
         print(f'run_graph: {exc}', file=sys.stderr)
@@ -102,6 +106,7 @@ def _run(a, plan, out: Path) -> int:
     from guidewire_bringup.core.graph_report import plot_run, summarize_run
     from guidewire_bringup.core.processes import NodeProcess, stop_all
     from guidewire_bringup.ros.graph_monitor import GraphMonitor
+    from guidewire_common.ros import conversions as conv
     from guidewire_sim.core.scenes import build_tree, make_motion
 
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
@@ -113,17 +118,14 @@ def _run(a, plan, out: Path) -> int:
 
     tree = build_tree(a.anatomy, a.seed)
     motion = make_motion(tree, plan.motion)
-    slices, start = [], 0
-    for b in tree.branches:
-        slices.append((b.id, slice(start, start + len(b.points))))
-        start += len(b.points)
+    slices = conv.branch_slices(tree)
     sim_p = plan.params['guidewire_sim_node']
     frame_period = 1.0 / float(plan.params['carm_sim_node']['rate_hz'])
     shape_topic = 'guidewire/shape_truth' if a.shape == 'truth' else 'guidewire/tip_shape'
 
     # no rclpy signal handlers: SIGINT is the runner's KeyboardInterrupt (it stops the nodes, then shuts down)
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
-    monitor = GraphMonitor(dt_s=float(sim_p['dt']), frame_period_s=frame_period, shape_topic=shape_topic,
+    monitor = GraphMonitor(tree=tree, dt_s=float(sim_p['dt']), frame_period_s=frame_period, shape_topic=shape_topic,
                            truth_points=motion.points_at if plan.centerlines == 'predicted' else None,
                            frames=a.frames)
     executor = SingleThreadedExecutor()
@@ -187,7 +189,8 @@ def _run(a, plan, out: Path) -> int:
         monitor.destroy_node()
         rclpy.try_shutdown()
     options = {'anatomy': a.anatomy, 'condition': a.condition, 'shape': a.shape, 'centerlines': plan.centerlines,
-               'motion': plan.motion, 'rate_factor': a.rate_factor, 'seed': a.seed, 'policy': a.policy or 'shipped',
+               'motion': plan.motion, 'rate_factor': a.rate_factor,
+               'catch_up_steps': a.catch_up_steps, 'seed': a.seed, 'policy': a.policy or 'shipped',
                'driver': a.driver or 'default', 'nodes': plan.nodes,
                'ros_domain_id': int(os.environ.get('ROS_DOMAIN_ID', '0') or 0)}
     summary = summarize_run(stats, options=options, rtf=rtf, wall_s=wall_s, usage=usage, episodes_wanted=a.episodes)

@@ -28,7 +28,6 @@ values ``latency_ms`` (wall time from the frame's arrival to the centerlines' pu
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -41,13 +40,6 @@ from guidewire_common.ros.node_util import descriptor, run_node
 
 THROTTLE_S = 2.0
 DIAGNOSTIC_NAME = 'fluoro_motion: frame'
-
-
-@dataclass(frozen=True)
-class _BranchView:
-    id: int
-    points: np.ndarray
-    radius: np.ndarray
 
 
 class FluoroMotionNode(Node):
@@ -75,11 +67,7 @@ class FluoroMotionNode(Node):
         tree = build_tree(p['anatomy'], int(p['seed']))
         self.updater = CenterlineUpdater(MotionPredictor.load(p['model']), tree)
         self._radii = {b.id: np.asarray(b.radius, float) * np.ones(len(b.points)) for b in tree.branches}
-        self._slices = []
-        start = 0
-        for b in tree.branches:
-            self._slices.append((b.id, slice(start, start + len(b.points))))
-            start += len(b.points)
+        self._slices = conv.branch_slices(tree)
 
         self._K = None              # (K, width, height) of the newest camera_info
         self._RT = None             # (R, t) of the newest extrinsics
@@ -148,7 +136,7 @@ class FluoroMotionNode(Node):
             self._drop('fluoro/image', exc)
             return
         inference_ms = (time.perf_counter() - t0) * 1e3
-        branches = [_BranchView(bid, points[sl], self._radii[bid]) for bid, sl in self._slices]
+        branches = [conv.BranchLine(bid, points[sl], self._radii[bid]) for bid, sl in self._slices]
         self.pub_centerlines.publish(conv.centerline_markers(t_s, branches, color=(0.1, 0.6, 0.95, 1.0)))
         self.frames += 1
         latency_ms = (time.perf_counter() - arrived) * 1e3

@@ -58,6 +58,8 @@ class GraphOptions:
     shape: str = 'fbg'
     centerlines: str | None = None      #: None: predicted where a motion network exists, else truth / rest
     rate_factor: float = 1.0
+    #: the simulator's ``max_catch_up_steps``: steps a late timer tick may add to keep sim time to the wall clock
+    catch_up_steps: int = 0
     seed: int = 0
     policy: str | None = None
     driver: str | None = None
@@ -71,6 +73,8 @@ class GraphOptions:
             raise ScenarioError(f'centerlines must be one of {CENTERLINES}, got {self.centerlines!r}')
         if not (math.isfinite(self.rate_factor) and 0.01 <= self.rate_factor <= 100.0):
             raise ScenarioError(f'rate factor must be in [0.01, 100], got {self.rate_factor}')
+        if not (isinstance(self.catch_up_steps, int) and 0 <= self.catch_up_steps <= 100):
+            raise ScenarioError(f'catch-up steps must be an integer in [0, 100], got {self.catch_up_steps}')
         if not 0 <= self.seed < 2 ** 31:
             raise ScenarioError(f'seed must be in [0, 2^31), got {self.seed}')
         if self.anatomy not in NAMED and not self.anatomy.endswith('.json'):
@@ -152,6 +156,7 @@ def plan_graph(options: GraphOptions) -> GraphPlan:
             p['motion'] = motion
         plan.params[node] = p
     plan.params['guidewire_sim_node']['rate_factor'] = float(options.rate_factor)
+    plan.params['guidewire_sim_node']['max_catch_up_steps'] = int(options.catch_up_steps)
     if options.policy:
         plan.params['nav_policy_node']['policy'] = options.policy
     if options.driver:

@@ -31,6 +31,7 @@ from std_msgs.msg import Float64MultiArray
 
 from guidewire_common.ros import conversions as conv
 from guidewire_common.ros import fbg_msgs, fluoro_msgs, qos
+from nav_policy.ros.conversions import centerline_points_mm
 
 #: the observer's own queue depth: it must never be the one that loses a message it then reports as lost
 OBSERVER_DEPTH = 500
@@ -100,11 +101,13 @@ class GraphStats:
 
 class GraphMonitor(Node):
     """See the module docstring. ``shape_topic``: the shape the controller steps on; ``truth_points``: t -> (P, 3)
-    mm true centerline points (None: no error figure); ``tree_slices``: (branch id, slice) of ``all_points``."""
+    mm true centerline points (None: no error figure); ``tree``: the anatomy whose centerlines
+    ``vessels/centerlines`` carries (decoded in ``tree.all_points()`` order)."""
 
-    def __init__(self, *, dt_s: float, frame_period_s: float, shape_topic: str, truth_points=None,
+    def __init__(self, *, tree, dt_s: float, frame_period_s: float, shape_topic: str, truth_points=None,
                  frames: int = 4, frame_spacing_s: float = 1.5, **kwargs) -> None:
         super().__init__('graph_monitor', **kwargs)
+        self.tree = tree
         self.stats = GraphStats()
         self.truth_points = truth_points
         self._frames_wanted = frames
@@ -228,9 +231,10 @@ class GraphMonitor(Node):
         need_points = self.truth_points is not None or stamp in self._pending
         if not need_points:
             return
-        msg = deserialize_message(data, conv.MarkerArray)
-        pts = np.concatenate([[[p.x, p.y, p.z] for p in m.points] for m in sorted(msg.markers, key=lambda m: m.id)
-                              if m.points]) / conv.MM
+        try:
+            pts = centerline_points_mm(deserialize_message(data, conv.MarkerArray), self.tree)
+        except ValueError:
+            return      # not this tree's centerlines: no error figure, no frame
         if self.truth_points is not None:
             truth = self.truth_points(stamp)
             if truth.shape == pts.shape:

@@ -6,6 +6,7 @@ everything is unit-testable without DDS. Frames: everything geometric is in ``pa
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Iterable, Mapping, Sequence
 
 import numpy as np
@@ -189,6 +190,25 @@ def path_positions_m(path: Path) -> np.ndarray:
 def point_stamped(t_s: float, point_mm: Sequence[float], frame_id: str = PATIENT_FRAME) -> PointStamped:
     x, y, z = (float(v) * MM for v in point_mm)
     return PointStamped(header=header(t_s, frame_id), point=Point(x=x, y=y, z=z))
+
+
+@dataclass(frozen=True)
+class BranchLine:
+    """One branch as :func:`centerline_markers` draws it: ``id``, ``points`` (K, 3) mm, ``radius`` (K,) or scalar mm."""
+
+    id: int
+    points: np.ndarray
+    radius: np.ndarray | float
+
+
+def branch_slices(tree) -> list[tuple[int, slice]]:
+    """(branch id, slice of ``tree.all_points()``) per branch, in the tree's order (any object whose
+    ``branches`` have ``id`` and ``points``): how a flat (P, 3) point array splits into branches."""
+    out, start = [], 0
+    for b in tree.branches:
+        out.append((int(b.id), slice(start, start + len(b.points))))
+        start += len(b.points)
+    return out
 
 
 def centerline_markers(t_s: float, branches: Iterable, frame_id: str = PATIENT_FRAME,

@@ -112,6 +112,8 @@ class CArmSimNode(Node):
         self._wire_mm: np.ndarray | None = None
         self.dropped = 0
         self.render_ms: list[float] = []
+        self._last_frame_s: float | None = None
+        self.skipped_frames = 0     # frame slots of the rate that were never taken (late ticks)
         self.timer = self.create_timer(self.device.period_s, self._on_timer)   # the node's clock: sim time
         self.get_logger().info(
             f"carm_sim_node ready: anatomy={self.tree.name}, motion={p['motion']}, {self._w}x{self._h} "
@@ -137,6 +139,10 @@ class CArmSimNode(Node):
         t_s = now.nanoseconds * 1e-9
         if t_s <= 0.0:
             return      # no /clock yet
+        if self._last_frame_s is not None and t_s - self._last_frame_s > 1.5 * self.device.period_s:
+            # a tick came late (the node was busy or /clock jumped): the frames between were never taken
+            self.skipped_frames += round((t_s - self._last_frame_s) / self.device.period_s) - 1
+        self._last_frame_s = t_s
         start = time.perf_counter()
         try:
             image = self.device.frame(t_s, self._wire_mm)
@@ -155,6 +161,12 @@ class CArmSimNode(Node):
             pub.publish(msg)
         if self.device.frames == 1:
             self.get_logger().info(f'first frame at t={t_s:.3f} s ({self.render_ms[-1]:.1f} ms to render)')
+
+
+    def destroy_node(self) -> None:
+        self.get_logger().info(f'carm_sim_node: {self.device.frames} frames taken, {self.skipped_frames} frame slots '
+                               f'skipped (late ticks), {self.dropped} wire shapes dropped')
+        super().destroy_node()
 
 
 def main(args=None) -> int:

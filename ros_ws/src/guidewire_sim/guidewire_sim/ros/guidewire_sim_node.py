@@ -18,6 +18,9 @@ name                    default    meaning
 ``wire``                ``auto``   ``heart`` | ``liver`` | ``auto`` (the scene's wire; a file's by its root diameter)
 ``dt``                  0.01       control step, s of sim time [1e-4, 0.1]
 ``rate_factor``         1.0        sim seconds per wall second [0.01, 100]
+``max_catch_up_steps``  0          extra steps one timer tick may take to make up for late ticks, so sim time
+                                   keeps to ``rate_factor`` x wall time on a loaded machine; 0 = a late tick's
+                                   steps are lost (sim time falls behind) [0, 100]
 ``target``              ``''``     target name; ``''`` = the anatomy's first target; ``random`` = one per episode
 ``seed``                0          seeds the generator of initial rotations (and random targets)
 ``initial_rotation``    NaN        rad; NaN = random in [-pi, pi) per episode from the seeded generator
@@ -83,7 +86,7 @@ insertion point with a new initial rotation (sim time keeps running, so the vess
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+import time
 
 import numpy as np
 from rcl_interfaces.msg import ParameterType
@@ -92,6 +95,7 @@ from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray
 
 from guidewire_common.core.device_safety import DeviceSafety, SafetyConfig
+from guidewire_common.core.tick_clock import CatchUpClock
 from guidewire_common.ros import conversions as conv
 from guidewire_common.ros import fbg_msgs, qos
 from guidewire_common.ros.node_util import descriptor, run_node
@@ -124,6 +128,9 @@ class GuidewireSimNode(Node):
         self.declare_parameter('rate_factor', 1.0, descriptor(
             'sim seconds per wall second (1.0 = real time); the node steps every dt/rate_factor wall seconds', D,
             fp_range=(0.01, 100.0)))
+        self.declare_parameter('max_catch_up_steps', 0, descriptor(
+            'extra steps a timer tick may take to make up for late ticks (0: late steps are lost, sim time falls '
+            'behind the wall clock)', N, int_range=(0, 100)))
         self.declare_parameter('target', '', descriptor(
             "target name; '' = the anatomy's first target; 'random' = a random target per episode", S))
         self.declare_parameter('seed', 0, descriptor('seed of the initial-rotation (and random-target) generator',
@@ -154,7 +161,8 @@ class GuidewireSimNode(Node):
             "sensor noise override: pm (arrays) or microstrain (ofdr); NaN = the preset's", D))
 
         p = {name: self.get_parameter(name).value for name in (
-            'anatomy', 'motion', 'wire', 'dt', 'rate_factor', 'target', 'seed', 'initial_rotation',
+            'anatomy', 'motion', 'wire', 'dt', 'rate_factor', 'max_catch_up_steps', 'target', 'seed',
+            'initial_rotation',
             'max_episode_time', 'command_timeout', 'max_push_force', 'max_insertion_speed', 'max_rotation_speed',
             'max_jammed_steps', 'fbg', 'fbg_sensor', 'fbg_noise')}
         if p['motion'] not in MOTIONS:
@@ -213,12 +221,13 @@ class GuidewireSimNode(Node):
         self._start_episode(reset=False)
 
         period = float(p['dt']) / float(p['rate_factor'])
+        self.tick_clock = CatchUpClock(period, int(p['max_catch_up_steps']))
         self.timer = self.create_timer(period, self._on_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(
             f"guidewire_sim_node ready: anatomy={self.tree.name} ({len(self.tree.branches)} branches), "
             f"motion={p['motion']}, wire={wire_name} ({why}), fbg={p['fbg_sensor'] if self.fbg else 'off'}, "
             f"dt={p['dt']} s, rate_factor={p['rate_factor']}, "
-            f"step period {period * 1e3:.2f} ms wall")
+            f"step period {period * 1e3:.2f} ms wall, catch-up up to {self.tick_clock.max_catch_up} steps")
 
     # ---------------------------------------------------------------------------------- episodes
     def _pick_target(self) -> str | None:
@@ -267,7 +276,7 @@ class GuidewireSimNode(Node):
             if float(np.abs(pts - self._centerlines_points).max()) <= CENTERLINE_MOVE_MM:
                 return False
         by_id = self.judge.branches_at(pts)
-        branches = [_BranchView(b.id, by_id[b.id], b.radius) for b in self.tree.branches]
+        branches = [conv.BranchLine(b.id, by_id[b.id], b.radius) for b in self.tree.branches]
         self.pub_centerlines.publish(conv.centerline_markers(t_s, branches))
         self._centerlines_points = np.array(pts, copy=True)
         self._centerlines_time_s = t_s
@@ -284,6 +293,16 @@ class GuidewireSimNode(Node):
             return
 
     def _on_timer(self) -> None:
+        """One step, plus up to ``max_catch_up_steps`` more when ticks came late (``CatchUpClock``); the time an
+        episode reset takes is not made up."""
+        episode = self.episode
+        for _ in range(self.tick_clock.steps_at(time.monotonic())):
+            self._step_once()
+            if self.episode != episode:
+                self.tick_clock.restart(time.monotonic())
+                break
+
+    def _step_once(self) -> None:
         sim = self.sim
         state = sim.state
         safe = self.safety.apply(sim.time_s, state.proximal_force_n if state is not None else 0.0)
@@ -350,13 +369,6 @@ class GuidewireSimNode(Node):
         self.get_logger().info(f'episode {self.episode}: {verdict.outcome} after {t_s - self.episode_start_s:.2f} s '
                                f'({verdict.reason})')
         self._start_episode(reset=True)
-
-
-@dataclass(frozen=True)
-class _BranchView:
-    id: int
-    points: np.ndarray
-    radius: np.ndarray
 
 
 def main(args=None) -> int:
