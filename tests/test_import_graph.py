@@ -174,3 +174,13 @@ if __name__ == '__main__':
         print('cycle:', ' <-> '.join(c))
     for f in cli_imports(g):
         print('cli import:', f)
+
+
+def test_gwnav_help_imports_neither_torch_nor_stable_baselines():
+    """``gwnav --help`` builds every group's parser: that must not wait for the heavy libraries (it took 4.7 s
+    when the motion network's training module and the CT trees were imported for defaults and names; 0.9 s now)."""
+    import subprocess
+    code = ('import sys; from guidewire_bringup import cli; cli.build_parser(); '
+            'print(sorted(m for m in ("torch", "stable_baselines3") if m in sys.modules))')
+    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, timeout=120, check=True)
+    assert out.stdout.strip() == '[]', out.stdout + out.stderr

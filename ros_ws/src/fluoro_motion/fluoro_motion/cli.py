@@ -289,7 +289,7 @@ def add_dataset_commands(sub) -> None:
 
 
 def add_train_command(sub) -> None:
-    from .core.training import TrainConfig
+    from .core.train_config import TrainConfig
     d = TrainConfig()
     p = sub.add_parser('train', help='train the motion network on a dataset (resumable)',
                        description='Train the 2D-encoder / back-projection / 3D-decoder network with the in-plane '

@@ -11,7 +11,7 @@ import sys
 import time
 from pathlib import Path
 
-from guidewire_sim.core.anatomy.ct_trees import ANATOMY_NAMES
+from guidewire_sim.core.anatomy import ANATOMY_NAMES
 from guidewire_sim.core.anatomy.tree import AnatomyError, VesselTree
 
 ORGANS = ('liver', 'heart', 'none')

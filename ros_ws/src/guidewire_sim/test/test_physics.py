@@ -255,11 +255,12 @@ def test_numba_cache_is_keyed_by_every_kernel_source():
     import numba
 
     import guidewire_sim.core as core
-    if os.environ.get('NUMBA_CACHE_DIR'):
+    if core.NUMBA_CACHE_DIR is None:
         pytest.skip('NUMBA_CACHE_DIR set by the user')
     here = Path(core.__file__).parent
     digest = hashlib.sha1(b''.join((here / f).read_bytes() for f in core._KERNEL_SOURCES)).hexdigest()[:16]
-    assert numba.config.CACHE_DIR.endswith(f'numba-{digest}')
+    assert core.NUMBA_CACHE_DIR.endswith(f'numba-{digest}')
+    assert numba.config.CACHE_DIR == core.NUMBA_CACHE_DIR == os.environ['NUMBA_CACHE_DIR']
     kernels = {p.relative_to(here).as_posix() for p in here.rglob('*.py') if '@njit' in p.read_text()}
     assert kernels and set(core._KERNEL_SOURCES) >= kernels, kernels
 

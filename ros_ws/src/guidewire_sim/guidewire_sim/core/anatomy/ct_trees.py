@@ -9,15 +9,13 @@ import math
 
 import numpy as np
 
+from guidewire_sim.core.anatomy import ANATOMY_NAMES  # the names build_anatomy accepts
 from guidewire_sim.core.anatomy.heart import HeartConfig, build_heart, validate_heart
 from guidewire_sim.core.anatomy.liver import LiverConfig, build_liver, validate_liver
 from guidewire_sim.core.anatomy.tree import AnatomyError, Branch, Insertion, Target, VesselTree
 
 __all__ = ['ANATOMY_NAMES', 'HeartConfig', 'LiverConfig', 'build_anatomy', 'build_heart', 'build_liver',
            'fallback_ybif', 'validate_heart', 'validate_liver']
-
-#: Names accepted by :func:`build_anatomy`.
-ANATOMY_NAMES = ('ybif', 'heart', 'liver')
 
 
 def fallback_ybif(angle_deg: float = 35.0, diameter_mm: float = 4.0, length_mm: float = 40.0) -> VesselTree:
