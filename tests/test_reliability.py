@@ -179,6 +179,29 @@ def test_fuzzer_short_form_nav_policy_node_survives_and_keeps_commanding(ros_dom
     assert res['warnings_logged'] >= 1
 
 
+@pytest.mark.ros
+def test_fbg_shape_node_drops_an_insertion_beyond_the_wire(ros_context):
+    """The 10^4-message fuzz silenced fbg_shape_node with "insertion jumps 1 km": the joint state was taken and
+    every sample then integrated a 1 km wire (minutes each). Beyond ``max_insertion_mm`` it is dropped."""
+    from sensor_msgs.msg import JointState
+
+    from fbg_shape.ros.fbg_shape_node import FbgShapeNode
+    node = FbgShapeNode(context=ros_context)
+    try:
+        def joints(insertion_m: float, sec: int) -> JointState:
+            msg = JointState(name=['insertion', 'rotation'], position=[insertion_m, 0.0])
+            msg.header.stamp.sec = sec
+            return msg
+        node._on_joints(joints(0.05, 1))
+        node._on_joints(joints(1000.0, 2))          # 1 km
+        node._on_joints(joints(1.0 + 1e-9, 3))      # just beyond the default 1000 mm
+        assert [round(t) for t, _ in node._insertions] == [1] and node.dropped == 2
+        node._on_joints(joints(0.999, 4))
+        assert [round(t) for t, _ in node._insertions] == [1, 4]
+    finally:
+        node.destroy_node()
+
+
 def _fuzz(fuzz_preset, name, cfg, domain_id):
     return fuzz_preset(name, cfg, domain_id=domain_id)
 

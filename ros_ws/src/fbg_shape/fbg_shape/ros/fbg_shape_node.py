@@ -21,6 +21,8 @@ name                      default           meaning
 ``reference_depth_mm``    6.0               the fibre's pose is taken this deep inside the introducer
 ``step_mm``               0.5               spacing of the published shape over its distal 40 mm (2 mm behind)
 ``max_pose_age``          0.05              s of sim time a sample may be newer than the pose/joints
+``max_insertion_mm``      1000.0            longest insertion a joint state may report (the wire's length:
+                                            beyond it the joint value is malformed and dropped) [1, 10000]
 ========================  ================  =========================================================
 
 Topics (QoS :mod:`guidewire_common.ros.qos`): subscribes ``fbg/strain`` (``sensor_msgs/PointCloud2``, layout
@@ -83,8 +85,14 @@ class FbgShapeNode(Node):
         self.declare_parameter('max_pose_age', 0.05, descriptor(
             's of sim time a strain sample may be newer than the newest introducer pose and joint state', D,
             fp_range=(0.0, 10.0)))
+        # a joint state is malformed beyond the wire's length; the cost of a reconstruction grows with the
+        # insertion (the frames are integrated from the introducer), so one absurd value (1 km) stalled the node
+        self.declare_parameter('max_insertion_mm', 1000.0, descriptor(
+            'longest insertion (mm) a joint state may report; beyond it the message is dropped', D,
+            fp_range=(1.0, 10_000.0)))
         p = {name: self.get_parameter(name).value for name in (
-            'sensor', 'reconstruction', 'wire', 'core_offset_um', 'reference_depth_mm', 'step_mm', 'max_pose_age')}
+            'sensor', 'reconstruction', 'wire', 'core_offset_um', 'reference_depth_mm', 'step_mm', 'max_pose_age',
+            'max_insertion_mm')}
         if p['wire'] not in ('heart', 'liver'):
             raise ValueError(f"wire must be heart or liver, got {p['wire']!r}")
         self.params = p
@@ -132,6 +140,8 @@ class FbgShapeNode(Node):
             ins = float(msg.position[names.index('insertion')]) / conv.MM
             if not math.isfinite(ins):
                 raise ValueError('non-finite insertion')
+            if ins > float(self.params['max_insertion_mm']):
+                raise ValueError(f"insertion {ins:.6g} mm beyond max_insertion_mm {self.params['max_insertion_mm']:g}")
             t = conv.input_stamp_s(msg.header.stamp, 'joint state')
         except (ValueError, IndexError) as exc:
             self._drop('/joint_states', ValueError(f'no usable insertion joint ({exc})'))
