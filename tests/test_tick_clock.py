@@ -38,22 +38,29 @@ def test_without_catch_up_a_late_tick_loses_its_steps():
 
 
 @pytest.mark.unit
-def test_a_backlog_beyond_the_limit_is_dropped_and_counted():
-    c = CatchUpClock(H, 2)
+def test_a_pause_is_made_up_over_the_next_ticks_at_most_max_catch_up_extra_each():
+    """An episode reset of 0.2 s: 20 steps due at the next tick, taken 5 a tick until the clock is caught up."""
+    c = CatchUpClock(H, 4)
     assert c.steps_at(0.0) == 1
-    assert c.steps_at(0.0 + 10.2 * H) == 3          # 10 steps due: 3 taken, 7 dropped
-    assert c.dropped_steps == 7
-    assert c.steps_at(0.0 + 11.2 * H) == 1          # on the grid again from the late tick
-    assert c.steps_at(0.0 + 12.2 * H) == 1
+    t = 0.2
+    taken = [c.steps_at(t)]
+    while taken[-1] > 1:
+        t += H
+        taken.append(c.steps_at(t))
+    assert taken[0] == 5 and max(taken) == 5
+    assert sum(taken) == round(t / H)               # every step from 0 to t taken (the first at 0 too)
+    assert c.dropped_steps == 0
 
 
 @pytest.mark.unit
-def test_restart_forgets_the_backlog():
-    c = CatchUpClock(H, 4)
-    c.steps_at(0.0)
-    c.restart(0.5)                                  # e.g. an episode reset took 0.5 s
-    assert c.steps_at(0.5 + H) == 1
-    assert c.dropped_steps == 0
+def test_a_backlog_beyond_the_limit_is_dropped_and_counted():
+    c = CatchUpClock(H, 2, max_backlog_s=0.05)
+    assert c.steps_at(0.0) == 1
+    assert c.steps_at(10.2 * H) == 3                # 10 due: 4 dropped (backlog limit 1 + 5), 3 of 6 taken
+    assert c.dropped_steps == 4
+    assert c.steps_at(11.2 * H) == 3                # the 3 left + 1 due now, 3 at most
+    assert c.steps_at(12.2 * H) == 2
+    assert c.steps_at(13.2 * H) == 1
 
 
 @pytest.mark.unit
@@ -66,7 +73,8 @@ def test_a_tick_a_period_early_takes_no_step():
 
 
 @pytest.mark.unit
-@pytest.mark.parametrize('period, extra', [(0.0, 1), (-1.0, 1), (math.nan, 1), (H, -1), (H, 1.5)])
-def test_bad_configs_are_refused(period, extra):
+@pytest.mark.parametrize('period, extra, backlog', [(0.0, 1, 0.5), (-1.0, 1, 0.5), (math.nan, 1, 0.5),
+                                                    (H, -1, 0.5), (H, 1.5, 0.5), (H, 1, -1.0), (H, 1, math.inf)])
+def test_bad_configs_are_refused(period, extra, backlog):
     with pytest.raises(ValueError):
-        CatchUpClock(period, extra)
+        CatchUpClock(period, extra, backlog)

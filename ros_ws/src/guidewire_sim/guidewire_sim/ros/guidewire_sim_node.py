@@ -222,6 +222,7 @@ class GuidewireSimNode(Node):
 
         period = float(p['dt']) / float(p['rate_factor'])
         self.tick_clock = CatchUpClock(period, int(p['max_catch_up_steps']))
+        self.steps_taken = 0
         self.timer = self.create_timer(period, self._on_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(
             f"guidewire_sim_node ready: anatomy={self.tree.name} ({len(self.tree.branches)} branches), "
@@ -293,14 +294,16 @@ class GuidewireSimNode(Node):
             return
 
     def _on_timer(self) -> None:
-        """One step, plus up to ``max_catch_up_steps`` more when ticks came late (``CatchUpClock``); the time an
-        episode reset takes is not made up."""
-        episode = self.episode
+        """One step, plus up to ``max_catch_up_steps`` more while ticks are behind the wall clock (late ticks, an
+        episode reset): :class:`~guidewire_common.core.tick_clock.CatchUpClock`."""
         for _ in range(self.tick_clock.steps_at(time.monotonic())):
             self._step_once()
-            if self.episode != episode:
-                self.tick_clock.restart(time.monotonic())
-                break
+            self.steps_taken += 1
+
+    def destroy_node(self) -> None:
+        self.get_logger().info(f'guidewire_sim_node: {self.steps_taken} steps to t={self.sim.time_s:.2f} s, '
+                               f'{self.tick_clock.dropped_steps} steps dropped behind the wall clock')
+        super().destroy_node()
 
     def _step_once(self) -> None:
         sim = self.sim
