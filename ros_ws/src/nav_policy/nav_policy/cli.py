@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 from .arguments import check_finite, cli_errors, positive_int
+from .ceiling_cli import add_ceiling_command
 from .core.driver import DEFAULT_DRIVER, DRIVER_HELP, DRIVERS
 from .core.policies import DEFAULT_POLICY  # noqa: F401  (re-exported: the node and tests take it from here)
 from .core.precision import MATMUL_PRECISIONS, SAC_UPDATES
@@ -18,7 +19,8 @@ from .evaluation_cli import add_eval_commands
 def register_policy(subparsers) -> None:
     p = subparsers.add_parser('policy', help='navigation policy: SAC training, evaluation, Table I, validation trees',
                               description='SAC navigation controller of the paper (section II-A).')
-    sub = p.add_subparsers(dest='policy_command', metavar='{train,eval,table,validate,heldout,bench}', required=True)
+    sub = p.add_subparsers(dest='policy_command', metavar='{train,eval,table,validate,heldout,ceiling,bench}',
+                           required=True)
 
     t = sub.add_parser('train', help='train SAC on the procedural bifurcations (paper settings)',
                        description='Train the SAC policy on procedural Y bifurcations with continuous shape '
@@ -93,6 +95,7 @@ def register_policy(subparsers) -> None:
     b.set_defaults(func=cli_errors(_bench))
 
     add_eval_commands(sub)
+    add_ceiling_command(sub)
 
 
 def _train(args) -> int:
