@@ -284,3 +284,15 @@ def test_topic_stat_counts_gaps_as_lost():
         st.add(k * 0.01)
     st.add(0.02)
     assert (st.count, st.lost, st.out_of_order) == (8, 4, 1)
+
+
+def test_soak_plot_of_memory_samples_and_nothing_without_them(tmp_path):
+    from guidewire_bringup.core.graph_report import plot_soak
+    soak = {'wall_s': 120.0, 'episodes': 3, 'latency_p99_first_ms': 60.0, 'latency_p99_last_ms': 66.0,
+            'rss_growth_percent': {'a_node': 2.0, 'b_node': 0.0},
+            'rss_samples': [[5.0, {'a_node': 100.0, 'b_node': 50.0}], [60.0, {'a_node': 101.0, 'b_node': 50.0}],
+                            [115.0, {'a_node': 102.0, 'b_node': 50.0}]]}
+    path = plot_soak(soak, tmp_path / 'soak.png', 'test')
+    assert path is not None and path.stat().st_size > 10_000 and path.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+    assert plot_soak(dict(soak, rss_samples=soak['rss_samples'][:1]), tmp_path / 'none.png', 'test') is None
+    assert not (tmp_path / 'none.png').exists()

@@ -103,7 +103,7 @@ def _run(a, plan, out: Path) -> int:
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
 
-    from guidewire_bringup.core.graph_report import plot_run, summarize_run
+    from guidewire_bringup.core.graph_report import plot_run, plot_soak, summarize_run
     from guidewire_bringup.core.processes import NodeProcess, stop_all
     from guidewire_bringup.ros.graph_monitor import GraphMonitor
     from guidewire_common.ros import conversions as conv
@@ -197,6 +197,7 @@ def _run(a, plan, out: Path) -> int:
     summary['interrupted'] = interrupted
     if a.duration:
         summary['soak'] = soak_figures(stats, usage, samples, wall_s)
+        plot_soak(summary['soak'], out / 'soak.png', f'{a.anatomy} {a.condition} soak')
     (out / 'summary.json').write_text(json.dumps(summary, indent=2) + '\n')
     png = plot_run(stats.frames, stats.camera, slices, out / 'run.png',
                    f"{a.anatomy} {a.condition}: shape {a.shape}, centerlines {plan.centerlines} "

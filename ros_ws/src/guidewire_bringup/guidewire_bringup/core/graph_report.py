@@ -106,3 +106,36 @@ def plot_run(frames, camera, slices, path: Path, title: str) -> Path | None:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def plot_soak(soak: dict, path: Path, title: str) -> Path | None:
+    """Resident memory of every node over a soak run (``summary['soak']``: ``rss_samples`` as (s, {node: MiB}))
+    relative to its first sample, with the latency p99 of the first and last fifth in the title. None when there
+    are fewer than two samples."""
+    samples = soak.get('rss_samples') or []
+    if len(samples) < 2:
+        return None
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(7.5, 3.6))
+    t_min = np.array([s for s, _ in samples]) / 60.0
+    for name in samples[0][1]:
+        mb = np.array([u.get(name, np.nan) for _, u in samples], float)
+        ax.plot(t_min, 100.0 * (mb / mb[0] - 1.0), marker='.', lw=1.2,
+                label=f'{name} ({mb[0]:.0f} MiB at start, {soak["rss_growth_percent"].get(name, math.nan):+.1f} %)')
+    ax.axhline(10.0, color='0.5', ls='--', lw=0.8)
+    ax.text(t_min[0], 10.3, 'target: < 10 % growth', fontsize=7, color='0.4')
+    ax.set_xlabel('minutes since the first episode')
+    ax.set_ylabel('resident memory vs first sample (%)')
+    ax.legend(fontsize=7, loc='center right')
+    p99 = (soak.get('latency_p99_first_ms'), soak.get('latency_p99_last_ms'))
+    sub = (f'\nframe -> centerlines latency p99 {p99[0]:.0f} ms (first fifth of the frames), '
+           f'{p99[1]:.0f} ms (last fifth)' if None not in p99 else '')
+    ax.set_title(f'{title}: {soak.get("episodes", 0)} episodes in {soak.get("wall_s", 0) / 60:.0f} min{sub}',
+                 fontsize=9)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
