@@ -141,7 +141,6 @@ def test_config_validation():
     ['--anatomy'],
 ])
 def test_cli_bad_arguments(args, capsys):
-    from guidewire_bringup.cli import main
     try:
         rc = main(['policy', 'ceiling', *args])
     except SystemExit as exc:      # argparse's own errors
@@ -154,7 +153,6 @@ def test_cli_bad_arguments(args, capsys):
 def test_cli_writes_json_and_figures(tmp_path, capsys):
     import json
 
-    from guidewire_bringup.cli import main
     rc = main(['policy', 'ceiling', '--anatomy', 'ybif', '--targets', 'T1', '--mode', 'learned', '--rolls', '4',
                '--speeds', '20', '--junctions', '--junction-angles', '30', '--junction-bends', '0', '--out',
                str(tmp_path), '--json'])
@@ -163,3 +161,14 @@ def test_cli_writes_json_and_figures(tmp_path, capsys):
     assert out['anatomies']['ybif']['targets'][0]['learned']['reachable'] == 1.0
     assert out['junctions'][0]['angle_deg'] == 30.0 and 'learned' in out['junctions'][0]
     assert {p.name for p in tmp_path.iterdir()} == {'ceiling.json', 'ceiling_targets.png', 'junction_map.png'}
+
+
+def main(argv: list[str]) -> int:
+    """``gwnav ARGV`` with only the policy group (nav_policy does not depend on guidewire_bringup's ``gwnav``)."""
+    import argparse
+
+    from nav_policy.cli import register_policy
+    parser = argparse.ArgumentParser(prog='gwnav')
+    register_policy(parser.add_subparsers(dest='group', required=True))
+    args = parser.parse_args(argv)
+    return args.func(args)
