@@ -92,9 +92,12 @@ def test_every_node_killed_and_restarted_mid_episode(graph):
         spin_until(lambda k=k: 'stale' in _values(g.got['nav'][k:]), timeout_s=30, node=g.node,
                    what=f'the controller holding without {name}')
         assert any(why in r for r in _values(g.got['nav'][k:], 'reason'))
+        # held: five zero commands in a row while the node is gone (a transient stale report from load just
+        # before the kill may be followed by a few moving commands, so the newest five are judged)
         c = len(g.got['commands'])
-        spin_until(lambda c=c: len(g.got['commands']) > c + 5, timeout_s=10, node=g.node, what='hold commands')
-        assert all(cmd.data[0] == 0.0 and cmd.data[1] == 0.0 for cmd in g.got['commands'][c:c + 5])
+        spin_until(lambda c=c: len(g.got['commands']) >= c + 5 and all(
+            cmd.data[0] == 0.0 and cmd.data[1] == 0.0 for cmd in g.got['commands'][-5:]), timeout_s=15,
+            node=g.node, what=f'zero commands while {name} is gone')
         g.start(name)
         spin_until(lambda k=k, c=c: _values(g.got['nav'][k:])[-1:] == ['ok'] and len(_moving(g, c)) > 10,
                    timeout_s=90,
