@@ -5,7 +5,8 @@
 #
 # usage: scripts/run_graph.sh [--anatomy heart|liver|ybif|FILE.json] [--episodes N (0: until Ctrl-C)]
 #          [--condition static|dynamic|dynamic-update] [--shape fbg|truth] [--centerlines predicted|truth|rest]
-#          [--rate-factor F] [--seed S] [--out DIR] [--duration S] [--record] [--json] [--help]
+#          [--rate-factor F] [--catch-up-steps N] [--frame-nice N] [--seed S] [--out DIR] [--duration S]
+#          [--record] [--json] [--help]
 # Prints one line per episode and the success rate; writes DIR/summary.json, DIR/run.png, DIR/params.yaml,
 # DIR/logs/. Stops every process it started on exit, error, Ctrl-C or SIGTERM.
 # Environment: ROS_DOMAIN_ID (default 0); ROS_AUTOMATIC_DISCOVERY_RANGE (default LOCALHOST: this host only).

@@ -231,7 +231,8 @@ def test_default_plan_is_the_papers_full_pipeline_on_the_liver():
     assert plan.nodes[-1] == 'guidewire_sim_node' and len(plan.nodes) == 5
     assert plan.motion == 'breathing' and plan.centerlines == 'predicted'
     assert plan.remaps['nav_policy_node'] == []
-    assert all(plan.params[n].get('use_sim_time') for n in plan.nodes if n != 'guidewire_sim_node')
+    # on sim time: the node that times itself; the others stamp with their inputs' stamps (no /clock wake-ups)
+    assert {n for n in plan.nodes if plan.params[n].get('use_sim_time')} == {'carm_sim_node'}
 
 
 @pytest.mark.parametrize('kw, nodes, remaps, motion', [

@@ -150,16 +150,17 @@ def test_fuzzer_short_form_guidewire_sim_node_survives(ros_domain_id):
     assert '/joint_states' in res['live_topics'] and res['after']['/joint_states'] > 0
 
 
-#: the /clock cases that crash every node with use_sim_time:=true: rclpy's TimeSource.clock_callback raises
-#: ValueError('Seconds value must not be negative') out of the executor on Clock(clock=Time(sec=-1))
+#: the /clock cases that crash a node with use_sim_time:=true on rclpy's own executor: its
+#: TimeSource.clock_callback raises ValueError('Seconds value must not be negative') on Clock(clock=Time(sec=-1))
 NEGATIVE_CLOCK = ('clock: negative', 'clock.sec=-2147483648')
 
 
 @pytest.mark.ros
-def test_fuzzer_short_form_nav_policy_node_survives_a_negative_clock(ros_domain_id):
+def test_fuzzer_short_form_carm_sim_node_survives_a_negative_clock(ros_domain_id):
+    """carm_sim_node is the scenario's node on sim time (the others stamp with their inputs' stamps)."""
     from guidewire_bringup.reliability.fuzz import FuzzConfig
     from guidewire_bringup.reliability.report import fuzz_preset
-    res = _fuzz(fuzz_preset, 'nav_policy_node', FuzzConfig(count=200, isolate=0, topics=('/clock',)), ros_domain_id)
+    res = _fuzz(fuzz_preset, 'carm_sim_node', FuzzConfig(count=200, isolate=0, topics=('/clock',)), ros_domain_id)
     assert res['verdict'] == 'ok' and res['crashes'] == 0, _why(res)
 
 
@@ -172,7 +173,7 @@ def test_fuzzer_short_form_nav_policy_node_survives_and_keeps_commanding(ros_dom
                 ros_domain_id)
     assert res['verdict'] == 'ok' and res['crashes'] == 0, _why(res)
     assert res['messages_sent'] == 200
-    assert {'/clock', '/guidewire/shape_truth', '/vessels/centerlines_truth', '/navigation/target',
+    assert {'/guidewire/shape_truth', '/vessels/centerlines_truth', '/navigation/target',
             '/joint_states'} <= set(res['topics'])
     assert res['live_topics'] == ['/guidewire_controller/commands']
     assert res['after']['/guidewire_controller/commands'] > 0.3 * res['before']['/guidewire_controller/commands']

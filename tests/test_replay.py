@@ -60,7 +60,8 @@ TOPICS = {
 STEP_TOPICS = ('/clock', '/joint_states', '/fbg/strain', '/guidewire/introducer_pose', '/guidewire/shape_truth')
 FLUORO_IN = ['/clock', '/fluoro/image', '/fluoro/camera_info', '/fluoro/extrinsics']
 FBG_IN = ['/clock', '/fbg/strain', '/guidewire/introducer_pose', '/joint_states']
-NAV_IN = sorted(set(FLUORO_IN + FBG_IN + ['/navigation/target']))
+#: the liver scenario's perception and controller run on their inputs' stamps (use_sim_time false): no /clock
+NAV_IN = sorted(set(FLUORO_IN + FBG_IN + ['/navigation/target']) - {'/clock'})
 
 #: mean centerline error (mm) over the replayed frames: the shipped network measured 1.77 mm on this bag
 #: (model card: 1.72 mm on the breathing test sequence), zeroed weights leave the displacement, ~11 mm
@@ -216,11 +217,14 @@ def wait_ready(procs, pattern_by_proc) -> None:
 
 def play(start_process, domain: int, topics, node, done=lambda: False, settle_s: float = 2.0,
          rate: float = 1.0) -> dict:
-    """Play ``topics`` of the bag (its /clock) at ``rate`` once every one has a subscriber, spinning ``node``
-    meanwhile; after the player exits, spin until ``done()`` or for ``settle_s``. The player's JSON result."""
+    """Play ``topics`` of the bag (with its /clock if ``topics`` has it) at ``rate`` once every one has a
+    subscriber, spinning ``node`` meanwhile; after the player exits, spin until ``done()`` or for ``settle_s``.
+    The player's JSON result."""
     # --wait-for-subscribers waits for one subscriber per topic; several nodes on one topic each need their
     # match (publisher after subscriber: up to ~2.3 s here, ../shared/FACTS.md), hence the delay
-    player = start_process([*GWNAV, 'bag', 'play', str(BAG), '--clock', '--topics', *topics,
+    with_clock = '/clock' in topics      # the bag's own clock, for nodes on sim time
+    player = start_process([*GWNAV, 'bag', 'play', str(BAG), *(['--clock'] if with_clock else []),
+                            '--topics', *topics,
                             '--wait-for-subscribers', '--wait-timeout', '60', '--delay', str(PLAY_DELAY_S),
                             '--rate', str(rate), '--json'], name='player', domain_id=domain)
     executor = node.executor
@@ -232,7 +236,7 @@ def play(start_process, domain: int, topics, node, done=lambda: False, settle_s:
     while time.monotonic() < end and not done():
         executor.spin_once(timeout_sec=0.02)
     result = json.loads(player.output().strip().splitlines()[-1])
-    assert result['clock_source'] == 'bag' and result['messages'] > 0
+    assert result['clock_source'] == ('bag' if with_clock else 'none') and result['messages'] > 0
     return result
 
 

@@ -20,6 +20,11 @@ import time
 from pathlib import Path
 
 NODE_START_TIMEOUT_S = 180.0
+#: nodes that work per fluoroscopy frame (15 Hz, 20-40 ms of CPU a frame): they run at a lower CPU priority so
+#: that on a busy machine the per-step loop (simulator, FBG shape, controller) keeps its 10 ms period and the
+#: images wait instead (a real robot would give its device loop real-time priority)
+FRAME_RATE_NODES = ('carm_sim_node', 'fluoro_motion_node')
+DEFAULT_FRAME_NICE = 8
 
 
 class RunError(RuntimeError):
@@ -41,9 +46,12 @@ def parse_args(argv):
                    help='centerlines the controller sees (default: predicted for the liver\'s dynamic-update, '
                         'truth for the other dynamic-update scenes, rest otherwise)')
     p.add_argument('--rate-factor', type=float, default=1.0, help='sim seconds per wall second')
-    p.add_argument('--catch-up-steps', type=int, default=0,
-                   help="steps the simulator may add to a late tick to keep sim time to the wall clock (0: a loaded "
-                        "machine runs slower than --rate-factor; a soak at real time: 4)")
+    p.add_argument('--catch-up-steps', type=int, default=4,
+                   help="steps the simulator may add to a late tick to keep sim time to the wall clock (0: none, a "
+                        "late tick's steps are lost and a loaded machine runs slower than --rate-factor)")
+    p.add_argument('--frame-nice', type=int, default=DEFAULT_FRAME_NICE,
+                   help=f"nice value of the frame-rate nodes ({', '.join(FRAME_RATE_NODES)}): the 100 Hz loop "
+                        "device -> shape -> controller goes first, the images take the CPU left (0: equal shares)")
     p.add_argument('--seed', type=int, default=0, help="seed of initial rotations, targets, noise and (heart, liver) "
                                                        "the tree's growth (0: Table I's trees)")
     p.add_argument('--policy', default=None, help='policy of nav_policy_node (default: the shipped one)')
@@ -57,6 +65,8 @@ def parse_args(argv):
         p.error('--episodes must be >= 0')
     if not (a.duration >= 0 and a.duration < 1e6):
         p.error('--duration must be in [0, 1e6) s')
+    if not 0 <= a.frame_nice <= 19:
+        p.error('--frame-nice must be in 0..19')
     if not 0 <= a.frames <= 12:
         p.error('--frames must be in 0..12')
     return a
@@ -100,7 +110,8 @@ def main(argv=None) -> int:
 def _run(a, plan, out: Path) -> int:
     import rclpy
     import yaml
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.executors import ExternalShutdownException
+    from rclpy.experimental import EventsExecutor
     from rclpy.signals import SignalHandlerOptions
 
     from guidewire_bringup.core.graph_report import plot_run, plot_soak, summarize_run
@@ -114,7 +125,8 @@ def _run(a, plan, out: Path) -> int:
     params_path = out / 'params.yaml'
     params_path.write_text(yaml.safe_dump(plan.params_file(), sort_keys=False))
     bindir = Path(sys.executable).parent
-    procs = [NodeProcess(n, plan.command(n, bindir, params_path), out / 'logs' / f'{n}.log') for n in plan.nodes]
+    procs = [NodeProcess(n, plan.command(n, bindir, params_path), out / 'logs' / f'{n}.log',
+                         niceness=a.frame_nice if n in FRAME_RATE_NODES else 0) for n in plan.nodes]
 
     tree = build_tree(a.anatomy, a.seed)
     motion = make_motion(tree, plan.motion)
@@ -128,7 +140,9 @@ def _run(a, plan, out: Path) -> int:
     monitor = GraphMonitor(tree=tree, dt_s=float(sim_p['dt']), frame_period_s=frame_period, shape_topic=shape_topic,
                            truth_points=motion.points_at if plan.centerlines == 'predicted' else None,
                            frames=a.frames)
-    executor = SingleThreadedExecutor()
+    # the monitor takes ~700 messages/s; rclpy's C++ events executor spends a fraction of the Python executor's
+    # CPU per message, and that CPU is the graph's (2 cores at 1x real time)
+    executor = EventsExecutor()
     executor.add_node(monitor)
     recorder = None
     samples: list[tuple[float, dict]] = []       # (s since the episodes began, rss MiB per node), with --duration
@@ -160,7 +174,7 @@ def _run(a, plan, out: Path) -> int:
                 samples.append((time.monotonic() - wall_episodes,
                                 {p.name: p.usage().get('rss_mb') for p in procs}))
                 last_usage = time.monotonic()
-            executor.spin_once(timeout_sec=0.05)
+            _spin_for(executor, 0.1)
             eps = monitor.stats.episodes
             while reported < len(eps):
                 e = eps[reported]
@@ -190,7 +204,8 @@ def _run(a, plan, out: Path) -> int:
         rclpy.try_shutdown()
     options = {'anatomy': a.anatomy, 'condition': a.condition, 'shape': a.shape, 'centerlines': plan.centerlines,
                'motion': plan.motion, 'rate_factor': a.rate_factor,
-               'catch_up_steps': a.catch_up_steps, 'seed': a.seed, 'policy': a.policy or 'shipped',
+               'catch_up_steps': a.catch_up_steps, 'frame_nice': a.frame_nice, 'seed': a.seed,
+               'policy': a.policy or 'shipped',
                'driver': a.driver or 'default', 'nodes': plan.nodes,
                'ros_domain_id': int(os.environ.get('ROS_DOMAIN_ID', '0') or 0)}
     summary = summarize_run(stats, options=options, rtf=rtf, wall_s=wall_s, usage=usage, episodes_wanted=a.episodes)
@@ -232,6 +247,13 @@ def soak_figures(stats, usage: dict, samples: list, wall_s: float) -> dict:
             'rss_growth_percent': growth, 'rss_samples': samples,
             'latency_p99_first_ms': round(float(np.percentile(lat[:fifth], 99)), 3) if len(lat) else None,
             'latency_p99_last_ms': round(float(np.percentile(lat[-fifth:], 99)), 3) if len(lat) else None}
+
+
+def _spin_for(executor, wall_s: float) -> None:
+    """Take callbacks for about ``wall_s`` seconds (the checks between them cost more than the callbacks)."""
+    end = time.monotonic() + wall_s
+    while (left := end - time.monotonic()) > 0:
+        executor.spin_once(timeout_sec=left)
 
 
 def _wait_on_graph(executor, monitor, proc, procs) -> None:

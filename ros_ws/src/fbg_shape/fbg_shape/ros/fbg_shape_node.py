@@ -171,7 +171,7 @@ class FbgShapeNode(Node):
             self._drop('fbg/strain', exc)
             return
         self._recon_ms.append((time.perf_counter() - start) * 1e3)
-        self.pub_shape.publish(conv.shape_path(t_s, positions, frames[:-1]))
+        self.pub_shape.publish(conv.shape_path_bytes(t_s, positions, frames[:-1]))
         self.samples += 1
         if t_s - self._last_diag_s >= 1.0:
             self._publish_diagnostics(t_s)

@@ -33,7 +33,7 @@ carm_sim_node:
     threads: 1
 fbg_shape_node:
   ros__parameters:
-    use_sim_time: true
+    use_sim_time: false
     sensor: legacy-dense
     reconstruction: interpolation
     wire: heart
@@ -42,13 +42,13 @@ fbg_shape_node:
     max_pose_age: 0.05
 fluoro_motion_node:
   ros__parameters:
-    use_sim_time: true
+    use_sim_time: false
     anatomy: ybif
     seed: 0
     threads: 1
 nav_policy_node:
   ros__parameters:
-    use_sim_time: true
+    use_sim_time: false
     anatomy: ybif
     anatomy_seed: 0
     wire: auto

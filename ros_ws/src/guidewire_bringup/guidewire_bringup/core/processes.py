@@ -32,6 +32,7 @@ class NodeProcess:
     name: str
     cmd: list[str]
     log_path: Path
+    niceness: int = 0       #: added to the child's nice value (lower CPU priority) before it runs
     popen: subprocess.Popen | None = None
     cpu_start: tuple[float, float] | None = None        # (wall, cpu seconds) when the measurement started
     peak_rss_mb: float = 0.0
@@ -42,9 +43,14 @@ class NodeProcess:
         log = open(self.log_path, 'wb')
         try:
             self.popen = subprocess.Popen(self.cmd, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
-                                          env=env, start_new_session=True, preexec_fn=_die_with_parent)
+                                          env=env, start_new_session=True, preexec_fn=self._prepare_child)
         finally:
             log.close()
+
+    def _prepare_child(self) -> None:   # runs in the child between fork and exec
+        _die_with_parent()
+        if self.niceness:
+            os.nice(self.niceness)
 
     @property
     def pid(self) -> int:

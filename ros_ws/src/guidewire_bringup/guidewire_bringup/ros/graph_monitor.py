@@ -4,7 +4,7 @@ It subscribes like any other node (raw, serialized messages where it only counts
 measures from outside what a user of the graph would:
 
 - **episodes** from ``navigation/episode`` (every outcome but ``running``);
-- **real-time factor**: sim seconds of ``/clock`` per wall second;
+- **real-time factor**: sim seconds per wall second, from the ``/joint_states`` stamps (one per step);
 - **rate** of every topic (messages per sim second) and **loss** on the reliable per-step streams, from gaps in
   their header stamps (``/joint_states`` and ``fbg/strain`` every ``dt``; ``fluoro/image`` every frame period);
 - **frame -> centerlines latency**: wall time from a ``fluoro/image`` arriving here to the ``vessels/centerlines``
@@ -13,6 +13,10 @@ measures from outside what a user of the graph would:
   controller steps on arrived here (an upper bound of the shape's age when the command was computed);
 - the predicted centerlines' error against the true vessels at the frame's sim time (``truth_points(t)``);
 - up to ``frames`` fluoroscopy frames of the first episode, with the wire and both centerlines, for ``run.png``.
+
+Every subscriber of a 100 Hz stream costs its publisher a send per step, so the observer leaves out ``/clock`` and
+drops ``guidewire/shape_truth`` (the wire in the pictures) once its frames are taken, unless the controller steps
+on that shape.
 """
 from __future__ import annotations
 
@@ -26,7 +30,6 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message
-from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64MultiArray
 
 from guidewire_common.ros import conversions as conv
@@ -133,9 +136,11 @@ class GraphMonitor(Node):
                    ('vessels/centerlines_truth', conv.MarkerArray, qos.CENTERLINES, None),
                    ('fluoro_motion/diagnostics', DiagnosticArray, qos.DIAGNOSTICS, 4),
                    ('fbg_shape/diagnostics', DiagnosticArray, qos.DIAGNOSTICS, 4)]
+        self._subs = {}
         for topic, mtype, profile, off in streams:
             self.stats.topics[topic] = TopicStat(expected.get(topic))
-            self.create_subscription(mtype, topic, self._counter(topic, off), deep(profile), raw=True)
+            self._subs[topic] = self.create_subscription(mtype, topic, self._counter(topic, off), deep(profile),
+                                                         raw=True)
         self.stats.topics['fluoro/image'] = TopicStat(expected['fluoro/image'])
         self.create_subscription(fluoro_msgs.Image, 'fluoro/image', self._on_image, deep(qos.FLUORO), raw=True)
         self.stats.topics['vessels/centerlines'] = TopicStat()
@@ -144,8 +149,6 @@ class GraphMonitor(Node):
         self.stats.topics['guidewire_controller/commands'] = TopicStat()
         self.create_subscription(Float64MultiArray, 'guidewire_controller/commands', self._on_command,
                                  deep(qos.COMMANDS), raw=True)
-        self.stats.topics['/clock'] = TopicStat()
-        self.create_subscription(Clock, '/clock', self._on_clock, deep(qos.CLOCK), raw=True)
         self.stats.topics['navigation/episode'] = TopicStat()
         self.create_subscription(DiagnosticArray, 'navigation/episode', self._on_episode, qos.EPISODE)
         self._shape_topic = shape_topic
@@ -157,7 +160,10 @@ class GraphMonitor(Node):
         stat = self.stats.topics[topic]
 
         def callback(data: bytes) -> None:
-            stat.add(raw_stamp_s(data, stamp_offset) if stamp_offset is not None else marker_array_stamp_s(data))
+            stamp = raw_stamp_s(data, stamp_offset) if stamp_offset is not None else marker_array_stamp_s(data)
+            stat.add(stamp)
+            if topic == '/joint_states':
+                self._clock_sample(stamp)
             if topic == self._shape_topic:
                 self._shape_wall = time.perf_counter()
             if topic == 'guidewire/shape_truth':
@@ -170,9 +176,9 @@ class GraphMonitor(Node):
                 self.stats.camera = (K, R, t)
         return callback
 
-    def _on_clock(self, data: bytes) -> None:
-        t = raw_stamp_s(data)
-        self.stats.topics['/clock'].add(t)
+    def _clock_sample(self, t: float) -> None:
+        """Sim time from the device's joint states (one per step, stamped with the step's time): the real-time
+        factor without a /clock subscription (each subscriber costs the simulator a send per step)."""
         wall = time.monotonic()
         if wall - self._last_clock_keep >= 0.05:
             self.stats.clock.append((wall, t))
@@ -201,6 +207,16 @@ class GraphMonitor(Node):
         self.stats.episodes.append(dict(f, stamp_s=conv.to_seconds(msg.header.stamp)))
         if idx == self._first_episode:
             self._next_frame_s = None          # the pictures show the first episode only
+            self._release_truth_shape()
+
+    def _release_truth_shape(self) -> None:
+        """Stop taking ``guidewire/shape_truth`` (100 Hz) once no picture needs the wire, unless it is the
+        controller's shape (then it times the commands)."""
+        sub = self._subs.pop('guidewire/shape_truth', None)
+        if sub is not None and self._shape_topic != 'guidewire/shape_truth':
+            self.destroy_subscription(sub)
+        elif sub is not None:
+            self._subs['guidewire/shape_truth'] = sub
 
     # ---------------------------------------------------------------------------------- frames
     def _on_image(self, data: bytes) -> None:
@@ -219,6 +235,8 @@ class GraphMonitor(Node):
             frame = CapturedFrame(stamp, image, wire, truth)
             self._pending[stamp] = frame
             self._next_frame_s = stamp + self._frame_spacing_s
+            if len(self.stats.frames) + len(self._pending) >= self._frames_wanted:
+                self._release_truth_shape()
 
     def _on_centerlines(self, data: bytes) -> None:
         stamp = marker_array_stamp_s(data)

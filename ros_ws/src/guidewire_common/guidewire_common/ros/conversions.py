@@ -14,10 +14,13 @@ from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Point, PointStamped, Pose, PoseStamped
 from nav_msgs.msg import Path
+from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import ColorRGBA, Header
 from visualization_msgs.msg import Marker, MarkerArray
+
+from guidewire_common.ros.path_cdr import DecodedPath, decode_path, encode_path
 
 MM = 1e-3                     # metres per millimetre
 PATIENT_FRAME = 'patient'
@@ -56,9 +59,14 @@ def to_seconds(t: Time) -> float:
 def input_stamp_s(t: Time, what: str = 'message') -> float:
     """The seconds of an input message's stamp; ValueError unless it is a time this graph can use again
     (0 <= t < :data:`MAX_STAMP_S`, nanoseconds below one second): a node re-stamps its outputs with it."""
-    if t.sec < 0 or t.nanosec >= 1_000_000_000:
-        raise ValueError(f'{what} has an invalid stamp (sec {t.sec}, nanosec {t.nanosec})')
-    s = to_seconds(t)
+    return input_stamp_parts_s(t.sec, t.nanosec, what)
+
+
+def input_stamp_parts_s(sec: int, nanosec: int, what: str = 'message') -> float:
+    """:func:`input_stamp_s` of a stamp given as its two fields (a message decoded without rclpy)."""
+    if sec < 0 or nanosec >= 1_000_000_000:
+        raise ValueError(f'{what} has an invalid stamp (sec {sec}, nanosec {nanosec})')
+    s = sec + nanosec * 1e-9
     if s >= MAX_STAMP_S:
         raise ValueError(f'{what} is stamped {s:.0f} s, beyond what this graph can stamp')
     return s
@@ -157,11 +165,8 @@ def node_frames(frames: np.ndarray) -> np.ndarray:
     return np.concatenate([frames, frames[-1:]], axis=0)
 
 
-def shape_path(t_s: float, positions_mm: np.ndarray, frames: np.ndarray, first_free_node: int = 0,
-               frame_id: str = PATIENT_FRAME) -> Path:
-    """``nav_msgs/Path`` of the inserted wire: one pose per node ``first_free_node..n`` (proximal to tip), position
-    in metres, orientation = the material frame (m1, m2, t) of the edge leaving the node (the tip node takes the
-    last edge's frame)."""
+def _shape_arrays(positions_mm: np.ndarray, frames: np.ndarray, first_free_node: int) -> tuple[np.ndarray, np.ndarray]:
+    """(positions (K, 3) m, quaternions (K, 4) xyzw) of the nodes ``first_free_node..n`` (:func:`shape_path`)."""
     positions_mm = np.asarray(positions_mm, dtype=float)
     if positions_mm.ndim != 2 or positions_mm.shape[1] != 3:
         raise ValueError(f'positions_mm must be (n+1, 3), got {positions_mm.shape}')
@@ -169,17 +174,39 @@ def shape_path(t_s: float, positions_mm: np.ndarray, frames: np.ndarray, first_f
     if frames.shape != (len(positions_mm) - 1, 3, 3):
         raise ValueError(f'frames must be ({len(positions_mm) - 1}, 3, 3), got {frames.shape}')
     first = int(np.clip(first_free_node, 0, len(positions_mm) - 1))
-    pos_m = (positions_mm[first:] * MM).tolist()
-    quats = quaternions_from_frames(node_frames(frames)[first:]).tolist()
+    return positions_mm[first:] * MM, quaternions_from_frames(node_frames(frames)[first:])
+
+
+def shape_path(t_s: float, positions_mm: np.ndarray, frames: np.ndarray, first_free_node: int = 0,
+               frame_id: str = PATIENT_FRAME) -> Path:
+    """``nav_msgs/Path`` of the inserted wire: one pose per node ``first_free_node..n`` (proximal to tip), position
+    in metres, orientation = the material frame (m1, m2, t) of the edge leaving the node (the tip node takes the
+    last edge's frame). The nodes publish :func:`shape_path_bytes`, the same message serialized."""
+    pos, quat = _shape_arrays(positions_mm, frames, first_free_node)
     hdr = header(t_s, frame_id)
     poses = []
-    for (x, y, z), (qx, qy, qz, qw) in zip(pos_m, quats):
+    for (x, y, z), (qx, qy, qz, qw) in zip(pos.tolist(), quat.tolist()):
         ps = PoseStamped(header=hdr)
         p, o = ps.pose.position, ps.pose.orientation
         p.x, p.y, p.z = x, y, z
         o.x, o.y, o.z, o.w = qx, qy, qz, qw
         poses.append(ps)
     return Path(header=hdr, poses=poses)
+
+
+def shape_path_bytes(t_s: float, positions_mm: np.ndarray, frames: np.ndarray, first_free_node: int = 0,
+                     frame_id: str = PATIENT_FRAME) -> bytes:
+    """:func:`shape_path` already serialized (``Publisher.publish`` sends bytes as they are), encoded with numpy
+    (:mod:`guidewire_common.ros.path_cdr`): 300 poses take ~0.01 ms instead of ~2.3 ms."""
+    pos, quat = _shape_arrays(positions_mm, frames, first_free_node)
+    t = stamp(t_s)
+    return encode_path(t.sec, t.nanosec, frame_id, pos, quat)
+
+
+def decode_shape_path(data: bytes) -> DecodedPath:
+    """A serialized ``nav_msgs/Path`` (a ``raw=True`` subscription's message) -> :class:`DecodedPath`; any valid
+    Path decodes (unusual ones through rclpy), a malformed one raises ``ValueError``."""
+    return decode_path(data, fallback=lambda b: deserialize_message(b, Path))
 
 
 def path_positions_m(path: Path) -> np.ndarray:

@@ -108,7 +108,8 @@ class CArmSimNode(Node):
         self.pub_image = self.create_publisher(fluoro_msgs.Image, 'fluoro/image', qos.FLUORO)
         self.pub_info = self.create_publisher(fluoro_msgs.CameraInfo, 'fluoro/camera_info', qos.FLUORO)
         self.pub_extrinsics = self.create_publisher(fluoro_msgs.TransformStamped, 'fluoro/extrinsics', qos.FLUORO)
-        self.create_subscription(conv.Path, 'guidewire/shape_truth', self._on_shape, qos.SHAPE)
+        # raw: a shape of hundreds of poses decodes with numpy (conv.decode_shape_path), not pose by pose
+        self.create_subscription(conv.Path, 'guidewire/shape_truth', self._on_shape, qos.SHAPE, raw=True)
         self._wire_mm: np.ndarray | None = None
         self.dropped = 0
         self.render_ms: list[float] = []
@@ -120,13 +121,14 @@ class CArmSimNode(Node):
             f"{p['encoding']}, LAO {p['lao_deg']:.0f} deg, {p['rate_hz']} Hz of sim time, "
             f"{'contrast' if p['contrast'] else 'non-contrast'}, noise {'on' if p['noise'] else 'off'}")
 
-    def _on_shape(self, msg) -> None:
+    def _on_shape(self, data: bytes) -> None:
         try:
-            pts = conv.path_positions_m(msg) / conv.MM
+            path = conv.decode_shape_path(data)
+            pts = path.positions_m / conv.MM
             if len(pts) < 2 or not np.all(np.isfinite(pts)):
                 raise ValueError(f'{len(pts)} poses or non-finite positions')
-            if msg.header.frame_id not in ('', conv.PATIENT_FRAME):
-                raise ValueError(f'frame {msg.header.frame_id!r}, expected {conv.PATIENT_FRAME!r}')
+            if path.frame_id not in ('', conv.PATIENT_FRAME):
+                raise ValueError(f'frame {path.frame_id!r}, expected {conv.PATIENT_FRAME!r}')
         except ValueError as exc:
             self.dropped += 1
             self.get_logger().warning(f'dropping a message on guidewire/shape_truth: {exc} '

@@ -326,7 +326,7 @@ class GuidewireSimNode(Node):
         self.pub_clock.publish(conv.clock(t))
         self.pub_joints.publish(conv.joint_state(t, state.insertion_mm, state.rotation_rad, result.applied,
                                                  state.proximal_force_n, state.proximal_torque_nmm))
-        self.pub_shape.publish(conv.shape_path(t, state.positions_mm, state.frames, state.first_free_node))
+        self.pub_shape.publish(conv.shape_path_bytes(t, state.positions_mm, state.frames, state.first_free_node))
         if self.fbg is not None:
             self._publish_fbg(t, state)
         pts = sim.centerline_points_now() if self.moving else None

@@ -14,7 +14,14 @@ import numpy as np
 from std_msgs.msg import Float64MultiArray
 from visualization_msgs.msg import Marker
 
-from guidewire_common.ros.conversions import MM, PATIENT_FRAME, input_stamp_s, path_positions_m
+from guidewire_common.ros.conversions import (
+    MM,
+    PATIENT_FRAME,
+    decode_shape_path,
+    input_stamp_parts_s,
+    input_stamp_s,
+    path_positions_m,
+)
 
 
 class InputError(ValueError):
@@ -39,7 +46,28 @@ def shape_mm(msg) -> np.ndarray:
     _check_frame(msg.header.frame_id, 'tip shape')
     if not msg.poses:
         raise InputError('tip shape has no poses')
-    p = path_positions_m(msg) / MM
+    return _finite_shape(path_positions_m(msg) / MM)
+
+
+def shape_from_cdr(data: bytes) -> tuple[float, np.ndarray]:
+    """A serialized ``nav_msgs/Path`` (a ``raw=True`` subscription's message) -> ``(stamp s, positions (K, 3)
+    mm)``, decoded with numpy (:func:`guidewire_common.ros.conversions.decode_shape_path`); the checks of
+    :func:`shape_mm` and :func:`stamp_s`."""
+    try:
+        path = decode_shape_path(data)
+    except ValueError as exc:
+        raise InputError(f'tip shape is not a nav_msgs/Path: {exc}') from exc
+    _check_frame(path.frame_id, 'tip shape')
+    if not len(path.positions_m):
+        raise InputError('tip shape has no poses')
+    try:
+        t = input_stamp_parts_s(path.sec, path.nanosec)
+    except ValueError as exc:
+        raise InputError(str(exc)) from exc
+    return t, _finite_shape(path.positions_m / MM)
+
+
+def _finite_shape(p: np.ndarray) -> np.ndarray:
     if not np.all(np.isfinite(p)):
         raise InputError('tip shape contains NaN or inf')
     return p

@@ -153,7 +153,8 @@ class NavPolicyNode(Node):
 
         self.pub_commands = self.create_publisher(conv.Float64MultiArray, 'guidewire_controller/commands',
                                                   qos.COMMANDS)
-        self.create_subscription(sim_conv.Path, 'guidewire/tip_shape', self._on_shape, qos.SHAPE)
+        # raw: hundreds of poses at 100 Hz decode with numpy (conv.shape_from_cdr), not pose by pose
+        self.create_subscription(sim_conv.Path, 'guidewire/tip_shape', self._on_shape, qos.SHAPE, raw=True)
         self.create_subscription(sim_conv.MarkerArray, 'vessels/centerlines', self._on_centerlines, qos.CENTERLINES)
         self.create_subscription(sim_conv.PointStamped, 'navigation/target', self._on_target, qos.TARGET)
         self.create_subscription(sim_conv.JointState, '/joint_states', self._on_joints, qos.JOINT_STATES)
@@ -208,11 +209,10 @@ class NavPolicyNode(Node):
         if self._target_name is not None and self._stale() is not None:
             self._hold()
 
-    def _on_shape(self, msg) -> None:
+    def _on_shape(self, data: bytes) -> None:
         try:
-            shape = sensed_shape(conv.shape_mm(msg), self.insertion_direction,
-                                 self.controller.config.sensed_length_mm)
-            t = conv.stamp_s(msg)
+            t, shape_mm = conv.shape_from_cdr(data)
+            shape = sensed_shape(shape_mm, self.insertion_direction, self.controller.config.sensed_length_mm)
         except ValueError as exc:
             self._drop('guidewire/tip_shape', exc)
             return
