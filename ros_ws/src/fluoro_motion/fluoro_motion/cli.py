@@ -9,6 +9,8 @@ import json
 import sys
 from pathlib import Path
 
+from guidewire_common.core.cli_checks import nonfinite_option
+
 PACKAGE_DIR = Path(__file__).resolve().parent
 #: the shipped weights (see models/README.md for the command that made them)
 DEFAULT_MODEL = PACKAGE_DIR / 'models' / 'motion_net.pt'
@@ -20,17 +22,6 @@ def _error(msg: str) -> int:
     return 2
 
 
-def _bad_float(args, *names: str) -> str | None:
-    """The one-line reason when one of the float options ``names`` (dests) is NaN or infinite."""
-    import math
-    for name in names:
-        value = getattr(args, name, None)
-        for v in (value if isinstance(value, (list, tuple)) else [value]):
-            if v is not None and not math.isfinite(v):
-                return f'--{name.replace("_", "-")} must be a finite number, got {v}'
-    return None
-
-
 def _dataset_dir(path: str, what: str) -> str | None:
     """The one-line reason when ``path`` is not a folder (a missing one is the reader's to report)."""
     p = Path(path)
@@ -40,7 +31,7 @@ def _dataset_dir(path: str, what: str) -> str | None:
 
 
 def cmd_dataset(args) -> int:
-    bad = _bad_float(args, 'max_amplitude', 'sigma_mm', 'wire_probability', 'noise_probability', 'lao', 'cranial')
+    bad = nonfinite_option(args, 'max_amplitude', 'sigma_mm', 'wire_probability', 'noise_probability', 'lao', 'cranial')
     if bad:
         return _error(bad)
     if Path(args.out).exists() and not Path(args.out).is_dir():
@@ -85,7 +76,7 @@ def cmd_dataset(args) -> int:
 
 
 def cmd_testseq(args) -> int:
-    bad = _bad_float(args, 'cycles', 'dose', 'lao', 'cranial')
+    bad = nonfinite_option(args, 'cycles', 'dose', 'lao', 'cranial')
     if bad:
         return _error(bad)
     if Path(args.out).exists() and not Path(args.out).is_dir():
@@ -121,7 +112,7 @@ def cmd_testseq(args) -> int:
 
 
 def cmd_train(args) -> int:
-    bad = (_bad_float(args, 'epochs', 'lr', 'width', 'max_minutes') or _dataset_dir(args.data, '--data')
+    bad = (nonfinite_option(args, 'epochs', 'lr', 'width', 'max_minutes') or _dataset_dir(args.data, '--data')
            or _dataset_dir(args.out, '--out'))
     if bad:
         return _error(bad)

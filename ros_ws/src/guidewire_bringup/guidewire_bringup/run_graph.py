@@ -20,10 +20,10 @@ import time
 from pathlib import Path
 
 NODE_START_TIMEOUT_S = 180.0
-#: nodes that work per fluoroscopy frame (15 Hz, 20-40 ms of CPU a frame): they run at a lower CPU priority so
-#: that on a busy machine the per-step loop (simulator, FBG shape, controller) keeps its 10 ms period and the
-#: images wait instead (a real robot would give its device loop real-time priority)
-FRAME_RATE_NODES = ('carm_sim_node', 'fluoro_motion_node')
+#: the simulated C-arm renders a frame in 25-40 ms of CPU at 15 Hz: it runs at a lower CPU priority so that on a
+#: busy machine the control loop (simulator, FBG shape, motion network, controller) keeps its pace and a late
+#: frame waits instead (the real C-arm is a machine of its own)
+FRAME_RATE_NODES = ('carm_sim_node',)
 DEFAULT_FRAME_NICE = 8
 
 
@@ -46,9 +46,10 @@ def parse_args(argv):
                    help='centerlines the controller sees (default: predicted for the liver\'s dynamic-update, '
                         'truth for the other dynamic-update scenes, rest otherwise)')
     p.add_argument('--rate-factor', type=float, default=1.0, help='sim seconds per wall second')
-    p.add_argument('--catch-up-steps', type=int, default=4,
-                   help="steps the simulator may add to a late tick to keep sim time to the wall clock (0: none, a "
-                        "late tick's steps are lost and a loaded machine runs slower than --rate-factor)")
+    p.add_argument('--catch-up-steps', type=int, default=0,
+                   help="steps the simulator may add to a late tick to keep sim time to the wall clock (0: a loaded "
+                        "machine runs slower than --rate-factor, and the controller keeps its 10 ms loop; with "
+                        "catch-up on a starved machine the controller lags its steps)")
     p.add_argument('--frame-nice', type=int, default=DEFAULT_FRAME_NICE,
                    help=f"nice value of the frame-rate nodes ({', '.join(FRAME_RATE_NODES)}): the 100 Hz loop "
                         "device -> shape -> controller goes first, the images take the CPU left (0: equal shares)")

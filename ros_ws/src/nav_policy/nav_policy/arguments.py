@@ -3,9 +3,10 @@ from __future__ import annotations
 
 import argparse
 import functools
-import math
 import sys
 from pathlib import Path
+
+from guidewire_common.core.cli_checks import nonfinite_option
 
 
 def cli_errors(func):
@@ -37,13 +38,11 @@ def nonneg_int(text: str) -> int:
 
 
 def check_finite(args, *names: str) -> None:
-    """ValueError naming the option when one of the float options ``names`` (dests; each value of an ``nargs``
-    list) is NaN or infinite: checked before the command starts, whether or not the option is used then."""
-    for name in names:
-        value = getattr(args, name, None)
-        for v in value if isinstance(value, (list, tuple)) else [value]:
-            if v is not None and not math.isfinite(v):
-                raise ValueError(f'--{name.replace("_", "-")} must be a finite number, got {v}')
+    """ValueError naming the option when one of the float options ``names`` is NaN or infinite
+    (:func:`guidewire_common.core.cli_checks.nonfinite_option`)."""
+    bad = nonfinite_option(args, *names)
+    if bad is not None:
+        raise ValueError(bad)
 
 
 def check_file(path: str | None, option: str) -> None:
