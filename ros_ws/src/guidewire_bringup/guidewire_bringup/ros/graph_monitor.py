@@ -136,11 +136,11 @@ class GraphMonitor(Node):
                    ('vessels/centerlines_truth', conv.MarkerArray, qos.CENTERLINES, None),
                    ('fluoro_motion/diagnostics', DiagnosticArray, qos.DIAGNOSTICS, 4),
                    ('fbg_shape/diagnostics', DiagnosticArray, qos.DIAGNOSTICS, 4)]
-        self._subs = {}
+        subs = {}
         for topic, mtype, profile, off in streams:
             self.stats.topics[topic] = TopicStat(expected.get(topic))
-            self._subs[topic] = self.create_subscription(mtype, topic, self._counter(topic, off), deep(profile),
-                                                         raw=True)
+            subs[topic] = self.create_subscription(mtype, topic, self._counter(topic, off), deep(profile), raw=True)
+        self._truth_shape_sub = subs['guidewire/shape_truth']
         self.stats.topics['fluoro/image'] = TopicStat(expected['fluoro/image'])
         self.create_subscription(fluoro_msgs.Image, 'fluoro/image', self._on_image, deep(qos.FLUORO), raw=True)
         self.stats.topics['vessels/centerlines'] = TopicStat()
@@ -212,11 +212,9 @@ class GraphMonitor(Node):
     def _release_truth_shape(self) -> None:
         """Stop taking ``guidewire/shape_truth`` (100 Hz) once no picture needs the wire, unless it is the
         controller's shape (then it times the commands)."""
-        sub = self._subs.pop('guidewire/shape_truth', None)
-        if sub is not None and self._shape_topic != 'guidewire/shape_truth':
-            self.destroy_subscription(sub)
-        elif sub is not None:
-            self._subs['guidewire/shape_truth'] = sub
+        if self._truth_shape_sub is not None and self._shape_topic != 'guidewire/shape_truth':
+            self.destroy_subscription(self._truth_shape_sub)
+            self._truth_shape_sub = None
 
     # ---------------------------------------------------------------------------------- frames
     def _on_image(self, data: bytes) -> None:
