@@ -83,10 +83,12 @@ def test_record_read_back_and_play(start_process, ros_node, tmp_path):
         assert [d for d, _ in by_mcap[t]] == in_bag[t], t
     assert bytes(by_mcap['/fluoro/image'][7][1].data) == bytes(make_message('/fluoro/image', 7).data)
 
-    # play at 2x into fresh subscribers: every reliable message, identical bytes, timing / 2
+    # play at 2x into fresh subscribers: every reliable message, identical bytes, timing / 2. The player waits
+    # for its side of the match; the delay lets the subscribers' side complete (publisher after subscriber: up to
+    # ~2.3 s, ../shared/FACTS.md), or the first messages arrive in one burst of retransmissions
     got = collect(ros_node, RELIABLE)
     player = start_process([*GWNAV, 'bag', 'play', str(bag_dir), '--rate', '2', '--topics', *RELIABLE,
-                            '--wait-for-subscribers', '--json'], name='player')
+                            '--wait-for-subscribers', '--delay', '3', '--json'], name='player')
     spin_until(lambda: not player.alive and all(len(got[t]) == len(in_bag[t]) for t in RELIABLE), 30, ros_node,
                'every played message')
     assert player.returncode == 0
@@ -99,6 +101,16 @@ def test_record_read_back_and_play(start_process, ros_node, tmp_path):
     bag_span = (image_stamps[-1] - image_stamps[0]) * 1e-9
     arrival_span = got['/fluoro/image'][-1][0] - got['/fluoro/image'][0][0]
     assert arrival_span == pytest.approx(bag_span / 2, rel=0.1, abs=0.03)
+
+    # --min-subscribers: one subscriber fewer than asked for is a one-line error at the deadline, nothing played
+    n_subs = ros_node.count_subscribers('/fluoro/image')
+    player = start_process([*GWNAV, 'bag', 'play', str(bag_dir), '--topics', '/fluoro/image', '--wait-for-subscribers',
+                            '--min-subscribers', str(n_subs + 1), '--wait-timeout', '5'], name='waiting-player')
+    n_before = len(got['/fluoro/image'])
+    spin_until(lambda: not player.alive, 30, ros_node, 'the player to give up')
+    assert player.returncode == 1
+    assert f'fewer than {n_subs + 1} subscriber(s) on /fluoro/image ({n_subs}) within 5 s' in player.output()
+    assert len(got['/fluoro/image']) == n_before
 
     # --clock without the bag's /clock: generated from the bag's stamps at 100 Hz of wall time
     clocks = []

@@ -59,7 +59,8 @@ TOPICS = {
 }
 STEP_TOPICS = ('/clock', '/joint_states', '/fbg/strain', '/guidewire/introducer_pose', '/guidewire/shape_truth')
 FLUORO_IN = ['/clock', '/fluoro/image', '/fluoro/camera_info', '/fluoro/extrinsics']
-FBG_IN = ['/clock', '/fbg/strain', '/guidewire/introducer_pose', '/joint_states']
+#: fbg_shape_node judges ages on its inputs' stamps (no /clock)
+FBG_IN = ['/fbg/strain', '/guidewire/introducer_pose', '/joint_states']
 #: the liver scenario's perception and controller run on their inputs' stamps (use_sim_time false): no /clock
 NAV_IN = sorted(set(FLUORO_IN + FBG_IN + ['/navigation/target']) - {'/clock'})
 
@@ -216,16 +217,19 @@ def wait_ready(procs, pattern_by_proc) -> None:
 
 
 def play(start_process, domain: int, topics, node, done=lambda: False, settle_s: float = 2.0,
-         rate: float = 1.0) -> dict:
-    """Play ``topics`` of the bag (with its /clock if ``topics`` has it) at ``rate`` once every one has a
-    subscriber, spinning ``node`` meanwhile; after the player exits, spin until ``done()`` or for ``settle_s``.
-    The player's JSON result."""
-    # --wait-for-subscribers waits for one subscriber per topic; several nodes on one topic each need their
-    # match (publisher after subscriber: up to ~2.3 s here, ../shared/FACTS.md), hence the delay
+         rate: float = 1.0, min_subscribers: int = 1) -> dict:
+    """Play ``topics`` of the bag (with its /clock if ``topics`` has it) at ``rate`` once every one has
+    ``min_subscribers`` matched subscribers, spinning ``node`` meanwhile; after the player exits, spin until
+    ``done()`` or for ``settle_s``. The player's JSON result."""
+    # the player waits for its publishers' matches (writer side: a reliable reader matched there gets the queued
+    # messages even when its own side of the discovery lags); the delay is for best-effort readers, which drop
+    # what precedes their side of the match (publisher after subscriber: up to ~2.3 s here, ../shared/FACTS.md).
+    # Waiting for one subscriber where two nodes listen lost 68 of 205 strain samples on a CI run
     with_clock = '/clock' in topics      # the bag's own clock, for nodes on sim time
     player = start_process([*GWNAV, 'bag', 'play', str(BAG), *(['--clock'] if with_clock else []),
                             '--topics', *topics,
-                            '--wait-for-subscribers', '--wait-timeout', '60', '--delay', str(PLAY_DELAY_S),
+                            '--wait-for-subscribers', '--min-subscribers', str(min_subscribers),
+                            '--wait-timeout', '60', '--delay', str(PLAY_DELAY_S),
                             '--rate', str(rate), '--json'], name='player', domain_id=domain)
     executor = node.executor
     deadline = time.monotonic() + 120
@@ -301,7 +305,7 @@ def test_fluoro_motion_replay_shipped_network_meets_the_threshold_zeroed_fails(s
     wait_publishers(node, subs)
     frames = bag_messages('/fluoro/image')
     play(start_process, domain, FLUORO_IN, node,
-         done=lambda: all(len(v) >= len(frames) for v in got.values()))
+         done=lambda: all(len(v) >= len(frames) for v in got.values()), min_subscribers=2)
     ros_helpers.stop_processes([shipped, broken])
 
     tree = liver_tree()
@@ -337,7 +341,7 @@ def test_fbg_shape_replay_tip_error_below_half_a_millimetre(start_process, ros_n
     good = start_node(start_process, domain, 'fbg_shape_node', '--params-file', str(PARAMS), name='fbg_shape')
     # a wrong calibration (outer cores assumed at 45 um instead of 35 um): the curvature is scaled by 35/45
     wrong = start_node(start_process, domain, 'fbg_shape_node', '--params-file', str(PARAMS),
-                       '-r', '__node:=fbg_shape_wrong', '-p', 'use_sim_time:=true', '-p', 'core_offset_um:=45.0',
+                       '-r', '__node:=fbg_shape_wrong', '-p', 'core_offset_um:=45.0',
                        '-r', 'guidewire/tip_shape:=guidewire/tip_shape_wrong',
                        '-r', 'fbg_shape/diagnostics:=fbg_shape/diagnostics_wrong', name='fbg_shape_wrong')
     node = ros_node_factory(domain_id=domain)
@@ -347,7 +351,8 @@ def test_fbg_shape_replay_tip_error_below_half_a_millimetre(start_process, ros_n
     wait_ready([good, wrong], {'fbg_shape': r'fbg_shape_node ready', 'fbg_shape_wrong': r'fbg_shape_node ready'})
     wait_publishers(node, subs)
     samples = bag_messages('/fbg/strain')
-    play(start_process, domain, FBG_IN, node, done=lambda: all(len(v) >= len(samples) - 1 for v in got.values()))
+    play(start_process, domain, FBG_IN, node, done=lambda: all(len(v) >= len(samples) - 1 for v in got.values()),
+         min_subscribers=2)
     ros_helpers.stop_processes([good, wrong])
 
     truth = {round(t, 6): shape_mm(m)[-1] for t, m in bag_messages('/guidewire/shape_truth')}

@@ -50,6 +50,8 @@ def register_bag(subparsers) -> None:
     play.add_argument('--loop', '-l', action='store_true', help='play again and again until Ctrl-C')
     play.add_argument('--wait-for-subscribers', action='store_true',
                       help='start only once every played topic has a subscriber')
+    play.add_argument('--min-subscribers', type=int, default=1, metavar='N',
+                      help='with --wait-for-subscribers: N subscribers on every played topic (default 1)')
     play.add_argument('--wait-timeout', type=float, default=10.0, metavar='S',
                       help='deadline of --wait-for-subscribers (default 10 s)')
     play.add_argument('--delay', type=float, default=0.0, metavar='S', help='sleep S seconds before playing')
@@ -153,8 +155,9 @@ def run_play(args: argparse.Namespace) -> int:
         from .ros.bag_player import PlayConfig, play
         config = PlayConfig(bag=args.bag, rate=args.rate, topics=None if args.topics is None else tuple(args.topics),
                             clock=args.clock, clock_hz=args.clock_hz, loop=args.loop,
-                            wait_for_subscribers=args.wait_for_subscribers, wait_timeout_s=args.wait_timeout,
-                            delay_s=args.delay, recover=args.recover, queue_depth=args.queue_depth)
+                            wait_for_subscribers=args.wait_for_subscribers, min_subscribers=args.min_subscribers,
+                            wait_timeout_s=args.wait_timeout, delay_s=args.delay, recover=args.recover,
+                            queue_depth=args.queue_depth)
         result = play(config)
     except (BagError, ValueError) as exc:
         return _error(str(exc))

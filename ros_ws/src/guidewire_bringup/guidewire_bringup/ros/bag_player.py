@@ -4,7 +4,7 @@ Message *k* is published at ``start + (t_k - t_0) / rate`` (wall clock, ``time.m
 (``publish(bytes)``: no decode). With ``clock`` the player also publishes ``/clock`` (``rosgraph_msgs/Clock``) at
 ``clock_hz`` with the bag time of the moment (``t_0 + elapsed * rate``), so nodes with ``use_sim_time`` follow the
 bag; a bag that has its own ``/clock`` plays that one instead (never two clocks). ``wait_for_subscribers`` holds the
-start until every played topic has a subscriber (or fails after ``wait_timeout_s``).
+start until every played topic has ``min_subscribers`` matched subscribers (or fails after ``wait_timeout_s``).
 """
 from __future__ import annotations
 
@@ -39,6 +39,7 @@ class PlayConfig:
     clock_hz: float = 100.0
     loop: bool = False
     wait_for_subscribers: bool = False
+    min_subscribers: int = 1         # ... this many matched subscribers on every played topic
     wait_timeout_s: float = 10.0
     delay_s: float = 0.0
     recover: bool = False
@@ -52,6 +53,8 @@ class PlayConfig:
             raise ValueError(f'--rate must be in (0, 1e6], got {self.rate}')
         if not 0.0 < self.clock_hz <= 10_000:
             raise ValueError(f'--clock-hz must be in (0, 10000], got {self.clock_hz}')
+        if not 1 <= self.min_subscribers <= 1000:
+            raise ValueError(f'--min-subscribers must be in [1, 1000], got {self.min_subscribers}')
         if not self.wait_timeout_s > 0:
             raise ValueError(f'--wait-timeout must be > 0, got {self.wait_timeout_s}')
         if not self.delay_s >= 0:
@@ -110,11 +113,16 @@ class BagPlayer(Node):
     def wait_for_subscribers(self) -> None:
         deadline = time.monotonic() + self.config.wait_timeout_s
         while True:
-            missing = [t for t, p in self.publishers_by_topic.items() if p.get_subscription_count() == 0]
+            # the publisher's matched count (writer-side DDS matching): a reliable reader matched here gets every
+            # message still in the queue even if its own side of the discovery completes later
+            need = self.config.min_subscribers
+            missing = {t: n for t, p in self.publishers_by_topic.items() if (n := p.get_subscription_count()) < need}
             if not missing:
                 return
             if time.monotonic() >= deadline:
-                raise TimeoutError(f'no subscriber on {", ".join(missing)} within {self.config.wait_timeout_s:g} s')
+                found = ', '.join(f'{t} ({n})' for t, n in missing.items())
+                raise TimeoutError(f'fewer than {need} subscriber(s) on {found} within '
+                                   f'{self.config.wait_timeout_s:g} s')
             if not self.context.ok():
                 raise ExternalShutdownException()
             time.sleep(0.02)
