@@ -104,6 +104,7 @@ def test_node_exits_cleanly_on_sigint(start_process, node):
     ('carm_sim_node', ['-p', 'encoding:=rgb8']),
     ('fbg_shape_node', ['-p', 'reconstruction:=quadratic']),
     ('fbg_shape_node', ['-p', 'core_offset_um:=-5.0']),
+    ('fbg_shape_node', ['-p', 'lumen_constraint:=true']),      # the lumen refines 'mechanics' only
     ('guidewire_sim_node', ['-p', 'fbg_sensor:=magic']),
     ('fluoro_motion_node', ['-p', 'model:=/nonexistent/motion_net.pt']),
 ])

@@ -77,11 +77,14 @@ def _designs(args):
                          fit_twist=args.spin_rad_per_mm > 0) for sp in spacing for pr in proximal for n in noise_pm]
         else:
             grid = [dict(distal_spacing_mm=sp, noise_pm=n) for sp in spacing for n in noise_pm]
+        # the lumen refines 'mechanics' between sparse gratings (dense OFDR gauges leave nothing to refine)
+        lumen = {'none': (False,), 'truth': (True,), 'both': (False, True)}[args.lumen]
         for tc in coupling:
             for g in grid:
                 for m in methods:
-                    designs.append(FibreDesign(sensor=sensor, reconstruction=m, twist_coupling=tc,
-                                               interpolation=args.interpolation, **g))
+                    for with_lumen in (lumen if m == 'mechanics' and sensor != 'ofdr' else (False,)):
+                        designs.append(FibreDesign(sensor=sensor, reconstruction=m, twist_coupling=tc,
+                                                   interpolation=args.interpolation, lumen=with_lumen, **g))
     for d in designs:
         d.layout()                      # validates the layout (spacings, lengths) before the long part
         d.reconstruction_config(_any_wire())
@@ -175,7 +178,8 @@ def cmd_eval(args) -> int:
         if args.policy_episodes:
             with tqdm(total=args.policy_episodes, desc='policy runs', unit='ep', file=sys.stderr,
                       disable=args.no_progress) as bar:
-                samples += collect_policy_samples(args.policy_episodes, args.policy_sample_every, progress=bar)
+                samples += collect_policy_samples(args.policy_episodes, args.policy_sample_every,
+                                                  seed=args.policy_seed, progress=bar)
     except (AnatomyError, KeyError) as exc:
         return _error(f'cannot build the scene: {exc}')
     if not samples:
@@ -223,7 +227,8 @@ def cmd_eval(args) -> int:
         'inserted_mm': {'mean': sum(inserted) / len(inserted), 'max': max(inserted)},
         'runs': {'scenes': list(scenes), 'moving': run_cfg.moving, 'episodes_per_target': run_cfg.episodes_per_target,
                  'max_steps': run_cfg.max_steps, 'sample_every': run_cfg.sample_every, 'seed': run_cfg.seed,
-                 'policy_episodes': args.policy_episodes, 'policy_sample_every': args.policy_sample_every},
+                 'policy_episodes': args.policy_episodes, 'policy_sample_every': args.policy_sample_every,
+                 'policy_seed': args.policy_seed, 'lumen': args.lumen},
         'simulation_s': t_sim,
         'seconds': time.perf_counter() - t0,
         'png': [str(png_sweep), str(png_profile), str(png_shape)],
@@ -298,6 +303,11 @@ def register_fbg(subparsers) -> None:
     e.add_argument('--policy-episodes', type=int, default=6,
                    help='also keep wire states of this many runs of the shipped policy (heart, dynamic-update, '
                         'driver retry-search-short-transit, seed 1000; 0: none; default 6)')
+    e.add_argument('--policy-seed', type=int, default=1000,
+                   help="seed of the policy runs (default 1000; Table I's is 0)")
+    e.add_argument('--lumen', default='both', choices=('none', 'truth', 'both'),
+                   help="'mechanics' also (both) or only (truth) kept inside the simulator's vessels at each "
+                        "state (the true lumen), for the FBG sensors (default both)")
     e.add_argument('--policy-sample-every', type=int, default=40,
                    help='keep a policy-run state every N control steps (default 40)')
     e.add_argument('--out', default='out/fbg', help='output folder for fbg_eval.json and the PNGs')

@@ -112,12 +112,16 @@ def test_cli_eval_prints_one_json_object_and_writes_pngs(tmp_path):
     for key in ('tip_error_mm', 'tangent_error_deg', 'rms_shape_error_mm', 'bar', 'bars', 'table', 'floor', 'png',
                 'reconstruct_ms', 'profiles'):
         assert key in res
-    assert len(res['table']) == 2 * 2 * 2 + 1 * 1 * 2          # fbg: spacings x noise x methods; ofdr: 1 x 1 x 2
+    # fbg: spacings x noise x (interpolation, mechanics, mechanics+lumen); ofdr: 1 x 1 x 2 (no lumen: dense)
+    assert len(res['table']) == 2 * 2 * 3 + 1 * 1 * 2
     head = res['headline_design']
     assert (head['sensor'], head['distal_spacing_mm'], head['noise'], head['reconstruction']) == (
         'fbg-array', 5.0, 1.0, 'mechanics')
     assert {(b['sensor'], b['reconstruction']) for b in res['bars']} == {
-        ('fbg-array', 'interpolation'), ('fbg-array', 'mechanics'), ('ofdr', 'interpolation'), ('ofdr', 'mechanics')}
+        ('fbg-array', 'interpolation'), ('fbg-array', 'mechanics'), ('fbg-array', 'mechanics+lumen'),
+        ('ofdr', 'interpolation'), ('ofdr', 'mechanics')}
+    lumen = [r for r in res['table'] if r['design']['lumen'] == 'truth']
+    assert lumen and all(r['design']['reconstruction'] == 'mechanics+lumen' for r in lumen)
     for png in res['png']:
         assert Path(png).stat().st_size > 10_000
     assert json.loads((tmp_path / 'fbg_eval.json').read_text())['samples'] == res['samples']
@@ -128,7 +132,7 @@ def test_cli_eval_prints_one_json_object_and_writes_pngs(tmp_path):
                                   ['--twist-coupling', '2'], ['--episodes', '0'],
                                   ['--sensor', 'graded', '--dense-length-mm', '400'], ['--sensor', 'luna'],
                                   ['--reconstruction', 'spline'], ['--gauge-mm', '-1'], ['--spacing-mm', '1'],
-                                  ['--policy-episodes', '-1']])
+                                  ['--policy-episodes', '-1'], ['--lumen', 'maybe']])
 def test_cli_bad_input_is_one_line_and_exit_2(args):
     proc = _gwnav('eval', *args)
     assert proc.returncode == 2

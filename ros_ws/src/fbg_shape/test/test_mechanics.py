@@ -127,6 +127,44 @@ def test_tip_force_across_the_stiffness_step():
     assert min(plain, inverted) > max(5 * good, TOL['loaded_tip_mm']), (plain, inverted, good)
 
 
+@pytest.mark.numerical
+def test_every_reading_is_the_mean_of_the_field_over_its_grating():
+    """Contacts at two grating centres kink the moment: a grating there reads the mean of a tent, below its
+    peak. The knot values solve for the means, so the field is the wire itself (its means are the readings),
+    where knots set to the readings lose part of each peak; a grating reaching into the introducer (behind the
+    reference at 1 mm) is matched over its part beyond."""
+    kinks_s = [0.0, 37.5, 62.5, TIP_ARC_MM]
+    kinks_mu = np.array([[0.0, 0.0], [3e-3, 1e-3], [-2e-3, 4e-4], [0.0, 0.0]])
+    u = np.array([math.cos(1.0), math.sin(1.0)])
+
+    def curvature(s):
+        s = np.asarray(s, float)
+        mu = np.column_stack([np.interp(s, kinks_s, kinks_mu[:, k]) for k in range(2)])
+        comp = np.where(s >= TIP_ARC_MM - WIRE.soft_length_mm, 1.0 / WIRE.soft_stiffness_ratio, 1.0)
+        tip = (s >= TIP_ARC_MM - WIRE.tip_length_mm) * WIRE.tip_curvature_per_mm
+        return tip[:, None] * u + comp[:, None] * mu
+
+    def mean_over(lo, hi, f=curvature):
+        x = np.linspace(lo, hi, 40001)
+        return f(0.5 * (x[1:] + x[:-1])).mean(0)
+    centres = np.arange(2.5, 78.0, 5.0)
+    lengths = np.full(len(centres), 4.0)
+    centres[0], lengths[0] = 2.5, 3.0            # the first grating's part beyond the reference: [1, 4] mm
+    kappa = np.array([mean_over(c - L / 2, c + L / 2) for c, L in zip(centres, lengths)])
+    field = MechanicsField(centres, kappa, lengths, TIP_ARC_MM, WIRE, start_mm=1.0)
+    assert np.allclose(field.tip_direction, u, atol=1e-9)
+    span = np.linspace(1.0, TIP_ARC_MM, 3001)
+    assert np.abs(field.curvature(span) - curvature(span)).max() < 1e-6
+    assert np.abs(field.window_means(centres[1:]) - kappa[1:]).max() < 1e-6
+    assert np.abs(mean_over(1.0, 4.0, field.curvature) - kappa[0]).max() < 1e-6
+    # the bug this guards against: knots set to the readings sit below the peaks
+    for c in (37.5, 62.5):
+        g = int(np.argmin(np.abs(centres - c)))
+        reading = kappa[g] / (1.0 / WIRE.soft_stiffness_ratio if c > TIP_ARC_MM - WIRE.soft_length_mm else 1.0)
+        peak = kinks_mu[kinks_s.index(c)]
+        assert np.linalg.norm(reading - peak) > 0.03 * np.linalg.norm(peak), (c, reading, peak)   # 4.5, 7.7 %
+
+
 @pytest.mark.unit
 def test_dense_gauges_are_interpolated_between_and_modelled_at_the_ends():
     s = np.arange(10.0, 79.0, 0.65)

@@ -24,6 +24,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from .fibre import FibreCalibration
+from .lumen import Lumen
 from .mechanics import WireMechanics
 from .reconstruct import ReconstructionConfig, ReferencePose, integrate_darboux, reconstruct_shape
 from .so3 import angle_between
@@ -105,10 +106,14 @@ class FibreDesign:
     sensor: str = 'graded'
     reconstruction: str = 'interpolation'   # reconstruct.METHODS
     noise_ue: float = 2.0            # OFDR strain noise per gauge and core
+    #: 'mechanics' kept inside the vessels at the sample's time (the simulator's: the true lumen; lumen.py)
+    lumen: bool = False
 
     def __post_init__(self) -> None:
         if self.sensor not in DESIGN_SENSORS:
             raise ValueError(f'unknown sensor {self.sensor!r}; choose from {DESIGN_SENSORS}')
+        if self.lumen and self.reconstruction != 'mechanics':
+            raise ValueError("the lumen constraint refines the 'mechanics' reconstruction")
 
     def sensor_model(self):
         """The ``guidewire_sim.core.sensors.models`` config of a preset sensor (None for 'graded')."""
@@ -173,24 +178,33 @@ class FibreDesign:
         model = self.sensor_model()
         spacing = (self.distal_spacing_mm if model is None else
                    model.gauge_pitch_mm if self.sensor == 'ofdr' else model.spacing_mm)
-        return {'sensor': self.sensor, 'reconstruction': self.reconstruction, 'noise': self.noise,
+        return {'sensor': self.sensor, 'reconstruction': self.reconstruction + ('+lumen' if self.lumen else ''),
+                'noise': self.noise,
                 'grating_length_mm': (self.grating_length_mm if model is None else model.layout().grating_length_mm),
                 'noise_unit': 'ue' if self.sensor == 'ofdr' else 'pm', 'noise_pm': self.noise_pm,
                 'noise_ue': self.noise_ue if self.sensor == 'ofdr' else None, 'distal_spacing_mm': spacing,
                 'proximal_spacing_mm': (self.proximal_spacing_mm if model is None or self.sensor == 'ofdr'
                                         else model.proximal_spacing_mm),
                 'twist_coupling': self.twist_coupling, 'spin_rad_per_mm': self.spin_rad_per_mm,
-                'fit_twist': self.fit_twist, 'interpolation': self.interpolation}
+                'fit_twist': self.fit_twist, 'interpolation': self.interpolation,
+                'lumen': 'truth' if self.lumen else None}
 
 
 @dataclass(frozen=True)
 class WireSample:
-    """One kept simulator state: scene name, episode index, the wire and the :class:`WireState`."""
+    """One kept simulator state: scene name, episode index, the wire and the :class:`WireState`; ``lumen`` the
+    vessels at that moment (a :class:`~.lumen.Lumen`, allowed radius = vessel radius - wire radius)."""
 
     scene: str
     episode: int
     wire: object
     state: object
+    lumen: object = None
+
+
+def lumen_now(sim) -> Lumen:
+    """The simulator's vessels now, as the reconstruction's lumen."""
+    return Lumen.from_polylines([(b.points, b.radius) for b in sim.vessels_now().branches], sim.wire.radius_mm)
 
 
 def collect_samples(cfg: RunConfig = RunConfig(), progress=None) -> list[WireSample]:
@@ -217,7 +231,7 @@ def collect_samples(cfg: RunConfig = RunConfig(), progress=None) -> list[WireSam
                     if progress is not None:
                         progress.update(1)
                     if res.converged and k % cfg.sample_every == 0:
-                        samples.append(WireSample(name, episode, scene.wire, res.state))
+                        samples.append(WireSample(name, episode, scene.wire, res.state, lumen_now(sim)))
                     verdict = judge.evaluate(res.state.tip_mm, res.state.out_of_vessel, sim.time_s,
                                              sim.centerline_points_now() if moving else None)
                     if verdict.outcome != 'running':
@@ -305,10 +319,14 @@ def evaluate_sample(sample: WireSample, sensor, design: FibreDesign) -> dict:
     calibration = FibreCalibration.from_layout(sensor.layout)
     config = design.reconstruction_config(sample.wire)
     t0 = time.perf_counter()          # the call a node makes (no extra output points)
-    reconstruct_shape(meas.wavelength_shift_pm, meas.arc_length_mm, calibration, ref, meas.tip_arc_length_mm, config)
+    lumen = sample.lumen if design.lumen else None
+    if design.lumen and lumen is None:
+        raise ValueError('the lumen design needs samples with their vessels (WireSample.lumen)')
+    reconstruct_shape(meas.wavelength_shift_pm, meas.arc_length_mm, calibration, ref, meas.tip_arc_length_mm, config,
+                      lumen=lumen)
     elapsed_ms = 1e3 * (time.perf_counter() - t0)
     est = reconstruct_shape(meas.wavelength_shift_pm, meas.arc_length_mm, calibration, ref, meas.tip_arc_length_mm,
-                            config, output_arc_mm=extra)
+                            config, output_arc_mm=extra, lumen=lumen)
     out = _errors(sample, est.position_at(pts['nodes']), est.tangent_at([pts['last_edge_middle']])[0],
                   est.curvature_vector_at([pts['tip_middle']])[0], _truth(sample, shape, pts))
     out['node_arc_mm'] = pts['nodes'] - ref.arc_length_mm
@@ -325,7 +343,8 @@ def reconstruct_sample(sample: WireSample, design: FibreDesign, seed: int = 0):
     meas = sensor.measure(sample.state)
     ref = ReferencePose(meas.reference_arc_length_mm, meas.reference_position_mm, meas.reference_frame)
     return reconstruct_shape(meas.wavelength_shift_pm, meas.arc_length_mm, FibreCalibration.from_layout(sensor.layout),
-                             ref, meas.tip_arc_length_mm, design.reconstruction_config(sample.wire))
+                             ref, meas.tip_arc_length_mm, design.reconstruction_config(sample.wire),
+                             lumen=sample.lumen if design.lumen else None)
 
 
 def floor_sample(sample: WireSample, sensor) -> dict:
@@ -477,6 +496,7 @@ class _RecordingSource:
         self.inner, self.every, self.sink, self.scene, self.wire = inner, every, sink, scene, wire
         self.episode = first_episode - 1
         self.k = 0
+        self.env = None         # the environment, for its vessels at a kept state
 
     def reset(self, seed: int) -> None:
         self.episode += 1
@@ -486,7 +506,8 @@ class _RecordingSource:
     def __call__(self, state):
         self.k += 1
         if self.k % self.every == 0:
-            self.sink.append(WireSample(self.scene, self.episode, self.wire, state))
+            lumen = lumen_now(self.env.episode.sim) if self.env is not None else None
+            self.sink.append(WireSample(self.scene, self.episode, self.wire, state, lumen))
         return self.inner(state)
 
 
@@ -506,6 +527,7 @@ def collect_policy_samples(episodes: int, sample_every: int = 20, seed: int = PO
     source = _RecordingSource(TrueShapeSource(env_config.sensed_length_mm), sample_every, samples,
                               'heart-policy', scen.wire, first_episode)
     env = GuidewireNavEnv(scen, env_config, shape_source=source)
+    source.env = env
     policy = load_policy(str(DEFAULT_POLICY))
     for s in episode_seeds(spec):
         run_policy_episode(env, policy, seed=int(s))

@@ -26,8 +26,14 @@ Reconstruction (all 2-vectors in the fibre frame; ``mu = M / EI_shaft`` in 1/mm,
 2. ``u``: the direction of ``sum_g f_g (kappa_g - cbar_g mu_lin(s_g))`` over the gratings on the tip, with
    ``mu_lin`` the moment of (2) interpolated linearly from the last grating behind the tip (0 when there is
    none) to the free end: the part of the tip gratings' reading that the moment does not explain;
-3. ``mu_g = (kappa_g - f_g k0 u) / cbar_g`` at every grating, ``mu = 0`` at the tip (2); ``mu`` is linear in
-   between and constant from the reference to the first grating;
+3. ``mu`` is linear between knots at the grating centres, ``mu = 0`` at the tip (2), and keeps the first
+   interval's slope back to the reference. A grating reads the *mean* of (1) over its length, and the mean of a
+   piecewise-linear field over a window is not its value at the centre where the slope changes (under a peak
+   the tent is lower: the knots set to the readings lost 17-25 % of a peak's bend over 4 mm gratings 5 mm
+   apart, and that rotation, integrated, was the largest tip error). So the knot values solve the G x G linear
+   system "mean of ``c(s) mu(s)`` over grating g = ``kappa_g - f_g k0 u``" (diagonally dominant for gratings
+   longer than half their spacing; exact means of the hat functions over each window). Every reading is then
+   reproduced exactly (:meth:`MechanicsField.window_means`);
 4. ``kappa(s) = k0 chi_tip(s) u + c(s) mu(s)`` (1) is integrated like the interpolated field;
 5. except between gratings closer than ``min_gap_mm`` (distributed sensing): there the readings resolve the
    wire, and their curvature is interpolated linearly as by the plain method (the discrete rod's moment is not
@@ -104,12 +110,13 @@ def _overlap(lo: np.ndarray, hi: np.ndarray, a: float, b: float) -> np.ndarray:
 
 class MechanicsField:
     """The body Darboux vector (N, 3) of (1) from grating readings: ``arc_length_mm`` (G,) increasing grating
-    centres, ``curvature_per_mm`` (G, 2) their fitted curvature (fibre frame), each grating ``length_mm`` long;
+    centres, ``curvature_per_mm`` (G, 2) their fitted curvature (fibre frame), the gratings ``length_mm`` long
+    (a number, or (G,): a grating partly inside the introducer reads over its part beyond);
     ``tip_arc_length_mm`` the free end. Same interface as ``reconstruct.DarbouxField``."""
 
-    def __init__(self, arc_length_mm: np.ndarray, curvature_per_mm: np.ndarray, length_mm: float,
+    def __init__(self, arc_length_mm: np.ndarray, curvature_per_mm: np.ndarray, length_mm,
                  tip_arc_length_mm: float, wire: WireMechanics, kind: str = 'linear',
-                 start_mm: float | None = None, min_gap_mm: float = 0.0) -> None:
+                 start_mm: float | None = None, min_gap_mm: float = 0.0, match_means: bool = True) -> None:
         s = np.asarray(arc_length_mm, float)
         kap = np.asarray(curvature_per_mm, float)
         if len(s) < 1 or kap.shape != (len(s), 2):
@@ -120,14 +127,16 @@ class MechanicsField:
         self.soft_start = self.s_tip - wire.soft_length_mm
         self.k0 = wire.tip_curvature_per_mm
         self.soft_compliance = 1.0 / wire.soft_stiffness_ratio
-        half = 0.5 * length_mm
-        lo, hi = s - half, s + half
-        if length_mm > 0:
-            f = _overlap(lo, hi, self.tip_start, self.s_tip) / length_mm
-            soft = _overlap(lo, hi, self.soft_start, math.inf) / length_mm
-        else:
-            f = (s >= self.tip_start).astype(float)
-            soft = (s >= self.soft_start).astype(float)
+        length = np.broadcast_to(np.asarray(length_mm, float), (len(s),)).copy()
+        if not np.all(np.isfinite(length) & (length >= 0)):
+            raise ValueError('MechanicsField: grating lengths must be finite and >= 0')
+        self._half = 0.5 * length
+        lo, hi = s - self._half, s + self._half
+        point = length <= 0
+        safe = np.where(point, 1.0, length)
+        f = np.where(point, (s >= self.tip_start).astype(float), _overlap(lo, hi, self.tip_start, self.s_tip) / safe)
+        soft = np.where(point, (s >= self.soft_start).astype(float),
+                        _overlap(lo, hi, self.soft_start, math.inf) / safe)
         f = f * (self.k0 > 0)
         cbar = 1.0 + (self.soft_compliance - 1.0) * soft        # mean compliance over each grating
         on_tip = f > 0
@@ -142,11 +151,14 @@ class MechanicsField:
         r = ((kap - cbar[:, None] * mu_lin) * f[:, None])[on_tip].sum(0)
         norm = float(np.linalg.norm(r))
         self.tip_direction = r / norm if norm > MIN_DIRECTION_PER_MM else np.array([1.0, 0.0])
-        # step 3: the moment at every grating, 0 at the free end
-        mu = (kap - f[:, None] * self.k0 * self.tip_direction[None, :]) / cbar[:, None]
+        # step 3: the moment at every grating (first guess: its reading), 0 at the free end
+        target = kap - f[:, None] * self.k0 * self.tip_direction[None, :]
+        n_g = len(s)
+        # knot values = T @ (grating knot values): the tip knot is 0, a start knot extrapolates the first interval
+        T = np.eye(n_g)
         if self.s_tip > s[-1] + 1e-9:
             s = np.append(s, self.s_tip)
-            mu = np.vstack([mu, np.zeros((1, 2))])
+            T = np.vstack([T, np.zeros((1, n_g))])
         # between gratings closer than min_gap_mm the readings resolve the wire: their curvature is interpolated
         # linearly (step 5); the model fills the longer gaps, the free end and the span from the reference
         self._gs = np.asarray(arc_length_mm, float)
@@ -155,16 +167,54 @@ class MechanicsField:
         # the span from the reference (start_mm) to the first grating: the moment keeps the slope of the first
         # interval (no load between the introducer's exit and the first grating; the exit may hold a moment)
         if start_mm is not None and start_mm < s[0] - 1e-9 and len(s) >= 2:
-            slope = (mu[1] - mu[0]) / (s[1] - s[0])
+            a = (start_mm - s[0]) / (s[1] - s[0])
+            T = np.vstack([(1.0 - a) * T[0] + a * T[1], T])
             s = np.insert(s, 0, start_mm)
-            mu = np.vstack([mu[0] + slope * (start_mm - s[1]), mu])
-        self.s, self.mu = s, mu
+        self.s = s
+        if match_means and kind == 'linear' and not self._dense.any() and np.all(self._half > 0):
+            knot_values = np.linalg.solve(self._window_hat_means(self._gs) @ T, target)
+        else:                   # point readings, the spline, dense gauges: the knots take the readings
+            knot_values = target / cbar[:, None]
+        self.mu = T @ knot_values
         self.kind = kind
         self._spline = None
         if kind == 'cubic' and len(s) >= 3:
             from scipy.interpolate import CubicSpline
-            self._spline = CubicSpline(s, mu, axis=0, bc_type='natural')
+            self._spline = CubicSpline(s, self.mu, axis=0, bc_type='natural')
         self.grating_arc_mm = np.asarray(arc_length_mm, float)
+
+    def _window_hat_means(self, centres: np.ndarray) -> np.ndarray:
+        """(G, K) mean of ``c(s) phi_k(s)`` over each grating's window (``phi_k`` the hat function of knot k of
+        ``self.s``), exact: each window is cut at the knots and the stiffness step, where the integrand is linear
+        (its mean is its value at the middle)."""
+        knots = self.s
+        lo, hi = centres - self._half, centres + self._half
+        rows, mids, widths = [], [], []
+        for g in range(len(centres)):
+            cuts = np.concatenate([[lo[g], hi[g]], knots[(knots > lo[g]) & (knots < hi[g])],
+                                   [self.soft_start] if lo[g] < self.soft_start < hi[g] else []])
+            cuts = np.unique(cuts)
+            rows.append(np.full(len(cuts) - 1, g))
+            mids.append(0.5 * (cuts[1:] + cuts[:-1]))
+            widths.append(np.diff(cuts))
+        rows, mids, widths = np.concatenate(rows), np.concatenate(mids), np.concatenate(widths)
+        comp = np.where(mids >= self.soft_start, self.soft_compliance, 1.0)
+        j = np.clip(np.searchsorted(knots, mids, side='right') - 1, 0, len(knots) - 2)
+        w = np.clip((mids - knots[j]) / (knots[j + 1] - knots[j]), 0.0, 1.0)
+        out = np.zeros((len(centres), len(knots)))
+        weight = comp * widths / (2.0 * self._half[rows])
+        np.add.at(out, (rows, j), weight * (1.0 - w))
+        np.add.at(out, (rows, j + 1), weight * w)
+        return out
+
+    def window_means(self, centres_mm) -> np.ndarray:
+        """(G, 2) mean curvature of the field over the gratings' windows (what each grating would read)."""
+        c = np.asarray(centres_mm, float)
+        out = []
+        for g in range(len(c)):
+            x = np.linspace(c[g] - self._half[g], c[g] + self._half[g], 2001)
+            out.append(self.curvature(0.5 * (x[1:] + x[:-1])).mean(0))
+        return np.array(out)
 
     @property
     def breakpoints(self) -> np.ndarray:

@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .fibre import FibreCalibration, GratingFit, fit_gratings
+from .lumen import Lumen, LumenConfig, LumenFit, refine_in_lumen
 from .mechanics import MechanicsField, WireMechanics
 from .so3 import exp_map, exp_map_tangent, quat_from_rotvec, quat_prefix_products, quat_to_matrix
 
@@ -88,6 +89,12 @@ class ReconstructionConfig:
     proximal_moment: str = 'linear'
     #: 'mechanics': between gratings closer than this the curvature readings are interpolated (mechanics.py, 5)
     mechanics_min_gap_mm: float = 2.0
+    #: 'mechanics': gratings at least this long get knot values that reproduce their means (mechanics.py, 3);
+    #: shorter ones read nearly point values, and matching their means amplified the wire's sub-millimetre
+    #: pattern (validation states, 1 mm gratings 2 mm apart: tip p95 1.08 -> 1.37 mm; 2 and 4 mm gratings gained)
+    mechanics_match_means_from_mm: float = 2.0
+    #: how a lumen given to ``reconstruct_shape`` refines 'mechanics' (:mod:`.lumen`)
+    lumen: LumenConfig = field(default_factory=LumenConfig)
 
     def __post_init__(self) -> None:
         if self.interpolation not in INTERPOLATIONS:
@@ -96,6 +103,8 @@ class ReconstructionConfig:
             raise ValueError(f'ReconstructionConfig.method must be one of {METHODS}, got {self.method!r}')
         if not (math.isfinite(self.mechanics_min_gap_mm) and self.mechanics_min_gap_mm >= 0):
             raise ValueError('ReconstructionConfig.mechanics_min_gap_mm must be finite and >= 0')
+        if not self.mechanics_match_means_from_mm >= 0:
+            raise ValueError('ReconstructionConfig.mechanics_match_means_from_mm must be >= 0')
         if self.proximal_moment not in ('linear', 'hold'):
             raise ValueError("ReconstructionConfig.proximal_moment must be 'linear' or 'hold'")
         if self.method != 'interpolation' and not isinstance(self.wire, WireMechanics):
@@ -106,6 +115,8 @@ class ReconstructionConfig:
             raise ValueError('ReconstructionConfig.step_mm must be finite and > 0')
         if not self.gap_warning_mm > 0:
             raise ValueError('ReconstructionConfig.gap_warning_mm must be > 0')
+        if not isinstance(self.lumen, LumenConfig):
+            raise ValueError('ReconstructionConfig.lumen must be a LumenConfig')
 
 
 class DarbouxField:
@@ -187,7 +198,8 @@ class ShapeEstimate:
     ``darboux_per_mm`` (N, 3) body rates; ``fit`` per grating; ``used_gratings`` indices (input order) of the
     gratings the shape was interpolated from; ``dropped_gratings`` those that could not be read; ``max_gap_mm``
     the longest interval between neighbouring used gratings (or a used grating and the reference or tip) over
-    which the wire's curvature was interpolated or extrapolated."""
+    which the wire's curvature was interpolated or extrapolated; ``lumen_fit`` what the lumen constraint did
+    (None without a lumen)."""
 
     arc_length_mm: np.ndarray
     positions_mm: np.ndarray
@@ -198,6 +210,7 @@ class ShapeEstimate:
     dropped_gratings: tuple[int, ...]
     max_gap_mm: float
     field: DarbouxField = field(repr=False)
+    lumen_fit: LumenFit | None = None
 
     @property
     def tip_position_mm(self) -> np.ndarray:
@@ -309,12 +322,12 @@ class _StraightBefore:
         return getattr(self.inner, name)
 
 
-def _straight_then(shift, arc, calibration, reference, tip, config, output_arc_mm, exit_mm) -> ShapeEstimate:
+def _straight_then(shift, arc, calibration, reference, tip, config, output_arc_mm, exit_mm, lumen) -> ShapeEstimate:
     """``reconstruct_shape`` from the introducer's exit, the straight stretch from the reference prepended."""
     t = reference.frame[:, 2]
     ds = exit_mm - reference.arc_length_mm
     moved = ReferencePose(exit_mm, reference.position_mm + ds * t, reference.frame)
-    est = reconstruct_shape(shift, arc, calibration, moved, tip, config, output_arc_mm)
+    est = reconstruct_shape(shift, arc, calibration, moved, tip, config, output_arc_mm, lumen=lumen)
     pre = np.linspace(reference.arc_length_mm, exit_mm, max(1, int(math.ceil(ds / config.step_mm))) + 1)[:-1]
     if output_arc_mm is not None:
         out = np.asarray(output_arc_mm, float).ravel()
@@ -325,7 +338,7 @@ def _straight_then(shift, arc, calibration, reference, tip, config, output_arc_m
                                          est.positions_mm]),
                          np.concatenate([np.repeat(reference.frame[None], n, axis=0), est.frames]),
                          np.concatenate([np.zeros((n, 3)), est.darboux_per_mm]), est.fit, est.used_gratings,
-                         est.dropped_gratings, est.max_gap_mm, _StraightBefore(est.field, exit_mm))
+                         est.dropped_gratings, est.max_gap_mm, _StraightBefore(est.field, exit_mm), est.lumen_fit)
 
 
 def _grid(s0: float, tip: float, step_mm: float, extra: list) -> np.ndarray:
@@ -339,7 +352,8 @@ def _grid(s0: float, tip: float, step_mm: float, extra: list) -> np.ndarray:
 
 def reconstruct_shape(shift_pm, arc_length_mm, calibration: FibreCalibration, reference: ReferencePose,
                       tip_arc_length_mm: float, config: ReconstructionConfig = ReconstructionConfig(),
-                      output_arc_mm=None, straight_until_mm: float | None = None) -> ShapeEstimate:
+                      output_arc_mm=None, straight_until_mm: float | None = None,
+                      lumen: Lumen | None = None, lumen_from_mm: float | None = None) -> ShapeEstimate:
     """The wire from ``reference`` to ``tip_arc_length_mm`` from Bragg shifts (G, C) pm at gratings (G,).
 
     ``straight_until_mm``: the arc length up to which the introducer holds the wire straight (its exit, the
@@ -348,7 +362,11 @@ def reconstruct_shape(shift_pm, arc_length_mm, calibration: FibreCalibration, re
 
     NaN readings are lost peaks: left out of their grating's fit; a grating that cannot be fitted is dropped
     and listed in ``dropped_gratings`` (and logged). Everything else malformed raises ValueError.
-    ``output_arc_mm``: extra arc lengths to put on the integration grid (exact values there)."""
+    ``output_arc_mm``: extra arc lengths to put on the integration grid (exact values there).
+    ``lumen``: the vessels at the sample's time (:class:`~.lumen.Lumen`): the 'mechanics' field is refined so
+    that the wire stays inside them (``config.lumen``; not with dense gauges, which leave nothing to refine),
+    checked beyond ``lumen_from_mm`` (default: the reference; give the introducer's exit when the reference lies
+    inside the introducer, which the lumen does not hold)."""
     shift = np.asarray(shift_pm, float)
     arc = np.asarray(arc_length_mm, float)
     tip = float(tip_arc_length_mm)
@@ -358,7 +376,9 @@ def reconstruct_shape(shift_pm, arc_length_mm, calibration: FibreCalibration, re
         if not (math.isfinite(exit_mm) and exit_mm < tip):
             raise ValueError(f'straight_until_mm {straight_until_mm} must be finite and before the tip ({tip})')
         if exit_mm > reference.arc_length_mm + 1e-9:
-            return _straight_then(shift, arc, calibration, reference, tip, config, output_arc_mm, exit_mm)
+            return _straight_then(shift, arc, calibration, reference, tip, config, output_arc_mm, exit_mm, lumen)
+    if lumen is not None and config.method != 'mechanics':
+        raise ValueError(f"the lumen constraint refines the 'mechanics' reconstruction, not {config.method!r}")
     fit = fit_gratings(shift, tip - arc, calibration, twist=config.twist)
     readable = np.flatnonzero(fit.valid)
     dropped = tuple(int(i) for i in np.flatnonzero(~fit.valid))
@@ -372,10 +392,15 @@ def reconstruct_shape(shift_pm, arc_length_mm, calibration: FibreCalibration, re
                                                  calibration.grating_length_mm)
     if config.method != 'interpolation':
         kappa = np.column_stack([omega[:, 1], -omega[:, 0]])
-        darboux = MechanicsField(where[used], kappa[used], calibration.grating_length_mm, tip, config.wire,
+        # a grating reaching into the introducer read over its part beyond the reference (centred at ``where``)
+        length = np.full(len(arc), float(calibration.grating_length_mm))
+        if config.start_at_reference:
+            length = np.minimum(length, 2.0 * (arc + 0.5 * length - where))
+        darboux = MechanicsField(where[used], kappa[used], length[used], tip, config.wire,
                                  config.interpolation,
                                  reference.arc_length_mm if config.proximal_moment == 'linear' else None,
-                                 config.mechanics_min_gap_mm)
+                                 config.mechanics_min_gap_mm,
+                                 calibration.grating_length_mm >= config.mechanics_match_means_from_mm - 1e-9)
     else:
         darboux = DarbouxField(where[used], omega[used], config.interpolation)
     s0 = reference.arc_length_mm
@@ -386,6 +411,11 @@ def reconstruct_shape(shift_pm, arc_length_mm, calibration: FibreCalibration, re
             raise ValueError('output arc lengths must be finite')
         extra.append(out)
     grid = _grid(s0, tip, config.step_mm, [darboux.breakpoints] + extra)
+    lumen_fit = None
+    if lumen is not None and not darboux._dense.any():
+        darboux, lumen_fit = refine_in_lumen(darboux, reference, grid, lumen, integrate_darboux, config.lumen,
+                                             lumen_from_mm)
+        grid = _grid(s0, tip, config.step_mm, [darboux.breakpoints] + extra)
     pos, frames = integrate_darboux(darboux, grid, reference)
     behind = arc[used][arc[used] <= s0]
     marks = np.concatenate([[behind[-1] if len(behind) else s0], arc[used][(arc[used] > s0)], [tip]])
@@ -395,4 +425,5 @@ def reconstruct_shape(shift_pm, arc_length_mm, calibration: FibreCalibration, re
                     len(dropped), list(dropped), max_gap)
     if max_gap > config.gap_warning_mm:
         log.warning('FBG reconstruction: %.1f mm of the wire without a grating', max_gap)
-    return ShapeEstimate(grid, pos, frames, darboux(grid), fit, tuple(int(i) for i in used), dropped, max_gap, darboux)
+    return ShapeEstimate(grid, pos, frames, darboux(grid), fit, tuple(int(i) for i in used), dropped, max_gap, darboux,
+                         lumen_fit)

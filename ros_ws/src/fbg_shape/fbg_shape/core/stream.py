@@ -47,9 +47,13 @@ class StrainToShape:
     def __init__(self, calibration: FibreCalibration, config: StreamConfig = StreamConfig()) -> None:
         self.calibration = calibration
         self.config = config
+        self.last_lumen_fit = None      #: what the lumen constraint did to the last shape (None: no lumen)
 
     def shape(self, tip_distance_mm: np.ndarray, shift_pm: np.ndarray, insertion_mm: float,
-              introducer_point_mm: np.ndarray, introducer_frame: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+              introducer_point_mm: np.ndarray, introducer_frame: np.ndarray,
+              lumen=None) -> tuple[np.ndarray, np.ndarray]:
+        """``lumen``: the vessels now (:class:`~fbg_shape.core.lumen.Lumen`), for the 'mechanics' reconstruction
+        to keep the wire inside (None: no constraint)."""
         d = np.asarray(tip_distance_mm, float)
         shift = np.asarray(shift_pm, float)
         if shift.ndim != 2 or shift.shape != (len(d), self.calibration.n_cores):
@@ -61,7 +65,10 @@ class StrainToShape:
         ref = ReferencePose(-float(insertion_mm) - depth,
                             np.asarray(introducer_point_mm, float) - depth * frame[:, 2], frame)
         order = np.argsort(-d)                     # proximal first: increasing arc length
-        est = reconstruct_shape(shift[order], -d[order], self.calibration, ref, 0.0, self.config.reconstruction)
+        # the lumen holds the wire beyond the insertion point (the reference lies inside the introducer)
+        est = reconstruct_shape(shift[order], -d[order], self.calibration, ref, 0.0, self.config.reconstruction,
+                                lumen=lumen, lumen_from_mm=-float(insertion_mm))
+        self.last_lumen_fit = est.lumen_fit
         return est.pose_at(sample_arcs(-float(insertion_mm), self.config))
 
 

@@ -23,13 +23,19 @@ name                      default           meaning
 ``max_pose_age``          0.05              s of sim time a sample may be newer than the pose/joints
 ``max_insertion_mm``      1000.0            longest insertion a joint state may report (the wire's length:
                                             beyond it the joint value is malformed and dropped) [1, 10000]
+``lumen_constraint``      false             ``mechanics`` only: keep the wire inside the newest
+                                            ``vessels/centerlines`` (:mod:`fbg_shape.core.lumen`; each
+                                            branch as wide as its marker's mean diameter)
+``wire_radius_mm``        0.18              the wire's radius: the allowed lumen is the vessel's radius
+                                            less this [0, 2]
 ========================  ================  =========================================================
 
 Topics (QoS :mod:`guidewire_common.ros.qos`): subscribes ``fbg/strain`` (``sensor_msgs/PointCloud2``, layout
 :mod:`guidewire_common.ros.fbg_msgs`), ``guidewire/introducer_pose`` (``geometry_msgs/PoseStamped``) and
-``/joint_states``; publishes ``guidewire/tip_shape`` (``nav_msgs/Path``, ``patient``, metres, proximal -> distal,
+``/joint_states`` (and ``vessels/centerlines``, ``visualization_msgs/MarkerArray``, with
+``lumen_constraint``); publishes ``guidewire/tip_shape`` (``nav_msgs/Path``, ``patient``, metres, proximal -> distal,
 orientation = the fibre frame f1, f2, t) and ``fbg_shape/diagnostics`` (``diagnostic_msgs/DiagnosticArray``,
-``reconstruction_ms`` and ``dropped`` every second of sim time).
+``reconstruction_ms``, ``dropped`` and ``lumen_refined`` (samples the lumen moved) every second of sim time).
 """
 from __future__ import annotations
 
@@ -90,11 +96,19 @@ class FbgShapeNode(Node):
         self.declare_parameter('max_insertion_mm', 1000.0, descriptor(
             'longest insertion (mm) a joint state may report; beyond it the message is dropped', D,
             fp_range=(1.0, 10_000.0)))
+        self.declare_parameter('lumen_constraint', False, descriptor(
+            'mechanics only: keep the reconstructed wire inside the newest vessels/centerlines',
+            ParameterType.PARAMETER_BOOL))
+        self.declare_parameter('wire_radius_mm', 0.18, descriptor(
+            "the wire's radius (mm): the allowed lumen is the vessel radius less this", D, fp_range=(0.0, 2.0)))
         p = {name: self.get_parameter(name).value for name in (
             'sensor', 'reconstruction', 'wire', 'core_offset_um', 'reference_depth_mm', 'step_mm', 'max_pose_age',
-            'max_insertion_mm')}
+            'max_insertion_mm', 'lumen_constraint', 'wire_radius_mm')}
         if p['wire'] not in ('heart', 'liver'):
             raise ValueError(f"wire must be heart or liver, got {p['wire']!r}")
+        if p['lumen_constraint'] and p['reconstruction'] != 'mechanics':
+            raise ValueError("lumen_constraint refines the 'mechanics' reconstruction "
+                             f"(reconstruction is {p['reconstruction']!r})")
         self.params = p
         calibration = calibration_for(p['sensor'])
         if math.isfinite(float(p['core_offset_um'])):
@@ -109,6 +123,8 @@ class FbgShapeNode(Node):
         self._insertions: deque = deque(maxlen=HISTORY)
         self.samples = 0
         self.dropped = 0
+        self.lumen = None               # the newest vessels/centerlines as a Lumen (lumen_constraint)
+        self.lumen_refined = 0
         self._recon_ms: list[float] = []
         self._last_diag_s = -math.inf
         self.pub_shape = self.create_publisher(conv.Path, 'guidewire/tip_shape', qos.TIP_SHAPE)
@@ -116,6 +132,9 @@ class FbgShapeNode(Node):
         self.create_subscription(fbg_msgs.PoseStamped, 'guidewire/introducer_pose', self._on_pose, qos.INTRODUCER)
         self.create_subscription(conv.JointState, '/joint_states', self._on_joints, qos.JOINT_STATES)
         self.create_subscription(fbg_msgs.PointCloud2, 'fbg/strain', self._on_strain, qos.FBG_STRAIN)
+        if p['lumen_constraint']:
+            from visualization_msgs.msg import MarkerArray
+            self.create_subscription(MarkerArray, 'vessels/centerlines', self._on_centerlines, qos.CENTERLINES)
         cal = self.core.calibration
         self.get_logger().info(f"fbg_shape_node ready: sensor {p['sensor']} ({cal.n_cores} cores), "
                                f"{p['reconstruction']} reconstruction")
@@ -148,6 +167,15 @@ class FbgShapeNode(Node):
             return
         self._insertions.append((t, ins))
 
+    def _on_centerlines(self, msg) -> None:
+        from fbg_shape.core.lumen import Lumen
+        try:
+            branches = conv.centerline_polylines(msg)
+            self.lumen = Lumen.from_polylines([(pts, r) for _, pts, r in branches],
+                                              float(self.params['wire_radius_mm']))
+        except ValueError as exc:
+            self._drop('vessels/centerlines', exc)
+
     def _on_strain(self, msg) -> None:
         try:
             tip_distance, shift = fbg_msgs.parse_strain(msg)
@@ -166,11 +194,14 @@ class FbgShapeNode(Node):
             return
         start = time.perf_counter()
         try:
-            positions, frames = self.core.shape(tip_distance, shift, insertion[1], pose[1], pose[2])
+            positions, frames = self.core.shape(tip_distance, shift, insertion[1], pose[1], pose[2],
+                                                lumen=self.lumen)
         except ValueError as exc:
             self._drop('fbg/strain', exc)
             return
         self._recon_ms.append((time.perf_counter() - start) * 1e3)
+        fit = self.core.last_lumen_fit
+        self.lumen_refined += int(fit is not None and fit.iterations > 0)
         self.pub_shape.publish(conv.shape_path_bytes(t_s, positions, frames[:-1]))
         self.samples += 1
         if t_s - self._last_diag_s >= 1.0:
@@ -179,7 +210,8 @@ class FbgShapeNode(Node):
     def _publish_diagnostics(self, t_s: float) -> None:
         ms = np.asarray(self._recon_ms or [math.nan])
         values = {'reconstruction_ms_p50': f'{np.median(ms):.3f}', 'reconstruction_ms_max': f'{ms.max():.3f}',
-                  'samples': str(self.samples), 'dropped': str(self.dropped)}
+                  'samples': str(self.samples), 'dropped': str(self.dropped),
+                  'lumen_refined': str(self.lumen_refined)}
         status = DiagnosticStatus(level=DiagnosticStatus.OK, name='fbg_shape: reconstruction',
                                   hardware_id='fbg_shape_node',
                                   values=[KeyValue(key=k, value=v) for k, v in values.items()])

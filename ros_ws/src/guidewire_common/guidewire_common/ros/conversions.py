@@ -258,6 +258,30 @@ def centerline_markers(t_s: float, branches: Iterable, frame_id: str = PATIENT_F
     return out
 
 
+def centerline_polylines(msg: MarkerArray) -> list[tuple[int, np.ndarray, float]]:
+    """The branches of a :func:`centerline_markers` message: ``(id, points (K, 3) mm, radius mm)`` per
+    ``LINE_STRIP`` (its ``scale.x`` is the branch's mean diameter); other markers are ignored. ``ValueError``
+    (one line) for another frame, fewer than 2 points, a non-finite point or a diameter that is not > 0."""
+    out = []
+    for m in msg.markers:
+        if m.type != Marker.LINE_STRIP or m.action != Marker.ADD:
+            continue
+        if m.header.frame_id not in ('', PATIENT_FRAME):
+            raise ValueError(f"centerline {m.id} is in frame {m.header.frame_id!r}, expected '{PATIENT_FRAME}'")
+        pts = np.array([[q.x, q.y, q.z] for q in m.points], float).reshape(-1, 3) / MM
+        if len(pts) < 2:
+            raise ValueError(f'centerline {m.id} has {len(pts)} point(s), needs 2')
+        if not np.all(np.isfinite(pts)):
+            raise ValueError(f'centerline {m.id} contains NaN or inf')
+        diameter = float(m.scale.x) / MM
+        if not (math.isfinite(diameter) and diameter > 0):
+            raise ValueError(f'centerline {m.id}: its diameter (scale.x) must be > 0, got {m.scale.x!r} m')
+        out.append((int(m.id), pts, 0.5 * diameter))
+    if not out:
+        raise ValueError('the centerlines hold no LINE_STRIP')
+    return out
+
+
 # ------------------------------------------------------------------------------------------------ episode
 def episode_status(t_s: float, episode: int, target: str, outcome: str, *, reason: str = '',
                    anatomy: str = '', extra: Mapping[str, object] | None = None) -> DiagnosticArray:
