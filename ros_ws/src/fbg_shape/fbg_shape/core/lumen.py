@@ -109,11 +109,10 @@ class Lumen:
 
     def near(self, points, within_mm: float) -> Lumen:
         """The lumen of the segments whose surface lies within ``within_mm`` of one of ``points`` (N, 3)."""
-        sd = self._all_distances(np.asarray(points, float), np.arange(len(self.a)))[0]
-        keep = np.flatnonzero((sd < within_mm).any(axis=0))
-        if not len(keep):
-            return self
-        return Lumen(self.a[keep], self.b[keep], self.ra[keep], self.rb[keep])
+        return self.signed_distance(points, near_mm=within_mm)[2]
+
+    def _subset(self, keep: np.ndarray) -> Lumen:
+        return Lumen(self.a[keep], self.b[keep], self.ra[keep], self.rb[keep]) if len(keep) else self
 
     def _all_distances(self, p: np.ndarray, idx: np.ndarray):
         a, ab = self.a[idx], self._ab[idx]
@@ -122,9 +121,10 @@ class Lumen:
         dist = np.linalg.norm(d, axis=2)
         return dist - ((1.0 - t) * self.ra[idx] + t * self.rb[idx]), d, dist
 
-    def signed_distance(self, points) -> tuple[np.ndarray, np.ndarray]:
+    def signed_distance(self, points, near_mm: float | None = None):
         """Signed distances (N,) mm of points (N, 3) outside the lumen (< 0 inside) and the outward directions
-        (N, 3) (unit; the gradient, the taper of the radius neglected)."""
+        (N, 3) (unit; the gradient, the taper of the radius neglected); with ``near_mm`` also the lumen of the
+        segments whose surface lies within that distance of a point (:meth:`near`)."""
         p = np.asarray(points, float)
         near = np.all((self._lo[:, None, :] - _SEARCH_PAD_MM <= p.max(0)) &
                       (self._hi[:, None, :] + _SEARCH_PAD_MM >= p.min(0)), axis=(1, 2))
@@ -135,7 +135,9 @@ class Lumen:
         best = np.argmin(sd, axis=1)
         rows = np.arange(len(p))
         normal = d[rows, best] / np.maximum(dist[rows, best], 1e-12)[:, None]
-        return sd[rows, best], normal
+        if near_mm is None:
+            return sd[rows, best], normal
+        return sd[rows, best], normal, self._subset(idx[(sd < near_mm).any(axis=0)])
 
 
 @dataclass(frozen=True)
@@ -185,20 +187,23 @@ def refine_in_lumen(field, reference, grid: np.ndarray, lumen: Lumen, integrate,
     n_check = max(1, int(math.floor((tip - first) / config.check_step_mm)))
     check_arcs = first + config.check_step_mm * np.arange(1, n_check + 1)
     check_arcs = np.unique(np.append(check_arcs[check_arcs < tip - 1e-9], tip))
-    grid = np.unique(np.concatenate([grid, check_arcs]))
+    centres = field.grating_arc_mm
+    mids = 0.5 * (centres[1:] + centres[:-1])
+    knots = np.unique(np.concatenate([field.s, mids]))
+    # everything here integrates on the checked points, knots and breakpoints (steps <= check_step_mm: the
+    # 4th-order Magnus steps are exact to ~1e-3 mm there); the caller integrates the result on its own grid
+    grid = np.unique(np.concatenate([[s0, tip], check_arcs, knots[(knots > s0) & (knots < tip)],
+                                     [b for b in (field.tip_start, field.soft_start) if s0 < b < tip]]))
     check = np.searchsorted(grid, check_arcs - 1e-9)
     pos, frames = integrate(field, grid, reference)
-    sd, normal = lumen.signed_distance(pos[check])
+    sd, normal, near = lumen.signed_distance(pos[check], near_mm=_REACH_MM)
     before = float(sd.max())
     if before + config.margin_mm <= config.tolerance_mm or before > config.max_outside_mm:
         return field, LumenFit(0, before, before, len(check))
     # the refinement moves the wire by about a millimetre: the segments near it now are the ones it can reach
-    lumen = lumen.near(pos[check], _REACH_MM)
+    lumen = near
 
     # 1. knots between the gratings; the readings' equations and their null space
-    centres = field.grating_arc_mm
-    mids = 0.5 * (centres[1:] + centres[:-1])
-    knots = np.unique(np.concatenate([field.s, mids]))
     q0 = np.column_stack([np.interp(knots, field.s, field.mu[:, k]) for k in range(2)])
     # the free end's knot stays at 0 (no moment at the free tip)
     free = knots < field.s_tip - 1e-9 if field.s_tip > centres[-1] + 1e-9 else np.ones(len(knots), bool)
@@ -208,11 +213,6 @@ def refine_in_lumen(field, reference, grid: np.ndarray, lumen: Lumen, integrate,
     nz = basis.shape[1]
     if nz == 0:
         return field, LumenFit(0, before, before, len(check))
-    # the iterations integrate on the checked points, knots and breakpoints (steps <= check_step_mm: the
-    # 4th-order Magnus steps are exact to ~1e-3 mm there); the caller integrates the result on its own grid
-    grid = np.unique(np.concatenate([[s0, tip], check_arcs, knots[(knots > s0) & (knots < tip)],
-                                     [b for b in (field.tip_start, field.soft_start) if s0 < b < tip]]))
-    check = np.searchsorted(grid, check_arcs - 1e-9)
     h = np.diff(grid)
     mid = 0.5 * (grid[1:] + grid[:-1])
     comp = np.where(mid >= field.soft_start, field.soft_compliance, 1.0)

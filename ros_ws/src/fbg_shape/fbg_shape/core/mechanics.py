@@ -104,6 +104,29 @@ def wire_mechanics(name: str) -> WireMechanics:
     return WIRES[name]
 
 
+def _hat_integrals(knots: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """(N, K) integrals from ``knots[0]`` to ``x`` (N,) of the hat functions of increasing ``knots`` (K >= 2):
+    ``phi_k`` is 1 at knot k, linear to 0 at its neighbours, and the end ones stay 1 beyond the ends."""
+    knots = np.asarray(knots, float)
+    x = np.asarray(x, float)
+    h = np.diff(knots)
+    n_k = len(knots)
+    # the whole segments before x: segment i adds h_i / 2 to knots i and i + 1
+    seg = np.zeros((n_k - 1, n_k))
+    seg[np.arange(n_k - 1), np.arange(n_k - 1)] = 0.5 * h
+    seg[np.arange(n_k - 1), np.arange(1, n_k)] = 0.5 * h
+    before = np.vstack([np.zeros((1, n_k)), np.cumsum(seg, axis=0)])          # (K, K): up to knot j
+    j = np.clip(np.searchsorted(knots, x, side='right') - 1, 0, n_k - 2)
+    u = np.clip((x - knots[j]) / h[j], 0.0, 1.0)
+    rows = np.arange(len(x))
+    out = before[j].copy()
+    out[rows, j] += h[j] * (u - 0.5 * u * u)
+    out[rows, j + 1] += 0.5 * h[j] * u * u
+    out[:, 0] += np.minimum(x - knots[0], 0.0)           # constant 1 before the first knot
+    out[:, -1] += np.maximum(x - knots[-1], 0.0)         # and after the last
+    return out
+
+
 def _overlap(lo: np.ndarray, hi: np.ndarray, a: float, b: float) -> np.ndarray:
     return np.clip(np.minimum(hi, b) - np.maximum(lo, a), 0.0, None)
 
@@ -185,27 +208,14 @@ class MechanicsField:
 
     def _window_hat_means(self, centres: np.ndarray) -> np.ndarray:
         """(G, K) mean of ``c(s) phi_k(s)`` over each grating's window (``phi_k`` the hat function of knot k of
-        ``self.s``), exact: each window is cut at the knots and the stiffness step, where the integrand is linear
-        (its mean is its value at the middle)."""
-        knots = self.s
+        ``self.s``, held constant beyond the end knots as the field is), exact: the compliance is constant on
+        each side of the stiffness step, so every window is one or two differences of the hat functions'
+        antiderivatives (:func:`_hat_integrals`)."""
         lo, hi = centres - self._half, centres + self._half
-        rows, mids, widths = [], [], []
-        for g in range(len(centres)):
-            cuts = np.concatenate([[lo[g], hi[g]], knots[(knots > lo[g]) & (knots < hi[g])],
-                                   [self.soft_start] if lo[g] < self.soft_start < hi[g] else []])
-            cuts = np.unique(cuts)
-            rows.append(np.full(len(cuts) - 1, g))
-            mids.append(0.5 * (cuts[1:] + cuts[:-1]))
-            widths.append(np.diff(cuts))
-        rows, mids, widths = np.concatenate(rows), np.concatenate(mids), np.concatenate(widths)
-        comp = np.where(mids >= self.soft_start, self.soft_compliance, 1.0)
-        j = np.clip(np.searchsorted(knots, mids, side='right') - 1, 0, len(knots) - 2)
-        w = np.clip((mids - knots[j]) / (knots[j + 1] - knots[j]), 0.0, 1.0)
-        out = np.zeros((len(centres), len(knots)))
-        weight = comp * widths / (2.0 * self._half[rows])
-        np.add.at(out, (rows, j), weight * (1.0 - w))
-        np.add.at(out, (rows, j + 1), weight * w)
-        return out
+        cut = np.clip(self.soft_start, lo, hi)                 # the window's part before / after the step
+        stiff = _hat_integrals(self.s, cut) - _hat_integrals(self.s, lo)
+        soft = _hat_integrals(self.s, hi) - _hat_integrals(self.s, cut)
+        return (stiff + self.soft_compliance * soft) / (2.0 * self._half)[:, None]
 
     def window_means(self, centres_mm) -> np.ndarray:
         """(G, 2) mean curvature of the field over the gratings' windows (what each grating would read)."""
