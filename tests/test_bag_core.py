@@ -203,3 +203,7 @@ def test_cli_info_json_and_errors(bag_dir, tmp_path, gwnav):
     assert one_line_error(gwnav('bag', 'info', str(cut)))                       # nothing recoverable
     assert one_line_error(gwnav('bag', 'play', str(bag_dir), '--topics', '/no/such/topic'))
     assert one_line_error(gwnav('bag', 'play', str(tmp_path / 'nope')))
+    for spec in (['two'], ['/fluoro/image=x'], ['0'], ['/fluoro/image=0']):
+        assert one_line_error(gwnav('bag', 'play', str(bag_dir), '--min-subscribers', *spec)), spec
+    assert one_line_error(gwnav('bag', 'play', str(bag_dir), '--topics', '/fluoro/image', '--wait-for-subscribers',
+                                '--min-subscribers', '/clock=2'))              # a topic it does not play

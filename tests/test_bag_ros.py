@@ -105,11 +105,12 @@ def test_record_read_back_and_play(start_process, ros_node, tmp_path):
     # --min-subscribers: one subscriber fewer than asked for is a one-line error at the deadline, nothing played
     n_subs = ros_node.count_subscribers('/fluoro/image')
     player = start_process([*GWNAV, 'bag', 'play', str(bag_dir), '--topics', '/fluoro/image', '--wait-for-subscribers',
-                            '--min-subscribers', str(n_subs + 1), '--wait-timeout', '5'], name='waiting-player')
+                            '--min-subscribers', '1', f'/fluoro/image={n_subs + 1}', '--wait-timeout', '5'],
+                           name='waiting-player')
     n_before = len(got['/fluoro/image'])
     spin_until(lambda: not player.alive, 30, ros_node, 'the player to give up')
     assert player.returncode == 1
-    assert f'fewer than {n_subs + 1} subscriber(s) on /fluoro/image ({n_subs}) within 5 s' in player.output()
+    assert f'too few subscribers on /fluoro/image ({n_subs} of {n_subs + 1}) within 5 s' in player.output()
     assert len(got['/fluoro/image']) == n_before
 
     # --clock without the bag's /clock: generated from the bag's stamps at 100 Hz of wall time

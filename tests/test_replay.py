@@ -217,10 +217,11 @@ def wait_ready(procs, pattern_by_proc) -> None:
 
 
 def play(start_process, domain: int, topics, node, done=lambda: False, settle_s: float = 2.0,
-         rate: float = 1.0, min_subscribers: int = 1) -> dict:
+         rate: float = 1.0, min_subscribers=('1',)) -> dict:
     """Play ``topics`` of the bag (with its /clock if ``topics`` has it) at ``rate`` once every one has
-    ``min_subscribers`` matched subscribers, spinning ``node`` meanwhile; after the player exits, spin until
-    ``done()`` or for ``settle_s``. The player's JSON result."""
+    matched subscribers as ``min_subscribers`` says (``gwnav bag play --min-subscribers``: ``N``, ``TOPIC=N``),
+    spinning ``node`` meanwhile; after the player exits, spin until ``done()`` or for ``settle_s``. The
+    player's JSON result."""
     # the player waits for its publishers' matches (writer side: a reliable reader matched there gets the queued
     # messages even when its own side of the discovery lags); the delay is for best-effort readers, which drop
     # what precedes their side of the match (publisher after subscriber: up to ~2.3 s here, ../shared/FACTS.md).
@@ -228,7 +229,7 @@ def play(start_process, domain: int, topics, node, done=lambda: False, settle_s:
     with_clock = '/clock' in topics      # the bag's own clock, for nodes on sim time
     player = start_process([*GWNAV, 'bag', 'play', str(BAG), *(['--clock'] if with_clock else []),
                             '--topics', *topics,
-                            '--wait-for-subscribers', '--min-subscribers', str(min_subscribers),
+                            '--wait-for-subscribers', '--min-subscribers', *min_subscribers,
                             '--wait-timeout', '60', '--delay', str(PLAY_DELAY_S),
                             '--rate', str(rate), '--json'], name='player', domain_id=domain)
     executor = node.executor
@@ -305,7 +306,7 @@ def test_fluoro_motion_replay_shipped_network_meets_the_threshold_zeroed_fails(s
     wait_publishers(node, subs)
     frames = bag_messages('/fluoro/image')
     play(start_process, domain, FLUORO_IN, node,
-         done=lambda: all(len(v) >= len(frames) for v in got.values()), min_subscribers=2)
+         done=lambda: all(len(v) >= len(frames) for v in got.values()), min_subscribers=('2',))
     ros_helpers.stop_processes([shipped, broken])
 
     tree = liver_tree()
@@ -352,7 +353,7 @@ def test_fbg_shape_replay_tip_error_below_half_a_millimetre(start_process, ros_n
     wait_publishers(node, subs)
     samples = bag_messages('/fbg/strain')
     play(start_process, domain, FBG_IN, node, done=lambda: all(len(v) >= len(samples) - 1 for v in got.values()),
-         min_subscribers=2)
+         min_subscribers=('2',))
     ros_helpers.stop_processes([good, wrong])
 
     truth = {round(t, 6): shape_mm(m)[-1] for t, m in bag_messages('/guidewire/shape_truth')}
@@ -393,7 +394,8 @@ def replay_commands(start_process, ros_node_factory, domain: int) -> tuple[np.nd
                                    lambda m: commands.append((time.monotonic(), list(m.data))), qos)
     wait_ready(procs, {p.name: rf'{p.name} ready' for p in procs})
     wait_publishers(node, [sub])
-    play(start_process, domain, NAV_IN, node, settle_s=3.0, rate=NAV_RATE)
+    # /joint_states goes to fbg_shape_node and nav_policy_node, every other topic to one node
+    play(start_process, domain, NAV_IN, node, settle_s=3.0, rate=NAV_RATE, min_subscribers=('1', '/joint_states=2'))
     nav_log = procs[2].output()
     ros_helpers.stop_processes(procs)
     assert commands, nav_log[-2000:]

@@ -50,8 +50,9 @@ def register_bag(subparsers) -> None:
     play.add_argument('--loop', '-l', action='store_true', help='play again and again until Ctrl-C')
     play.add_argument('--wait-for-subscribers', action='store_true',
                       help='start only once every played topic has a subscriber')
-    play.add_argument('--min-subscribers', type=int, default=1, metavar='N',
-                      help='with --wait-for-subscribers: N subscribers on every played topic (default 1)')
+    play.add_argument('--min-subscribers', nargs='+', default=['1'], metavar='N|TOPIC=N',
+                      help='with --wait-for-subscribers: N matched subscribers on every played topic (default 1), '
+                           'TOPIC=N on that one')
     play.add_argument('--wait-timeout', type=float, default=10.0, metavar='S',
                       help='deadline of --wait-for-subscribers (default 10 s)')
     play.add_argument('--delay', type=float, default=0.0, metavar='S', help='sleep S seconds before playing')
@@ -149,13 +150,31 @@ def run_record(args: argparse.Namespace) -> int:
     return 0
 
 
+def _min_subscribers(specs) -> tuple[int, tuple[tuple[str, int], ...]]:
+    """``--min-subscribers`` values (``N`` for every topic, ``TOPIC=N`` for one) -> (N, ((topic, N), ...))."""
+    every, by_topic = 1, {}
+    for spec in specs:
+        topic, _, count = spec.rpartition('=')
+        try:
+            n = int(count)
+        except ValueError:
+            raise ValueError(f'--min-subscribers takes N or TOPIC=N, got {spec!r}') from None
+        if topic:
+            by_topic[topic] = n
+        else:
+            every = n
+    return every, tuple(sorted(by_topic.items()))
+
+
 def run_play(args: argparse.Namespace) -> int:
     from .core.bag_write import BagError
     try:
         from .ros.bag_player import PlayConfig, play
+        every, by_topic = _min_subscribers(args.min_subscribers)
         config = PlayConfig(bag=args.bag, rate=args.rate, topics=None if args.topics is None else tuple(args.topics),
                             clock=args.clock, clock_hz=args.clock_hz, loop=args.loop,
-                            wait_for_subscribers=args.wait_for_subscribers, min_subscribers=args.min_subscribers,
+                            wait_for_subscribers=args.wait_for_subscribers, min_subscribers=every,
+                            min_subscribers_by_topic=by_topic,
                             wait_timeout_s=args.wait_timeout, delay_s=args.delay, recover=args.recover,
                             queue_depth=args.queue_depth)
         result = play(config)

@@ -39,7 +39,8 @@ class PlayConfig:
     clock_hz: float = 100.0
     loop: bool = False
     wait_for_subscribers: bool = False
-    min_subscribers: int = 1         # ... this many matched subscribers on every played topic
+    min_subscribers: int = 1         # ... this many matched subscribers on every played topic ...
+    min_subscribers_by_topic: tuple[tuple[str, int], ...] = ()     # ... or on these, this many
     wait_timeout_s: float = 10.0
     delay_s: float = 0.0
     recover: bool = False
@@ -53,8 +54,9 @@ class PlayConfig:
             raise ValueError(f'--rate must be in (0, 1e6], got {self.rate}')
         if not 0.0 < self.clock_hz <= 10_000:
             raise ValueError(f'--clock-hz must be in (0, 10000], got {self.clock_hz}')
-        if not 1 <= self.min_subscribers <= 1000:
-            raise ValueError(f'--min-subscribers must be in [1, 1000], got {self.min_subscribers}')
+        for topic, n in ((None, self.min_subscribers), *self.min_subscribers_by_topic):
+            if not 1 <= n <= 1000:
+                raise ValueError(f'--min-subscribers{" for " + topic if topic else ""} must be in [1, 1000], got {n}')
         if not self.wait_timeout_s > 0:
             raise ValueError(f'--wait-timeout must be > 0, got {self.wait_timeout_s}')
         if not self.delay_s >= 0:
@@ -91,6 +93,9 @@ class BagPlayer(Node):
     def __init__(self, config: PlayConfig, bag: Bag, topics: list[str], **node_kwargs) -> None:
         super().__init__('gwnav_bag_player', **node_kwargs)
         self.config, self.bag, self.topics = config, bag, topics
+        unplayed = sorted({t for t, _ in config.min_subscribers_by_topic} - set(topics))
+        if unplayed:
+            raise BagError(f'--min-subscribers names topics that are not played: {", ".join(unplayed)}')
         self.publishers_by_topic = {}
         for name in topics:
             info = bag.topics[name]
@@ -115,14 +120,14 @@ class BagPlayer(Node):
         while True:
             # the publisher's matched count (writer-side DDS matching): a reliable reader matched here gets every
             # message still in the queue even if its own side of the discovery completes later
-            need = self.config.min_subscribers
-            missing = {t: n for t, p in self.publishers_by_topic.items() if (n := p.get_subscription_count()) < need}
+            need = dict(self.config.min_subscribers_by_topic)
+            missing = {t: (n, need.get(t, self.config.min_subscribers)) for t, p in self.publishers_by_topic.items()
+                       if (n := p.get_subscription_count()) < need.get(t, self.config.min_subscribers)}
             if not missing:
                 return
             if time.monotonic() >= deadline:
-                found = ', '.join(f'{t} ({n})' for t, n in missing.items())
-                raise TimeoutError(f'fewer than {need} subscriber(s) on {found} within '
-                                   f'{self.config.wait_timeout_s:g} s')
+                found = ', '.join(f'{t} ({n} of {k})' for t, (n, k) in missing.items())
+                raise TimeoutError(f'too few subscribers on {found} within {self.config.wait_timeout_s:g} s')
             if not self.context.ok():
                 raise ExternalShutdownException()
             time.sleep(0.02)
