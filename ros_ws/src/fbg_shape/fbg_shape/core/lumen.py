@@ -196,12 +196,12 @@ def refine_in_lumen(field, reference, grid: np.ndarray, lumen: Lumen, integrate,
                                      [b for b in (field.tip_start, field.soft_start) if s0 < b < tip]]))
     check = np.searchsorted(grid, check_arcs - 1e-9)
     pos, frames = integrate(field, grid, reference)
-    sd, normal, near = lumen.signed_distance(pos[check], near_mm=_REACH_MM)
+    sd, normal, reachable = lumen.signed_distance(pos[check], near_mm=_REACH_MM)
     before = float(sd.max())
     if before + config.margin_mm <= config.tolerance_mm or before > config.max_outside_mm:
         return field, LumenFit(0, before, before, len(check))
     # the refinement moves the wire by about a millimetre: the segments near it now are the ones it can reach
-    lumen = near
+    lumen = reachable
 
     # 1. knots between the gratings; the readings' equations and their null space
     q0 = np.column_stack([np.interp(knots, field.s, field.mu[:, k]) for k in range(2)])
@@ -232,16 +232,17 @@ def refine_in_lumen(field, reference, grid: np.ndarray, lumen: Lumen, integrate,
         excess = np.maximum(d + config.margin_mm, 0.0)
         return p, f, d, n, excess, float(excess @ excess + config.regularization * np.sum(z * z))
 
-    z = np.zeros((nz, 2))
-    pos, frames, sd, normal, excess, cost = evaluate(z)
+    z = np.zeros((nz, 2))            # the unrefined field: its wire is the one integrated above
+    excess = np.maximum(sd + config.margin_mm, 0.0)
+    cost = float(excess @ excess)
     iterations = 0
     while iterations < config.max_iterations and excess.max() > config.tolerance_mm:
         iterations += 1
         # the points that may touch the wall after the step (not only those outside now)
-        near = sd + config.margin_mm > -_NEAR_WALL_MM
+        close = sd + config.margin_mm > -_NEAR_WALL_MM
         # 2. d(d_j)/dz: a rotation of step i (world vector v_i per unit curvature) moves p_j by v_i x (p_j - pm_i)
         pm = 0.5 * (pos[1:] + pos[:-1])
-        rows = check[near]
+        rows = check[close]
         jac = []
         for axis, sign in ((1, 1.0), (0, -1.0)):        # kappa1 turns about f2, kappa2 about -f1 (omega = (-k2, k1))
             v = sign * frames[:-1, :, axis]                                  # (N-1, 3)
@@ -249,10 +250,10 @@ def refine_in_lumen(field, reference, grid: np.ndarray, lumen: Lumen, integrate,
             s2 = np.concatenate([np.zeros((1, nz, 3)), np.cumsum(
                 b[:, :, None] * np.cross(v, pm)[:, None, :], axis=0)])
             dp = np.cross(s1[rows], pos[rows][:, None, :]) - s2[rows]       # (M, nz, 3)
-            jac.append(np.einsum('mzk,mk->mz', dp, normal[near]))
+            jac.append(np.einsum('mzk,mk->mz', dp, normal[close]))
         jac = np.concatenate(jac, axis=1)                                    # (M, 2 nz): kappa1 block, kappa2 block
         zf = np.concatenate([z[:, 0], z[:, 1]])
-        step = _hinge_step(jac, sd[near] + config.margin_mm, zf, config.regularization)
+        step = _hinge_step(jac, sd[close] + config.margin_mm, zf, config.regularization)
         for _ in range(4):                  # backtrack if the linear model was too optimistic
             cand = zf + step
             trial = evaluate(np.column_stack([cand[:nz], cand[nz:]]))
