@@ -89,9 +89,11 @@ def test_every_node_killed_and_restarted_mid_episode(graph):
                       ('carm_sim_node', 'centerlines')):
         k = len(g.got['nav'])
         _kill(g, name)
-        spin_until(lambda k=k: 'stale' in _values(g.got['nav'][k:]), timeout_s=30, node=g.node,
-                   what=f'the controller holding without {name}')
-        assert any(why in r for r in _values(g.got['nav'][k:], 'reason'))
+        # wait for the stale report that names the missing input: a transient one from load (tip shape) may
+        # come first and be cleared (a CI run asserted on that one)
+        spin_until(lambda k=k, why=why: any(why in r for r in _values(g.got['nav'][k:], 'reason')), timeout_s=30,
+                   node=g.node, what=f'the controller holding without {name} ({why} stale)')
+        assert 'stale' in _values(g.got['nav'][k:])
         # held: five zero commands in a row while the node is gone (a transient stale report from load just
         # before the kill may be followed by a few moving commands, so the newest five are judged)
         c = len(g.got['commands'])
