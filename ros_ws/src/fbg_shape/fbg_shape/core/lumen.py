@@ -25,7 +25,6 @@ Units mm.
 """
 from __future__ import annotations
 
-import copy
 import math
 from dataclasses import dataclass
 
@@ -126,8 +125,7 @@ class Lumen:
         (N, 3) (unit; the gradient, the taper of the radius neglected); with ``near_mm`` also the lumen of the
         segments whose surface lies within that distance of a point (:meth:`near`)."""
         p = np.asarray(points, float)
-        near = np.all((self._lo[:, None, :] - _SEARCH_PAD_MM <= p.max(0)) &
-                      (self._hi[:, None, :] + _SEARCH_PAD_MM >= p.min(0)), axis=(1, 2))
+        near = np.all((self._lo - _SEARCH_PAD_MM <= p.max(0)) & (self._hi + _SEARCH_PAD_MM >= p.min(0)), axis=1)
         idx = np.flatnonzero(near)
         if not len(idx):
             idx = np.arange(len(self.a))
@@ -207,9 +205,8 @@ def refine_in_lumen(field, reference, grid: np.ndarray, lumen: Lumen, integrate,
     q0 = np.column_stack([np.interp(knots, field.s, field.mu[:, k]) for k in range(2)])
     # the free end's knot stays at 0 (no moment at the free tip)
     free = knots < field.s_tip - 1e-9 if field.s_tip > centres[-1] + 1e-9 else np.ones(len(knots), bool)
-    work = copy.copy(field)
-    work.s, work._spline = knots, None
-    basis = null_space(work._window_hat_means(centres)[:, free])            # (K_free, nz)
+    work = field.with_knots(knots, q0)
+    basis = null_space(work.window_hat_means(centres)[:, free])             # (K_free, nz)
     nz = basis.shape[1]
     if nz == 0:
         return field, LumenFit(0, before, before, len(check))
@@ -266,5 +263,4 @@ def refine_in_lumen(field, reference, grid: np.ndarray, lumen: Lumen, integrate,
         pos, frames, sd, normal, excess, cost = trial
     q = q0.copy()
     q[free] += basis @ z
-    work.mu = q
-    return work, LumenFit(iterations, before, float(sd.max()), len(check))
+    return field.with_knots(knots, q), LumenFit(iterations, before, float(sd.max()), len(check))

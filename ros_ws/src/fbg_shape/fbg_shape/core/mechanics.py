@@ -46,6 +46,7 @@ LIVER_WIRE: nitinol 60 GPa shaft, 6 GPa over the distal 30 mm, tips 4.5 mm at 0.
 """
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass
 
@@ -195,7 +196,7 @@ class MechanicsField:
             s = np.insert(s, 0, start_mm)
         self.s = s
         if match_means and kind == 'linear' and not self._dense.any() and np.all(self._half > 0):
-            knot_values = np.linalg.solve(self._window_hat_means(self._gs) @ T, target)
+            knot_values = np.linalg.solve(self.window_hat_means(self._gs) @ T, target)
         else:                   # point readings, the spline, dense gauges: the knots take the readings
             knot_values = target / cbar[:, None]
         self.mu = T @ knot_values
@@ -206,7 +207,7 @@ class MechanicsField:
             self._spline = CubicSpline(s, self.mu, axis=0, bc_type='natural')
         self.grating_arc_mm = np.asarray(arc_length_mm, float)
 
-    def _window_hat_means(self, centres: np.ndarray) -> np.ndarray:
+    def window_hat_means(self, centres: np.ndarray) -> np.ndarray:
         """(G, K) mean of ``c(s) phi_k(s)`` over each grating's window (``phi_k`` the hat function of knot k of
         ``self.s``, held constant beyond the end knots as the field is), exact: the compliance is constant on
         each side of the stiffness step, so every window is one or two differences of the hat functions'
@@ -216,6 +217,17 @@ class MechanicsField:
         stiff = _hat_integrals(self.s, cut) - _hat_integrals(self.s, lo)
         soft = _hat_integrals(self.s, hi) - _hat_integrals(self.s, cut)
         return (stiff + self.soft_compliance * soft) / (2.0 * self._half)[:, None]
+
+    @property
+    def dense(self) -> bool:
+        """Whether some gratings are close enough for their readings to be interpolated (step 5)."""
+        return bool(self._dense.any())
+
+    def with_knots(self, knots: np.ndarray, mu: np.ndarray) -> MechanicsField:
+        """The same field (rest tip, stiffness, gratings) with the moment ``mu`` (K, 2) at ``knots`` (K,)."""
+        out = copy.copy(self)
+        out.s, out.mu, out._spline = np.asarray(knots, float), np.asarray(mu, float), None
+        return out
 
     def window_means(self, centres_mm) -> np.ndarray:
         """(G, 2) mean curvature of the field over the gratings' windows (what each grating would read)."""

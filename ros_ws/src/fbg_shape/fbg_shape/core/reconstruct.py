@@ -412,7 +412,7 @@ def reconstruct_shape(shift_pm, arc_length_mm, calibration: FibreCalibration, re
         extra.append(out)
     grid = _grid(s0, tip, config.step_mm, [darboux.breakpoints] + extra)
     lumen_fit = None
-    if lumen is not None and not darboux._dense.any():
+    if lumen is not None and not darboux.dense:
         darboux, lumen_fit = refine_in_lumen(darboux, reference, grid, lumen, integrate_darboux, config.lumen,
                                              lumen_from_mm)
         grid = _grid(s0, tip, config.step_mm, [darboux.breakpoints] + extra)

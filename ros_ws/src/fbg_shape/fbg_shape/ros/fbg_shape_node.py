@@ -48,7 +48,9 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterType
 from rclpy.node import Node
+from visualization_msgs.msg import MarkerArray
 
+from fbg_shape.core.lumen import Lumen
 from guidewire_common.ros import conversions as conv
 from guidewire_common.ros import fbg_msgs, qos
 from guidewire_common.ros.node_util import descriptor, run_node
@@ -133,7 +135,6 @@ class FbgShapeNode(Node):
         self.create_subscription(conv.JointState, '/joint_states', self._on_joints, qos.JOINT_STATES)
         self.create_subscription(fbg_msgs.PointCloud2, 'fbg/strain', self._on_strain, qos.FBG_STRAIN)
         if p['lumen_constraint']:
-            from visualization_msgs.msg import MarkerArray
             self.create_subscription(MarkerArray, 'vessels/centerlines', self._on_centerlines, qos.CENTERLINES)
         cal = self.core.calibration
         self.get_logger().info(f"fbg_shape_node ready: sensor {p['sensor']} ({cal.n_cores} cores), "
@@ -168,7 +169,6 @@ class FbgShapeNode(Node):
         self._insertions.append((t, ins))
 
     def _on_centerlines(self, msg) -> None:
-        from fbg_shape.core.lumen import Lumen
         try:
             branches = conv.centerline_polylines(msg)
             self.lumen = Lumen.from_polylines([(pts, r) for _, pts, r in branches],

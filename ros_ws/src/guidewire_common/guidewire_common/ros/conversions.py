@@ -206,7 +206,16 @@ def shape_path_bytes(t_s: float, positions_mm: np.ndarray, frames: np.ndarray, f
 def decode_shape_path(data: bytes) -> DecodedPath:
     """A serialized ``nav_msgs/Path`` (a ``raw=True`` subscription's message) -> :class:`DecodedPath`; any valid
     Path decodes (unusual ones through rclpy), a malformed one raises ``ValueError``."""
-    return decode_path(data, fallback=lambda b: deserialize_message(b, Path))
+    return decode_path(data, fallback=lambda b: _decoded(deserialize_message(b, Path)))
+
+
+def _decoded(msg: Path) -> DecodedPath:
+    """A ``nav_msgs/Path`` message as :class:`DecodedPath` (the first pose frame id that differs from the Path's)."""
+    quat = np.array([[p.pose.orientation.x, p.pose.orientation.y, p.pose.orientation.z, p.pose.orientation.w]
+                     for p in msg.poses]).reshape(-1, 4)
+    others = sorted({p.header.frame_id for p in msg.poses} - {msg.header.frame_id})
+    return DecodedPath(msg.header.stamp.sec, msg.header.stamp.nanosec, msg.header.frame_id, path_positions_m(msg),
+                       quat, others[0] if others else None)
 
 
 def path_positions_m(path: Path) -> np.ndarray:

@@ -108,7 +108,7 @@ def _read_string(data: bytes, pos: int) -> tuple[str, int]:
     pos += 4
     if length < 1 or pos + length > len(data):
         raise PathCdrError(f'serialized Path has a string of {length} bytes beyond its end')
-    raw = data[pos:pos + length - 1]
+    raw = bytes(data[pos:pos + length - 1])
     try:
         return raw.decode('utf-8'), pos + length
     except UnicodeDecodeError as exc:
@@ -118,10 +118,9 @@ def _read_string(data: bytes, pos: int) -> tuple[str, int]:
 def decode_path(data: bytes, fallback=None) -> DecodedPath:
     """Decode the serialized ``nav_msgs/Path`` ``data`` (what a ``raw=True`` subscription receives).
 
-    ``fallback``: ``data -> nav_msgs/Path`` (``rclpy.serialization.deserialize_message``), used when the poses'
-    frame ids differ in length (a valid message this fast path does not stride over); without it such a message
-    raises :class:`PathCdrError`."""
-    payload = memoryview(data)[_HEADER_LEN:].tobytes() if len(data) >= _HEADER_LEN else b''
+    ``fallback``: ``data -> DecodedPath`` (decoding with rclpy), used when the poses' frame ids differ (a valid
+    message this fast path does not stride over); without it such a message raises :class:`PathCdrError`."""
+    payload = memoryview(data)[_HEADER_LEN:]          # a view: the doubles are read in place
     if len(data) < _HEADER_LEN + 12:
         raise PathCdrError(f'serialized Path of {len(data)} bytes is too short')
     if bytes(data[:2]) != ENCAPSULATION_LE[:2]:
@@ -165,11 +164,4 @@ def decode_path(data: bytes, fallback=None) -> DecodedPath:
 def _fallback(data: bytes, fallback, why: str) -> DecodedPath:
     if fallback is None:
         raise PathCdrError(f'serialized Path cannot be strided: {why}')
-    msg = fallback(data)
-    poses = msg.poses
-    pos = np.array([[p.pose.position.x, p.pose.position.y, p.pose.position.z] for p in poses]).reshape(-1, 3)
-    quat = np.array([[p.pose.orientation.x, p.pose.orientation.y, p.pose.orientation.z, p.pose.orientation.w]
-                     for p in poses]).reshape(-1, 4)
-    others = {p.header.frame_id for p in poses} - {msg.header.frame_id}
-    return DecodedPath(msg.header.stamp.sec, msg.header.stamp.nanosec, msg.header.frame_id, pos, quat,
-                       sorted(others)[0] if others else None)
+    return fallback(data)
