@@ -88,3 +88,45 @@ def test_an_exception_in_a_callback_still_ends_the_spin(tolerant_node, ros_node)
     with pytest.raises(ZeroDivisionError, match='boom'):
         spin_until(lambda: False, timeout_s=10.0, node=node, what='the callback to raise')
     assert executor.failed_takes == {}
+
+
+def test_timers_services_coroutines_and_late_entities_run_as_in_rclpy(tolerant_node, ros_node):
+    """The executor keeps its wait set between spins: a timer, the node's parameter services (answered to a
+    client in another node), a coroutine callback and a subscription created after spinning began all run."""
+    from rcl_interfaces.srv import GetParameters
+    from std_msgs.msg import String
+
+    node, executor = tolerant_node('gwnav_test_tolerant_all')
+    node.declare_parameter('answer', 42)
+    ticks, received = [], []
+    node.create_timer(0.01, lambda: ticks.append(1))
+    spin_until(lambda: len(ticks) >= 3, timeout_s=10.0, node=node, what='three timer ticks')
+
+    async def on_message(msg):
+        received.append(msg.data)
+
+    node.create_subscription(String, TOPIC + '_late', on_message, 10)   # after the wait set was built
+    pub = ros_node.create_publisher(String, TOPIC + '_late', 10)
+    wait_for_subscription_count(pub, 1, timeout_s=10.0)
+    pub.publish(String(data='late'))
+    spin_until(lambda: received, timeout_s=10.0, node=node, what='the late subscription')
+    assert received == ['late']
+
+    client = ros_node.create_client(GetParameters, '/gwnav_test_tolerant_all/get_parameters')
+    assert client.wait_for_service(timeout_sec=10.0)
+    future = client.call_async(GetParameters.Request(names=['answer']))
+    deadline_spins = 0
+    while not future.done() and deadline_spins < 500:       # both nodes spin in this thread
+        executor.spin_once(timeout_sec=0.01)
+        ros_node.executor.spin_once(timeout_sec=0.01)
+        deadline_spins += 1
+    assert future.done(), 'the parameter service did not answer'
+    assert future.result().values[0].integer_value == 42
+    assert executor.failed_takes == {}
+
+
+def test_spin_once_returns_after_shutdown(tolerant_node):
+    node, executor = tolerant_node('gwnav_test_tolerant_down')
+    executor.spin_once(timeout_sec=0.01)
+    executor.shutdown(timeout_sec=1.0)
+    executor.spin_once(timeout_sec=5.0)        # returns at once: nothing to wait on

@@ -5,19 +5,21 @@
 
 - a node whose configuration is bad (``factory`` raising ``ValueError``, ``KeyError``, ``OSError`` or a
   ``ParameterException``) logs one ``cannot start: ...`` line and exits with 2;
-- it spins in a :class:`TolerantExecutor`: a message the middleware delivers but rclpy cannot turn into a Python
-  message (``take_message`` raising ``RuntimeError: Unable to convert call argument '0' to Python object``, seen
-  once in CI on ``nav_policy_node``) costs that one message and a throttled warning in the node's log naming the
-  topic, not the node. An exception in a callback still ends the node: only the take is guarded.
+- it spins in a :class:`~.executor.TolerantExecutor`: rclpy's single-threaded semantics at less CPU per message
+  (its wait set is kept between spins), and a message rclpy cannot turn into a Python message costs that one
+  message and a throttled warning naming the topic, not the node. An exception in a callback still ends the node.
 """
 from __future__ import annotations
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
-from rclpy.exceptions import InvalidHandle, ParameterException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor, await_or_execute
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
-from rclpy.subscription import Subscription
+
+from guidewire_common.ros.executor import TolerantExecutor
+
+__all__ = ['TolerantExecutor', 'descriptor', 'run_node', 'spin_tolerant']
 
 
 def descriptor(description: str, ptype: int, *, fp_range=None, int_range=None,
@@ -33,70 +35,6 @@ def descriptor(description: str, ptype: int, *, fp_range=None, int_range=None,
     if int_range is not None:
         d.integer_range = [IntegerRange(from_value=int(int_range[0]), to_value=int(int_range[1]), step=1)]
     return d
-
-
-#: a /clock at or beyond this many seconds is dropped: the nodes could not stamp their outputs with it (int32)
-MAX_CLOCK_SEC = 2 ** 31 - 2
-
-
-class TolerantExecutor(SingleThreadedExecutor):
-    """A ``SingleThreadedExecutor`` whose failed *takes* drop the one message instead of raising out of spin.
-
-    rclpy 7.1 raises a take's ``RuntimeError`` (the C message could not be converted) from ``spin_once``, which
-    ends ``rclpy.spin`` and with it the node; here it is logged (throttled) and counted in ``failed_takes``
-    per topic, and the subscription goes on with the next message. ``logger``: where the warning goes (the
-    node's, from :func:`spin_tolerant`)."""
-
-    THROTTLE_S = 2.0
-
-    def __init__(self, *args, logger=None, **kwargs) -> None:
-        super().__init__(*args, **kwargs)
-        self.failed_takes: dict[str, int] = {}
-        self._logger = logger if logger is not None else rclpy.logging.get_logger('tolerant_executor')
-
-    def _take_subscription(self, sub):
-        if sub.topic_name == '/clock' and not sub.raw:
-            return self._take_clock(sub)
-        try:
-            return super()._take_subscription(sub)
-        except RuntimeError as exc:                 # RCLError is one too
-            if not self._context.ok():
-                return None                         # shutting down: nothing is lost that anyone waits for
-            topic = sub.topic_name
-            self.failed_takes[topic] = self.failed_takes.get(topic, 0) + 1
-            self._logger.warning(
-                f'lost a message on {topic}: rclpy could not take it ({exc}); '
-                f'{self.failed_takes[topic]} lost on this topic so far', throttle_duration_sec=self.THROTTLE_S)
-            return None
-
-
-    def _take_clock(self, sub):
-        """rclpy's sim-time source raises out of spin on a ``/clock`` before 0 (``ValueError: Seconds value must
-        not be negative``), which ends the node: such a clock message is dropped here, with a warning. The rest is
-        rclpy's own take (``Executor._take_subscription``)."""
-        try:
-            with sub.handle:
-                msg_info = sub.handle.take_message(sub.msg_type, sub.raw)
-        except InvalidHandle:
-            return None
-        except RuntimeError as exc:
-            if not self._context.ok():
-                return None
-            self._logger.warning(f'lost a message on /clock: {exc}', throttle_duration_sec=self.THROTTLE_S)
-            return None
-        if msg_info is None:
-            return None
-        clock = msg_info[0].clock
-        if clock.sec < 0 or clock.nanosec >= 1_000_000_000 or clock.sec >= MAX_CLOCK_SEC:
-            self.failed_takes['/clock'] = self.failed_takes.get('/clock', 0) + 1
-            self._logger.warning(f'dropping a /clock message with an invalid time (sec {clock.sec}, nanosec '
-                                 f'{clock.nanosec})', throttle_duration_sec=self.THROTTLE_S)
-            return None
-        msg_tuple = (msg_info[0],) if sub._callback_type is Subscription.CallbackType.MessageOnly else msg_info
-
-        async def _execute():
-            await await_or_execute(sub.callback, *msg_tuple)
-        return _execute
 
 
 def spin_tolerant(node) -> None:
