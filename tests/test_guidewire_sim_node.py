@@ -50,6 +50,8 @@ def test_quaternion_round_trip_many_frames():
     assert np.all(q[:, 3] >= 0)
     for f, qq in zip(frames, q):
         np.testing.assert_allclose(rotation_from_quaternion(qq), f, atol=1e-9)
+    # one frame takes the scalar path: the same quaternion as the batch's, bit for bit
+    np.testing.assert_array_equal(np.array([quaternions_from_frames(f) for f in frames]), q)
 
 
 @pytest.mark.unit

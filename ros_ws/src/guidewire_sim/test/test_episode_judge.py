@@ -140,3 +140,20 @@ def test_a_jam_is_that_many_non_converged_steps_in_a_row():
     v = watch.update(running, False, 0.01)
     assert v.outcome == 'timeout' and 'no converged simulator step for 3 steps' in v.reason
     assert watch.update(Verdict('success', 'done'), False, 0.01).outcome == 'success'   # a verdict stands
+
+
+def test_vectorised_closest_points_equal_the_per_branch_ones_on_moved_vessels(tree):
+    """The judge's one-pass closest point of every branch is the per-branch function's, bit for bit, on
+    centerlines moved off the rest tree (the simulator's moving vessels)."""
+    from guidewire_sim.core.anatomy.ct_trees import build_anatomy
+    from guidewire_sim.core.episode import _closest_on_polyline
+    rng = np.random.default_rng(7)
+    for t in (build_anatomy('ybif'), tree):
+        judge = EpisodeJudge(t, t.targets[0].name, 10.0)
+        rest = t.all_points()
+        for _ in range(50):
+            pts = rest + rng.normal(0.0, 0.5, rest.shape)
+            q = rng.uniform(rest.min(0) - 5.0, rest.max(0) + 5.0)
+            got = judge._closest_per_branch(pts, q)
+            for bid, branch_pts in judge.branches_at(pts).items():
+                assert got[bid] == _closest_on_polyline(branch_pts, q)

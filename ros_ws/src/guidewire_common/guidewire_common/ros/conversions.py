@@ -111,6 +111,31 @@ def joint_state(t_s: float, insertion_mm: float, rotation_rad: float, velocity: 
 
 
 # ------------------------------------------------------------------------------------------------ geometry
+def _quaternion_from_frame(r: np.ndarray) -> np.ndarray:
+    """:func:`quaternions_from_frames` of one (3, 3) matrix in scalar arithmetic (the introducer pose, 100 Hz:
+    ~15x faster than the batch path's masks for one frame)."""
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = r.tolist()
+    diag = (r00, r11, r22, r00 + r11 + r22)
+    k = max(range(4), key=diag.__getitem__)          # first largest, as np.argmax
+    if k == 3:
+        s = 2.0 * math.sqrt(1.0 + diag[3])
+        q = [(r21 - r12) / s, (r02 - r20) / s, (r10 - r01) / s, 0.25 * s]
+    else:
+        m = ((r00, r01, r02), (r10, r11, r12), (r20, r21, r22))
+        i, j, kk = k, (k + 1) % 3, (k + 2) % 3
+        s = 2.0 * math.sqrt(max(1.0 + m[i][i] - m[j][j] - m[kk][kk], 1e-300))
+        q = [0.0] * 4
+        q[i] = 0.25 * s
+        q[j] = (m[j][i] + m[i][j]) / s
+        q[kk] = (m[kk][i] + m[i][kk]) / s
+        q[3] = (m[kk][j] - m[j][kk]) / s
+    out = np.array(q)
+    out /= np.linalg.norm(out)
+    if out[3] < 0:
+        out *= -1.0
+    return out
+
+
 def quaternions_from_frames(frames: np.ndarray) -> np.ndarray:
     """Unit quaternions ``(x, y, z, w)`` (N, 4), ``w >= 0``, of rotation matrices (N, 3, 3) whose columns are
     the material frame (m1, m2, tangent): the rotation takes the ``patient`` axes to (m1, m2, t).
@@ -120,6 +145,8 @@ def quaternions_from_frames(frames: np.ndarray) -> np.ndarray:
     """
     r = np.asarray(frames, dtype=float)
     single = r.ndim == 2
+    if single and r.shape == (3, 3):
+        return _quaternion_from_frame(r)
     r = r.reshape(-1, 3, 3)
     q = np.empty((len(r), 4))
     tr = r[:, 0, 0] + r[:, 1, 1] + r[:, 2, 2]

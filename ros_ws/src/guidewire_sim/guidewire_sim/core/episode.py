@@ -75,6 +75,13 @@ class EpisodeJudge:
         self.ids = [b.id for b in tree.branches]
         sizes = [len(b.points) for b in tree.branches]
         self._splits = np.cumsum(sizes)[:-1]
+        # the segments of every branch in all_points() order, for one vectorised closest-point pass a step:
+        # segment i runs from point seg_start[i] to seg_start[i] + 1; branch b owns segments seg_bounds[b]
+        starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+        self._seg_start = np.concatenate([np.arange(s, s + n - 1) for s, n in zip(starts, sizes)])
+        seg_counts = np.array(sizes) - 1
+        seg_ends = np.cumsum(seg_counts)
+        self._seg_bounds = list(zip(self.ids, (seg_ends - seg_counts).tolist(), seg_ends.tolist()))
         self._radius = {b.id: b.radius for b in tree.branches}
         self._parent = {b.id: b.parent for b in tree.branches}
         self._junction = {j.child: j for j in tree.junctions}
@@ -92,6 +99,20 @@ class EpisodeJudge:
             self.path_length_mm = float(sum(b.length for b in tree.branches))
         self.time_limit_s = float(time_limit_s) if time_limit_s > 0 else max(
             MIN_TIMEOUT_S, TIMEOUT_S_PER_MM * self.path_length_mm)
+
+    def _closest_per_branch(self, points: np.ndarray, q: np.ndarray) -> dict[int, tuple[int, float, float]]:
+        """``{branch id: (segment index, fraction, distance)}`` of the point of each branch closest to ``q``: the
+        arithmetic of :func:`_closest_on_polyline`, for all branches in one pass."""
+        a = points[self._seg_start]
+        ab = points[self._seg_start + 1] - a
+        denom = np.einsum('ij,ij->i', ab, ab)
+        t = np.clip(np.einsum('ij,ij->i', q - a, ab) / denom, 0.0, 1.0)
+        d = np.linalg.norm(a + ab * t[:, None] - q, axis=1)
+        out = {}
+        for bid, lo, hi in self._seg_bounds:
+            k = int(np.argmin(d[lo:hi]))
+            out[bid] = (k, float(t[lo + k]), float(d[lo + k]))
+        return out
 
     def _path_length(self) -> float:
         total = 0.0
@@ -137,10 +158,8 @@ class EpisodeJudge:
         by_id = self.branches_at(self.tree.all_points() if points is None else points)
         if out_of_vessel:
             return Verdict('failure', 'the wire left the vessel')
-        closest = {}
-        for bid, pts in by_id.items():
-            k, t, d = _closest_on_polyline(pts, tip)
-            closest[bid] = (k, t, d)
+        closest = self._closest_per_branch(np.asarray(self.tree.all_points() if points is None else points, float),
+                                           tip)
         if self.target is not None:
             k, t, d = closest[self.target.branch]
             rad = self._radius[self.target.branch]
