@@ -233,6 +233,8 @@ def test_default_plan_is_the_papers_full_pipeline_on_the_liver():
     assert plan.remaps['nav_policy_node'] == []
     # on sim time: the node that times itself; the others stamp with their inputs' stamps (no /clock wake-ups)
     assert {n for n in plan.nodes if plan.params[n].get('use_sim_time')} == {'carm_sim_node'}
+    sim = plan_graph(GraphOptions(catch_up_steps=4, catch_up_backlog_s=2.0)).params['guidewire_sim_node']
+    assert (sim['max_catch_up_steps'], sim['max_catch_up_backlog']) == (4, 2.0)
 
 
 @pytest.mark.parametrize('kw, nodes, remaps, motion', [
@@ -251,7 +253,8 @@ def test_plan_of_each_condition(kw, nodes, remaps, motion):
 
 @pytest.mark.parametrize('kw, match', [
     (dict(anatomy='kidney'), 'anatomy'), (dict(condition='fast'), 'condition'), (dict(rate_factor=0.0), 'rate'),
-    (dict(anatomy='/nonexistent/tree.json'), 'does not exist'),
+    (dict(anatomy='/nonexistent/tree.json'), 'does not exist'), (dict(catch_up_backlog_s=float('nan')), 'backlog'),
+    (dict(catch_up_backlog_s=11.0), 'backlog'),
 ])
 def test_bad_options_are_refused(kw, match):
     from guidewire_bringup.core.graph_scenario import GraphOptions, ScenarioError

@@ -50,6 +50,8 @@ def parse_args(argv):
                    help="steps the simulator may add to a late tick to keep sim time to the wall clock (0: a loaded "
                         "machine runs slower than --rate-factor, and the controller keeps its 10 ms loop; with "
                         "catch-up on a starved machine the controller lags its steps)")
+    p.add_argument('--catch-up-backlog', type=float, default=0.5,
+                   help='wall seconds of late steps the catch-up may owe before it gives the oldest up')
     p.add_argument('--frame-nice', type=int, default=DEFAULT_FRAME_NICE,
                    help=f"nice value of the frame-rate nodes ({', '.join(FRAME_RATE_NODES)}): the 100 Hz loop "
                         "device -> shape -> controller goes first, the images take the CPU left (0: equal shares)")
@@ -82,7 +84,8 @@ def main(argv=None) -> int:
     from guidewire_bringup.core.graph_scenario import GraphOptions, ScenarioError, plan_graph
     try:
         options = GraphOptions(anatomy=a.anatomy, condition=a.condition, shape=a.shape, centerlines=a.centerlines,
-                               rate_factor=a.rate_factor, catch_up_steps=a.catch_up_steps, seed=a.seed,
+                               rate_factor=a.rate_factor, catch_up_steps=a.catch_up_steps,
+                               catch_up_backlog_s=a.catch_up_backlog, seed=a.seed,
                                policy=a.policy, driver=a.driver)
         plan = plan_graph(options)
     except ScenarioError as exc:
@@ -205,7 +208,8 @@ def _run(a, plan, out: Path) -> int:
         rclpy.try_shutdown()
     options = {'anatomy': a.anatomy, 'condition': a.condition, 'shape': a.shape, 'centerlines': plan.centerlines,
                'motion': plan.motion, 'rate_factor': a.rate_factor,
-               'catch_up_steps': a.catch_up_steps, 'frame_nice': a.frame_nice, 'seed': a.seed,
+               'catch_up_steps': a.catch_up_steps, 'catch_up_backlog_s': a.catch_up_backlog,
+               'frame_nice': a.frame_nice, 'seed': a.seed,
                'policy': a.policy or 'shipped',
                'driver': a.driver or 'default', 'nodes': plan.nodes,
                'ros_domain_id': int(os.environ.get('ROS_DOMAIN_ID', '0') or 0)}

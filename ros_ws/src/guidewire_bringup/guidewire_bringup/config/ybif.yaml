@@ -9,6 +9,7 @@ guidewire_sim_node:
     dt: 0.01
     rate_factor: 1.0
     max_catch_up_steps: 0
+    max_catch_up_backlog: 0.5
     target: random
     seed: 0
     command_timeout: 0.5

@@ -60,6 +60,8 @@ class GraphOptions:
     rate_factor: float = 1.0
     #: the simulator's ``max_catch_up_steps``: steps a late timer tick may add to keep sim time to the wall clock
     catch_up_steps: int = 0
+    #: the simulator's ``max_catch_up_backlog``: wall seconds of late steps the catch-up may owe
+    catch_up_backlog_s: float = 0.5
     seed: int = 0
     policy: str | None = None
     driver: str | None = None
@@ -75,6 +77,8 @@ class GraphOptions:
             raise ScenarioError(f'rate factor must be in [0.01, 100], got {self.rate_factor}')
         if not (isinstance(self.catch_up_steps, int) and 0 <= self.catch_up_steps <= 100):
             raise ScenarioError(f'catch-up steps must be an integer in [0, 100], got {self.catch_up_steps}')
+        if not (math.isfinite(self.catch_up_backlog_s) and 0.0 <= self.catch_up_backlog_s <= 10.0):
+            raise ScenarioError(f'catch-up backlog must be in [0, 10] s, got {self.catch_up_backlog_s}')
         if not 0 <= self.seed < 2 ** 31:
             raise ScenarioError(f'seed must be in [0, 2^31), got {self.seed}')
         if self.anatomy not in NAMED and not self.anatomy.endswith('.json'):
@@ -157,6 +161,7 @@ def plan_graph(options: GraphOptions) -> GraphPlan:
         plan.params[node] = p
     plan.params['guidewire_sim_node']['rate_factor'] = float(options.rate_factor)
     plan.params['guidewire_sim_node']['max_catch_up_steps'] = int(options.catch_up_steps)
+    plan.params['guidewire_sim_node']['max_catch_up_backlog'] = float(options.catch_up_backlog_s)
     if options.policy:
         plan.params['nav_policy_node']['policy'] = options.policy
     if options.driver:

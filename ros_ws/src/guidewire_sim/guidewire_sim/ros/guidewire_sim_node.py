@@ -21,6 +21,8 @@ name                    default    meaning
 ``max_catch_up_steps``  0          extra steps one timer tick may take to make up for late ticks, so sim time
                                    keeps to ``rate_factor`` x wall time on a loaded machine; 0 = a late tick's
                                    steps are lost (sim time falls behind) [0, 100]
+``max_catch_up_backlog`` 0.5       s of wall time the catch-up may owe; an older backlog is given up (counted in
+                                   the shutdown line) [0, 10]
 ``target``              ``''``     target name; ``''`` = the anatomy's first target; ``random`` = one per episode
 ``seed``                0          seeds the generator of initial rotations (and random targets)
 ``initial_rotation``    NaN        rad; NaN = random in [-pi, pi) per episode from the seeded generator
@@ -131,6 +133,9 @@ class GuidewireSimNode(Node):
         self.declare_parameter('max_catch_up_steps', 0, descriptor(
             'extra steps a timer tick may take to make up for late ticks (0: late steps are lost, sim time falls '
             'behind the wall clock)', N, int_range=(0, 100)))
+        self.declare_parameter('max_catch_up_backlog', 0.5, descriptor(
+            'wall seconds of late steps the catch-up may owe; an older backlog is given up (a machine that cannot '
+            'keep up on average would only queue work)', D, fp_range=(0.0, 10.0)))
         self.declare_parameter('target', '', descriptor(
             "target name; '' = the anatomy's first target; 'random' = a random target per episode", S))
         self.declare_parameter('seed', 0, descriptor('seed of the initial-rotation (and random-target) generator',
@@ -161,7 +166,8 @@ class GuidewireSimNode(Node):
             "sensor noise override: pm (arrays) or microstrain (ofdr); NaN = the preset's", D))
 
         p = {name: self.get_parameter(name).value for name in (
-            'anatomy', 'motion', 'wire', 'dt', 'rate_factor', 'max_catch_up_steps', 'target', 'seed',
+            'anatomy', 'motion', 'wire', 'dt', 'rate_factor', 'max_catch_up_steps', 'max_catch_up_backlog',
+            'target', 'seed',
             'initial_rotation',
             'max_episode_time', 'command_timeout', 'max_push_force', 'max_insertion_speed', 'max_rotation_speed',
             'max_jammed_steps', 'fbg', 'fbg_sensor', 'fbg_noise')}
@@ -221,7 +227,8 @@ class GuidewireSimNode(Node):
         self._start_episode(reset=False)
 
         period = float(p['dt']) / float(p['rate_factor'])
-        self.tick_clock = CatchUpClock(period, int(p['max_catch_up_steps']))
+        self.tick_clock = CatchUpClock(period, int(p['max_catch_up_steps']),
+                                       max_backlog_s=float(p['max_catch_up_backlog']))
         self.steps_taken = 0
         self.timer = self.create_timer(period, self._on_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(
