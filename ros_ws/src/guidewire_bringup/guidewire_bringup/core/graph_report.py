@@ -56,8 +56,8 @@ def summarize_run(stats, *, options: dict, rtf: float | None, wall_s: float, usa
         'command_shape_age_ms_p99': _pct(stats.command_age_ms, 99),
         'command_shape_age_ms_max': round(max(stats.command_age_ms), 3) if stats.command_age_ms else None,
         'commands': len(stats.command_age_ms),
-        # < 1: the controller skipped steps (each command then stands for several; with --catch-up-steps the
-        # device keeps real time and the controller falls behind instead)
+        # about 1 over a long run: one command a device step (none before the first target; with --catch-up-steps
+        # a late tick's steps share one command)
         'commands_per_step': (round(len(stats.command_age_ms) / loss['/joint_states']['received'], 4)
                               if loss.get('/joint_states', {}).get('received') else None),
         'centerline_tre_mm_mean': round(float(np.mean(stats.tre_mm)), 3) if stats.tre_mm else None,
