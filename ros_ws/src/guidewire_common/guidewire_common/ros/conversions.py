@@ -113,7 +113,7 @@ def joint_state(t_s: float, insertion_mm: float, rotation_rad: float, velocity: 
 # ------------------------------------------------------------------------------------------------ geometry
 def _quaternion_from_frame(r: np.ndarray) -> np.ndarray:
     """:func:`quaternions_from_frames` of one (3, 3) matrix in scalar arithmetic (the introducer pose, 100 Hz:
-    ~15x faster than the batch path's masks for one frame)."""
+    ~10x faster than the batch path's masks for one frame: 0.003 vs 0.027 ms)."""
     (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = r.tolist()
     diag = (r00, r11, r22, r00 + r11 + r22)
     k = max(range(4), key=diag.__getitem__)          # first largest, as np.argmax
