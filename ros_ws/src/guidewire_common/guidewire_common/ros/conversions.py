@@ -114,14 +114,13 @@ def joint_state(t_s: float, insertion_mm: float, rotation_rad: float, velocity: 
 def _quaternion_from_frame(r: np.ndarray) -> np.ndarray:
     """:func:`quaternions_from_frames` of one (3, 3) matrix in scalar arithmetic (the introducer pose, 100 Hz:
     ~10x faster than the batch path's masks for one frame: 0.003 vs 0.027 ms)."""
-    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = r.tolist()
-    diag = (r00, r11, r22, r00 + r11 + r22)
+    m = r.tolist()
+    diag = (m[0][0], m[1][1], m[2][2], m[0][0] + m[1][1] + m[2][2])
     k = max(range(4), key=diag.__getitem__)          # first largest, as np.argmax
     if k == 3:
         s = 2.0 * math.sqrt(1.0 + diag[3])
-        q = [(r21 - r12) / s, (r02 - r20) / s, (r10 - r01) / s, 0.25 * s]
+        q = [(m[2][1] - m[1][2]) / s, (m[0][2] - m[2][0]) / s, (m[1][0] - m[0][1]) / s, 0.25 * s]
     else:
-        m = ((r00, r01, r02), (r10, r11, r12), (r20, r21, r22))
         i, j, kk = k, (k + 1) % 3, (k + 2) % 3
         s = 2.0 * math.sqrt(max(1.0 + m[i][i] - m[j][j] - m[kk][kk], 1e-300))
         q = [0.0] * 4

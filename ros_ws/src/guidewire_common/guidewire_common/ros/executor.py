@@ -75,14 +75,13 @@ class TolerantExecutor(Executor):
         key = tuple(map(id, (*timers, None, *subs, None, *guards, None, *clients, None, *services, None, *waitables)))
         if self._layout is not None and self._layout.key == key:
             return self._layout
-        events = sum(w.get_num_entities().num_events for w in waitables)
         extra = [w.get_num_entities() for w in waitables]
         wait_set = _rclpy.WaitSet(len(subs) + sum(e.num_subscriptions for e in extra),
                                   len(guards) + sum(e.num_guard_conditions for e in extra),
                                   len(timers) + sum(e.num_timers for e in extra),
                                   len(clients) + sum(e.num_clients for e in extra),
                                   len(services) + sum(e.num_services for e in extra),
-                                  events, self._context.handle)
+                                  sum(e.num_events for e in extra), self._context.handle)
         self._layout = _Layout(key, timers, subs, guards, clients, services, waitables, wait_set)
         return self._layout
 
@@ -102,11 +101,13 @@ class TolerantExecutor(Executor):
                     handles.enter_context(waitable)
                 handles.enter_context(self._context.handle)
                 ws.clear_entities()
-                t_idx = [ws.add_timer(t.handle) for t in layout.timers]
-                s_idx = [ws.add_subscription(s.handle) for s in layout.subscriptions]
-                g_idx = [ws.add_guard_condition(g.handle) for g in layout.guards]
-                c_idx = [ws.add_client(c.handle) for c in layout.clients]
-                v_idx = [ws.add_service(s.handle) for s in layout.services]
+                # (wait-set kind, entities, their indices in the wait set, what runs a ready one), timers first
+                ready = [(kind, group, [add(e.handle) for e in group], run) for kind, group, add, run in (
+                    ('timer', layout.timers, ws.add_timer, self._run_timer),
+                    ('subscription', layout.subscriptions, ws.add_subscription, self._take_one),
+                    ('guard_condition', layout.guards, ws.add_guard_condition, self._run_guard),
+                    ('client', layout.clients, ws.add_client, self._run_client),
+                    ('service', layout.services, ws.add_service, self._run_service))]
                 for waitable in layout.waitables:
                     waitable.add_to_wait_set(ws)
                 ws.wait(timeout_sec_to_nsec(timeout_sec))
@@ -118,21 +119,10 @@ class TolerantExecutor(Executor):
             return
         if not self._context.ok():
             raise ExternalShutdownException()
-        for tmr, i in zip(layout.timers, t_idx):
-            if ws.is_ready('timer', i):
-                self._run_timer(tmr)
-        for sub, i in zip(layout.subscriptions, s_idx):
-            if ws.is_ready('subscription', i):
-                self._take_one(sub)
-        for gc, i in zip(layout.guards, g_idx):
-            if ws.is_ready('guard_condition', i) and gc.callback is not None:
-                self._call(gc.callback)
-        for cli, i in zip(layout.clients, c_idx):
-            if ws.is_ready('client', i):
-                self._run_client(cli)
-        for srv, i in zip(layout.services, v_idx):
-            if ws.is_ready('service', i):
-                self._run_service(srv)
+        for kind, group, indices, run in ready:
+            for entity, i in zip(group, indices):
+                if ws.is_ready(kind, i):
+                    run(entity)
         for waitable in ready_waitables:
             for future in waitable._futures:
                 future._set_executor(self)
@@ -177,24 +167,33 @@ class TolerantExecutor(Executor):
         with self._tasks_lock:
             self._tasks = [t for t in self._tasks if not t[0].done() and not t[0].cancelled()]
 
-    def _run_timer(self, tmr) -> None:
+    @staticmethod
+    def _take(entity, take, *args):
+        """``take(*args)`` with ``entity``'s handle held; None if the entity was destroyed meanwhile."""
         try:
-            with tmr.handle:
-                if not tmr.handle.is_timer_ready():     # rcl reports cancelled timers as ready
-                    return
-                tmr.handle.call_timer()
+            with entity.handle:
+                return take(*args)
         except InvalidHandle:
-            return
-        self._call(tmr.callback)
+            return None
+
+    def _run_guard(self, gc) -> None:
+        if gc.callback is not None:
+            self._call(gc.callback)
+
+    def _run_timer(self, tmr) -> None:
+        def fire() -> bool:
+            if not tmr.handle.is_timer_ready():         # rcl reports cancelled timers as ready
+                return False
+            tmr.handle.call_timer()
+            return True
+        if self._take(tmr, fire):
+            self._call(tmr.callback)
 
     def _take_one(self, sub) -> None:
         """One message of a ready subscription, as rclpy does (a second one keeps the wait set ready: one more
         wake-up for a burst is cheaper than an empty take after every message)."""
         try:
-            with sub.handle:
-                msg_info = sub.handle.take_message(sub.msg_type, sub.raw)
-        except InvalidHandle:
-            return
+            msg_info = self._take(sub, sub.handle.take_message, sub.msg_type, sub.raw)
         except RuntimeError as exc:                 # RCLError is one too
             if self._context.ok():                  # shutting down: nothing is lost that anyone waits for
                 self._lost(sub.topic_name, str(exc))
@@ -224,11 +223,7 @@ class TolerantExecutor(Executor):
                              throttle_duration_sec=self.THROTTLE_S)
 
     def _run_service(self, srv) -> None:
-        try:
-            with srv.handle:
-                request, header = srv.handle.service_take_request(srv.srv_type.Request)
-        except InvalidHandle:
-            return
+        request, header = self._take(srv, srv.handle.service_take_request, srv.srv_type.Request) or (None, None)
         if header is None:
             return
 
@@ -240,11 +235,7 @@ class TolerantExecutor(Executor):
         self._spawn(respond)
 
     def _run_client(self, cli) -> None:
-        try:
-            with cli.handle:
-                header, response = cli.handle.take_response(cli.srv_type.Response)
-        except InvalidHandle:
-            return
+        header, response = self._take(cli, cli.handle.take_response, cli.srv_type.Response) or (None, None)
         if header is None:
             return
         try:
