@@ -155,11 +155,11 @@ class EpisodeJudge:
                  points: np.ndarray | None = None) -> Verdict:
         """Outcome now; ``points``: current centerline points (None: the rest tree)."""
         tip = np.asarray(tip_mm, float)
-        by_id = self.branches_at(self.tree.all_points() if points is None else points)
+        pts = np.asarray(self.tree.all_points() if points is None else points, float)
+        by_id = self.branches_at(pts)
         if out_of_vessel:
             return Verdict('failure', 'the wire left the vessel')
-        closest = self._closest_per_branch(np.asarray(self.tree.all_points() if points is None else points, float),
-                                           tip)
+        closest = self._closest_per_branch(pts, tip)
         if self.target is not None:
             k, t, d = closest[self.target.branch]
             rad = self._radius[self.target.branch]
