@@ -268,6 +268,25 @@ def test_predicted_centerlines_of_a_motion_without_network_are_refused():
         plan_graph(GraphOptions(anatomy='heart', centerlines='predicted'))
 
 
+def test_biplane_plan_adds_a_second_carm_on_fluoro_b_and_the_biplane_network(tmp_path):
+    from guidewire_bringup.core.graph_scenario import GraphOptions, ScenarioError, plan_graph, shipped_biplane_model
+    plan = plan_graph(GraphOptions(biplane=True))
+    assert plan.nodes.index('carm_b_sim_node') == plan.nodes.index('carm_sim_node') + 1 and len(plan.nodes) == 6
+    a, b = plan.params['carm_sim_node'], plan.params['carm_b_sim_node']
+    assert (a['lao_deg'], b['lao_deg']) == (90.0, 0.0) and b['noise_seed'] != a['noise_seed']
+    assert {k: v for k, v in a.items() if k not in ('lao_deg', 'noise_seed')} == \
+        {k: v for k, v in b.items() if k not in ('lao_deg', 'noise_seed')}
+    cmd = plan.command('carm_b_sim_node', tmp_path, tmp_path / 'params.yaml')
+    assert cmd[0].endswith('/carm_sim_node') and '__node:=carm_b_sim_node' in cmd
+    assert {'fluoro/image:=fluoro_b/image', 'fluoro/camera_info:=fluoro_b/camera_info',
+            'fluoro/extrinsics:=fluoro_b/extrinsics'} <= set(cmd)
+    assert plan.params['fluoro_motion_node']['model_biplane'] == str(shipped_biplane_model())
+    assert 'carm_b_sim_node' in plan.params_file()
+    assert 'carm_b_sim_node' not in plan_graph(GraphOptions()).nodes
+    with pytest.raises(ScenarioError, match='predicted centerlines'):
+        plan_graph(GraphOptions(biplane=True, centerlines='truth'))
+
+
 # ------------------------------------------------------------------------------------------------ monitor
 def test_raw_stamps_of_serialized_messages():
     from guidewire_bringup.ros.graph_monitor import marker_array_stamp_s, raw_stamp_s

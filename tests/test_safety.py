@@ -220,3 +220,63 @@ def test_controller_holds_on_stale_perception_and_resumes(start_process, ros_nod
     reasons = [kv.value for m in diag for s in m.status for kv in s.values if kv.key == 'reason']
     assert any(r.startswith('tip shape') and r.endswith('s old') for r in reasons), reasons   # says why
     proc.wait_for_output(r'holding the wire \(zero command\)', timeout_s=5)
+
+
+@pytest.mark.ros
+def test_the_stale_report_names_the_input_the_controller_waits_for(start_process, ros_node):
+    """Shape and centerlines stop together: the report names the tip shape (checked first); when only the shape
+    comes back, a second report names the centerlines (no 'ok' between), and 'ok' when both are fresh."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from nav_msgs.msg import Path
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+
+    from guidewire_common.ros import conversions as conv
+    from guidewire_common.ros import qos
+    from guidewire_sim.core.physics.simulator import Simulator
+    from guidewire_sim.core.scenes import build_scene
+    proc = start_process(['nav_policy_node', '--ros-args', '-p', 'anatomy:=ybif', '-p', 'max_centerlines_age:=0.3'],
+                         name='nav_policy_node')
+    diag, cmds = [], []
+    ros_node.create_subscription(DiagnosticArray, 'nav_policy/diagnostics', diag.append, qos.DIAGNOSTICS)
+    ros_node.create_subscription(Float64MultiArray, 'guidewire_controller/commands', cmds.append, qos.COMMANDS)
+    p_shape = ros_node.create_publisher(Path, 'guidewire/tip_shape', qos.SHAPE)
+    p_joint = ros_node.create_publisher(JointState, '/joint_states', qos.JOINT_STATES)
+    p_target = ros_node.create_publisher(conv.PointStamped, 'navigation/target', qos.TARGET)
+    p_lines = ros_node.create_publisher(conv.MarkerArray, 'vessels/centerlines', qos.CENTERLINES)
+    scene = build_scene('ybif', moving=False)
+    sim = Simulator(scene.motion, wire=scene.wire)
+    state = sim.reset(0.0)
+    lines = [conv.BranchLine(b.id, np.asarray(b.points, float), float(np.mean(b.radius))) for b in scene.tree.branches]
+    wait_for_subscription_count(p_shape, 1, timeout_s=120)
+    wait_for_subscription_count(p_lines, 1, timeout_s=30)
+    p_target.publish(conv.point_stamped(0.0, scene.tree.targets[0].point))
+    t = [0.0]
+
+    def tick(shape: bool, centerlines: bool):
+        t[0] += 0.01
+        p_joint.publish(conv.joint_state(t[0], state.insertion_mm, 0.0, (0.0, 0.0), 0.0, 0.0))
+        if shape:
+            p_shape.publish(conv.shape_path(t[0], state.positions_mm, state.frames, state.first_free_node))
+        if centerlines and round(t[0] * 100) % 10 == 0:
+            p_lines.publish(conv.centerline_markers(t[0], lines))
+        return False
+
+    def reports():
+        return [{kv.key: kv.value for kv in s.values} for m in diag for s in m.status]
+    # navigating (a 'no tip shape yet' report, if one came before the first shape, is followed by 'ok')
+    spin_until(lambda: tick(True, True) or len(cmds) > 20 and abs(cmds[-1].data[0]) > 0, timeout_s=60,
+               node=ros_node, what='commands while the perception is fresh')
+    assert not reports() or reports()[-1]['state'] == 'ok', reports()
+    k = len(reports())
+    spin_until(lambda: tick(False, False) or len(reports()) > k, timeout_s=30, node=ros_node, what='a stale report')
+    assert reports()[k]['state'] == 'stale' and reports()[k]['reason'].startswith('tip shape'), reports()[k:]
+    t_stale = t[0]          # both stay away until the centerlines are older than their limit too
+    spin_until(lambda: tick(False, False) or t[0] > t_stale + 0.5, timeout_s=30, node=ros_node, what='0.5 s more')
+    spin_until(lambda: tick(True, False) or len(reports()) > k + 1, timeout_s=30, node=ros_node,
+               what='the report naming the centerlines')
+    assert reports()[k + 1]['state'] == 'stale' and reports()[k + 1]['reason'].startswith('centerlines'), reports()
+    spin_until(lambda: tick(True, True) or reports()[-1]['state'] == 'ok', timeout_s=30, node=ros_node,
+               what='fresh again')
+    assert len(reports()) == k + 3, reports()[k:]          # one report per change, none repeated
+    assert proc.alive

@@ -31,7 +31,8 @@ def _dataset_dir(path: str, what: str) -> str | None:
 
 
 def cmd_dataset(args) -> int:
-    bad = nonfinite_option(args, 'max_amplitude', 'sigma_mm', 'wire_probability', 'noise_probability', 'lao', 'cranial')
+    bad = nonfinite_option(args, 'max_amplitude', 'sigma_mm', 'wire_probability', 'noise_probability', 'lao', 'cranial',
+                           'prior_probability', 'biplane_lao')
     if bad:
         return _error(bad)
     if Path(args.out).exists() and not Path(args.out).is_dir():
@@ -46,6 +47,7 @@ def cmd_dataset(args) -> int:
 
     import torch
 
+    from .core.breathing_prior import BreathingPriorConfig
     from .core.dataset import FOCUS_BOX_MM, MOTION_VIEW, DatasetConfig, generate_dataset
     from .core.random_fields import RandomFieldConfig
     torch.set_num_threads(1)
@@ -61,7 +63,10 @@ def cmd_dataset(args) -> int:
                                                          **field_overrides),
                                wire_probability=args.wire_probability, noise_probability=args.noise_probability,
                                focus_box_mm=None if args.whole_roi else FOCUS_BOX_MM,
-                               static_bones=not args.moving_bones)
+                               static_bones=not args.moving_bones,
+                               prior=BreathingPriorConfig(probability=args.prior_probability),
+                               carm_b=None if args.biplane_lao is None else dataclasses.replace(
+                                   MOTION_VIEW, lao_deg=args.biplane_lao, cranial_deg=0.0))
         summary = generate_dataset(args.out, args.samples, config, workers=args.workers, progress=not args.quiet)
     except ValueError as exc:
         return _error(str(exc))
@@ -128,7 +133,8 @@ def cmd_train(args) -> int:
         h, w = manifest['image']['shape']
         grid_zyx = manifest['dvf']['grid']['shape_zyx']
         net = dataclasses.replace(MotionNetConfig(), image_hw=(h, w), grid_shape=tuple(grid_zyx[::-1]),
-                                  encoder_width=args.width, decoder_width=args.width)
+                                  encoder_width=args.width, decoder_width=args.width,
+                                  views=2 if 'P_b' in manifest else 1)     # a biplane dataset: a biplane network
         config = TrainConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, seed=args.seed,
                              threads=args.threads, val_shards=args.val_shards, val_samples=args.val_samples,
                              eval_every_steps=args.eval_every, checkpoint_every_steps=args.checkpoint_every,
@@ -141,13 +147,13 @@ def cmd_train(args) -> int:
         return _error(f'{type(exc).__name__}: {exc}' if isinstance(exc, KeyError) else str(exc))
     if args.json:
         print(json.dumps({k: summary[k] for k in ('out', 'step', 'total_steps', 'complete', 'epochs',
-                                                   'train_seconds', 'seconds_per_step', 'best_val_tre_inplane_mm',
-                                                   'final_validation')}))
+                                                   'train_seconds', 'seconds_per_step', 'best_validation',
+                                                   'selected_on', 'final_validation')}))
     else:
         state = 'done' if summary['complete'] else 'stopped (run the same command to resume)'
         print(f'{summary["out"]}: {state} at step {summary["step"]}/{summary["total_steps"]} '
               f'({summary["epochs"]:.2f} epochs, {summary["train_seconds"] / 60:.1f} min of training); best '
-              f'validation in-plane TRE {summary["best_val_tre_inplane_mm"]:.2f} mm')
+              f'validation {summary["selected_on"]} {summary["best_validation"]:.2f} mm')
     return 0
 
 
@@ -184,8 +190,9 @@ def cmd_eval(args) -> int:
         if sequence is None:
             # the model's own C-arm pose and image size: the sequence is a deterministic function of them
             data = training_data_config(provenance)
-            config = BreathingSequenceConfig(image_binning=data.image_binning, seed=args.seed, carm=data.carm)
-            sequence = out / 'testseq'
+            config = BreathingSequenceConfig(image_binning=data.image_binning, seed=args.seed, carm=data.carm,
+                                             carm_b=data.carm_b)
+            sequence = out / ('testseq' if data.carm_b is None else 'testseq_biplane')
             if not (sequence / 'manifest.json').exists():
                 build_test_sequence(sequence, config, progress=not args.quiet)
         frames = None
@@ -198,9 +205,10 @@ def cmd_eval(args) -> int:
             data = training_data_config(provenance)
             family = PatientFamilyConfig()
             base = BreathingSequenceConfig(frames=args.patient_frames, image_binning=data.image_binning,
-                                           carm=data.carm)
+                                           carm=data.carm, carm_b=data.carm_b)
             cohort = [held_out_patient(i, family) for i in range(args.patients)]
-            root = Path(args.patients_dir) if args.patients_dir is not None else out / 'patients'
+            root = (Path(args.patients_dir) if args.patients_dir is not None
+                    else out / ('patients' if data.carm_b is None else 'patients_biplane'))
             dirs = ensure_patient_sequences(root, cohort, base, progress=not args.quiet)
             patients = evaluate_patients(predictor, [d for d, _ in dirs], progress=not args.quiet)
             patients.update({'family': family.to_dict(), 'dir': str(root),
@@ -256,6 +264,13 @@ def add_dataset_commands(sub) -> None:
                    help='place and normalise the random kernels over the whole ROI instead of the vein focus box')
     d.add_argument('--moving-bones', action='store_true',
                    help='let the random fields move the skeleton and body wall too (no sliding weight map)')
+    d.add_argument('--prior-probability', type=float, default=0.0, metavar='P',
+                   help='share of samples drawn from the physiological breathing prior (the simulator\'s sliding '
+                        'breathing model with randomised amplitudes, lags and falloffs; their whole 3D field is a '
+                        'training target); default 0: random fields only, as the paper')
+    d.add_argument('--biplane-lao', type=float, default=None, metavar='DEG',
+                   help='biplane: render every sample in a second C-arm at this LAO angle too (0: frontal, AP); '
+                        'a network trained on it takes both frames and sees all three axes (default: one view)')
     d.add_argument('--lao', type=float, default=90.0,
                    help='C-arm LAO angle, deg (default 90: lateral, the plane of breathing motion)')
     d.add_argument('--cranial', type=float, default=0.0, help='C-arm cranial angle, deg (default 0)')
@@ -323,8 +338,9 @@ def add_eval_command(sub) -> None:
     p.add_argument('--out', default='out/motion_eval', help='output folder (default out/motion_eval)')
     p.add_argument('--frames', type=int, default=None, help='evaluate an evenly spaced subset of N frames')
     p.add_argument('--seed', type=int, default=0, help='noise seed of a rendered sequence (default 0)')
-    p.add_argument('--along-ray', choices=('zero', 'keep'), default='zero',
-                   help='along-ray component of the prediction: zero (default; unobservable) or keep')
+    p.add_argument('--along-ray', choices=('auto', 'zero', 'keep'), default='auto',
+                   help='along-ray component of the prediction: auto (default: kept for a biplane network, which '
+                        'sees it, zero for one view, which cannot), zero or keep')
     p.add_argument('--patients', type=int, default=0, metavar='N',
                    help='also evaluate N held-out breathing patients (0, the default: off): periods 3-6 s, IS '
                         '8-25 mm, AP 2-12 mm, LR 0-4 mm, axis lags, irregular cycles, drift; seeds 10000+i, '

@@ -1,6 +1,7 @@
 """Training-pair dataset (paper II-B.2): round trip of a small dataset, manifest, resume, determinism, CLI."""
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 
@@ -178,3 +179,21 @@ def test_default_focus_box_holds_the_liver_veins_with_margin():
     from guidewire_sim.core.scenes import build_tree
     lo, hi = build_tree('liver').bounds()
     assert np.all(np.asarray(FOCUS_BOX_MM[0]) <= lo - 10.0) and np.all(np.asarray(FOCUS_BOX_MM[1]) >= hi + 10.0)
+
+
+@pytest.mark.unit
+def test_prior_samples_are_flagged_and_no_prior_draws_nothing_more(tmp_path):
+    from fluoro_motion.core.breathing_prior import BreathingPriorConfig
+    with_prior = dataclasses.replace(SMALL, seed=5, prior=BreathingPriorConfig(probability=0.5, weight_maps=1))
+    assert config_from_dict(with_prior.to_dict()) == with_prior
+    generate_dataset(tmp_path / 'p', 6, with_prior, workers=0, progress=False)
+    flags = np.concatenate([load_shard(tmp_path / 'p', i)['prior'] for i in range(3)])
+    assert flags.any() and not flags.all()
+    shard = load_shard(tmp_path / 'p', int(np.flatnonzero([load_shard(tmp_path / 'p', i)['prior'].any()
+                                                           for i in range(3)])[0]))
+    k = int(np.flatnonzero(shard['prior'])[0])
+    assert shard['scale'][k] == 0.0 and shard['mean_displacement_mm'][k] > 0.5 and shard['min_jacobian'][k] > 0
+    # probability 0 (the default) draws exactly the samples of a dataset made before the prior existed
+    a = SampleMaker(SMALL).shard(0, 0, 2)
+    b = SampleMaker(dataclasses.replace(SMALL, prior=BreathingPriorConfig(probability=0.0))).shard(0, 0, 2)
+    assert np.array_equal(a['dvf'], b['dvf']) and not a['prior'].any()

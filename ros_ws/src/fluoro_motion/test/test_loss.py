@@ -196,3 +196,22 @@ def test_target_registration_error():
     assert e.axis_mean_mm == pytest.approx({'LR': 1.5, 'AP': 2.0, 'IS': 0.0})
     with pytest.raises(ValueError, match='point sets'):
         point_errors(np.zeros((2, 3)), np.zeros((3, 3)))
+
+
+@pytest.mark.numerical
+def test_full_samples_count_the_error_along_the_rays_too():
+    P, grid, source = setup()
+    loss = InPlaneMSELoss(P, grid)
+    r, n = rays_and_normal(grid, source)
+    rng = np.random.default_rng(1)
+    a = rng.uniform(-5, 5, size=grid.torch_shape)[..., None]
+    b = rng.uniform(-3, 3, size=grid.torch_shape)[..., None]
+    truth = torch.cat([to_torch(rng.normal(0, 5, size=grid.torch_shape + (3,))) for _ in range(2)])
+    pred = truth + torch.cat([to_torch(a * r + b * n)] * 2)
+    in_plane, whole = float(np.mean(b ** 2)), float(np.mean(a ** 2 + b ** 2))
+    assert float(loss(pred, truth)) == pytest.approx(in_plane, rel=1e-5)
+    assert float(loss(pred, truth, full=torch.tensor([True, True]))) == pytest.approx(whole, rel=1e-9)
+    # one sample of each kind: the mean of the two per-sample losses
+    assert float(loss(pred, truth, full=torch.tensor([True, False]))) == pytest.approx((in_plane + whole) / 2,
+                                                                                        rel=1e-5)
+    assert float(loss(pred, truth, full=torch.tensor([False, False]))) == pytest.approx(in_plane, rel=1e-5)

@@ -17,10 +17,10 @@ from fluoro_motion.core.model_io import MotionPredictor, load_model
 from fluoro_motion.core.network import weights_bytes
 from fluoro_motion.core.testseq import load_test_sequence
 
-#: measured on the 10 evenly spaced frames below: 1.76 mm at 10.87 mm displacement (models/README.md); + margin
-#: (the previous weights measured 2.02 mm there, the ones before 3.82 mm: both would fail)
-MAX_TRE_CENTERLINE_MM = 2.0
-MIN_CORRECTION_FRACTION = 0.19     # TRE must stay below this fraction of the uncorrected displacement (0.16)
+#: measured on the 10 evenly spaced frames below: 1.55 mm at 10.87 mm displacement (models/README.md); + margin
+#: (the stage-3 weights measured 1.76 mm there, stage 2 2.02 mm, stage 1 3.82 mm: all would fail)
+MAX_TRE_CENTERLINE_MM = 1.7
+MIN_CORRECTION_FRACTION = 0.16     # TRE must stay below this fraction of the uncorrected displacement (0.143)
 
 
 @pytest.mark.unit
@@ -37,8 +37,10 @@ def test_shipped_model_loads_with_its_provenance():
         for key in ('command', 'dataset_seed', 'dataset_samples', 'dataset_config', 'validation', 'step'):
             assert key in stage, key
         stages += 1
-    assert stages == 3
-    assert prov['dataset']['samples'] == 8000 and stage['dataset_samples'] == 18000
+    assert stages == 4
+    assert prov['dataset']['samples'] == 10000 and stage['dataset_samples'] == 18000
+    # the last stage: the paper's random fields and the breathing prior (issue 40)
+    assert prov['dataset']['config']['prior']['probability'] == 0.6
 
 
 @pytest.fixture(scope='module')

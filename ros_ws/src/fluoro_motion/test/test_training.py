@@ -200,3 +200,66 @@ def test_evaluation_rejects_another_carm_pose(tmp_path):
     build_test_sequence(seq, BreathingSequenceConfig(frames=1, image_binning=4, carm=CArmConfig()), progress=False)
     with pytest.raises(ValueError, match='another C-arm pose'):
         evaluate_sequence(MotionPredictor(_tiny_model()), seq, timing_repeats=0)
+
+
+@pytest.mark.unit
+def test_prior_samples_take_the_whole_loss_and_the_best_checkpoint_is_chosen_on_it(tmp_path):
+    from fluoro_motion.core.breathing_prior import BreathingPriorConfig
+    from fluoro_motion.core.training import InMemoryDataset
+    config = dataclasses.replace(DatasetConfig(), seed=6, shard_size=2, image_binning=4,
+                                 prior=BreathingPriorConfig(probability=0.5, weight_maps=1))
+    generate_dataset(tmp_path / 'ds', 6, config, workers=0, progress=False)
+    data = InMemoryDataset(tmp_path / 'ds', val_shards=1)
+    assert data.has_prior and not data.prior.all()
+    summary = train(tmp_path / 'ds', tmp_path / 'run', TINY_TRAIN, TINY_NET, progress=False)
+    assert summary['selected_on'] == 'val_tre_mm' and np.isfinite(summary['best_validation'])
+    model, prov = load_model(tmp_path / 'run' / 'best.pt')
+    assert prov['dataset']['config']['prior']['probability'] == 0.5
+    # one view: the along-ray output is dropped whatever the data (validation: the prior teaches it nothing)
+    assert MotionPredictor(model).along_ray == 'zero' and MotionPredictor(model, along_ray='keep').along_ray == 'keep'
+    with pytest.raises(ValueError, match='along_ray'):
+        MotionPredictor(model, along_ray='sometimes')
+
+
+@pytest.mark.unit
+def test_biplane_dataset_network_training_and_evaluation(tmp_path):
+    from fluoro_motion.core.dataset import MOTION_VIEW, load_shard
+    from fluoro_motion.core.network import fuse_views
+    frontal = dataclasses.replace(MOTION_VIEW, lao_deg=0.0)
+    one = dataclasses.replace(DatasetConfig(), seed=7, shard_size=2, image_binning=4)
+    two = dataclasses.replace(one, carm_b=frontal)
+    generate_dataset(tmp_path / 'one', 4, one, workers=0, progress=False)
+    generate_dataset(tmp_path / 'two', 4, two, workers=0, progress=False)
+    a, b = load_shard(tmp_path / 'one', 0), load_shard(tmp_path / 'two', 0)
+    # the first view's frames are those of the single-view dataset; the second view sees the same motion otherwise
+    assert np.array_equal(a['images'], b['images']) and np.array_equal(a['dvf'], b['dvf'])
+    assert b['images_b'].shape == b['images'].shape and not np.allclose(b['images_b'], b['images'])
+    # single-view weights start a biplane network: both views from the one encoder
+    single = train(tmp_path / 'one', tmp_path / 'run1', dataclasses.replace(TINY_TRAIN, epochs=1), TINY_NET,
+                   progress=False)
+    bi_net = dataclasses.replace(TINY_NET, views=2)
+    summary = train(tmp_path / 'two', tmp_path / 'run2', dataclasses.replace(TINY_TRAIN, epochs=1), bi_net,
+                    progress=False, init_from=tmp_path / 'run1' / 'final.pt')
+    assert single['selected_on'] == 'val_tre_inplane_mm' and summary['selected_on'] == 'val_tre_mm'
+    assert summary['init_from']['views'] == 1
+    predictor = MotionPredictor.load(tmp_path / 'run2' / 'final.pt')
+    assert predictor.views == 2 and predictor.along_ray == 'keep' and predictor.P_b is not None
+    frame = np.random.default_rng(0).random((64, 64))
+    assert predictor.predict(frame, frame).shape == (3, *predictor.grid.torch_shape)
+    with pytest.raises(ValueError, match='second view'):
+        predictor.predict(frame)
+    with pytest.raises(ValueError, match='along_ray'):
+        MotionPredictor(predictor.model, along_ray='zero')
+    # the evaluation renders the second view and refuses a single-view sequence
+    seq1, seq2 = tmp_path / 'seq1', tmp_path / 'seq2'
+    cfg = BreathingSequenceConfig(frames=3, cycles=1.0, image_binning=4)
+    build_test_sequence(seq1, cfg, progress=False)
+    build_test_sequence(seq2, dataclasses.replace(cfg, carm_b=frontal), progress=False)
+    assert np.array_equal(load_test_sequence(seq1)[1]['images'], load_test_sequence(seq2)[1]['images'])
+    assert np.isfinite(evaluate_sequence(predictor, seq2, timing_repeats=1)['tre_centerline_mm']['mean'])
+    with pytest.raises(ValueError, match='second view'):
+        evaluate_sequence(predictor, seq1, timing_repeats=0)
+    # fusion: a voxel seen by one view keeps that view's features, one seen by both gets their mean
+    va, vb = torch.full((1, 1, 2), 2.0), torch.full((1, 1, 2), 4.0)
+    fa, fb = torch.tensor([[[1.0, 1.0]]]), torch.tensor([[[0.0, 1.0]]])
+    assert torch.equal(fuse_views([va * fa, vb * fb], [fa, fb]), torch.tensor([[[2.0, 3.0]]]))

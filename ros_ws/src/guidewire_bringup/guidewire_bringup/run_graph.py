@@ -23,7 +23,7 @@ NODE_START_TIMEOUT_S = 180.0
 #: the simulated C-arm renders a frame in 25-40 ms of CPU at 15 Hz: it runs at a lower CPU priority so that on a
 #: busy machine the control loop (simulator, FBG shape, motion network, controller) keeps its pace and a late
 #: frame waits instead (the real C-arm is a machine of its own)
-FRAME_RATE_NODES = ('carm_sim_node',)
+FRAME_RATE_NODES = ('carm_sim_node', 'carm_b_sim_node')
 DEFAULT_FRAME_NICE = 8
 
 
@@ -57,6 +57,8 @@ def parse_args(argv):
                         "device -> shape -> controller goes first, the images take the CPU left (0: equal shares)")
     p.add_argument('--seed', type=int, default=0, help="seed of initial rotations, targets, noise and (heart, liver) "
                                                        "the tree's growth (0: Table I's trees)")
+    p.add_argument('--biplane', action='store_true',
+                   help='a second C-arm (frontal, fluoro_b/*) and the biplane motion network (predicted centerlines)')
     p.add_argument('--policy', default=None, help='policy of nav_policy_node (default: the shipped one)')
     p.add_argument('--driver', default=None, help='insertion driver of nav_policy_node (default: its default)')
     p.add_argument('--out', default='out/graph', help='output folder')
@@ -86,7 +88,7 @@ def main(argv=None) -> int:
         options = GraphOptions(anatomy=a.anatomy, condition=a.condition, shape=a.shape, centerlines=a.centerlines,
                                rate_factor=a.rate_factor, catch_up_steps=a.catch_up_steps,
                                catch_up_backlog_s=a.catch_up_backlog, seed=a.seed,
-                               policy=a.policy, driver=a.driver)
+                               policy=a.policy, driver=a.driver, biplane=a.biplane)
         plan = plan_graph(options)
     except ScenarioError as exc:
         print(f'run_graph: {exc}', file=sys.stderr)
@@ -209,7 +211,7 @@ def _run(a, plan, out: Path) -> int:
     options = {'anatomy': a.anatomy, 'condition': a.condition, 'shape': a.shape, 'centerlines': plan.centerlines,
                'motion': plan.motion, 'rate_factor': a.rate_factor,
                'catch_up_steps': a.catch_up_steps, 'catch_up_backlog_s': a.catch_up_backlog,
-               'frame_nice': a.frame_nice, 'seed': a.seed,
+               'frame_nice': a.frame_nice, 'seed': a.seed, 'biplane': a.biplane,
                'policy': a.policy or 'shipped',
                'driver': a.driver or 'default', 'nodes': plan.nodes,
                'ros_domain_id': int(os.environ.get('ROS_DOMAIN_ID', '0') or 0)}

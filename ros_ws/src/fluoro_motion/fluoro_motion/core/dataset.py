@@ -19,7 +19,9 @@ configuration, C-arm geometry with ``P``, both grids, ranges, per-shard sample c
 (uncompressed): ``images`` (n, H, W) float16 line integrals ``-log(I / I0)``, ``dvf`` (n, 3, nz, ny, nx) float16 mm
 (components x, y, z; ``dvf[s, c, k, j, i]`` at ``origin + (i, j, k) * spacing``), ``index`` (n,) global sample
 numbers, and per-sample ``scale``, ``control_points``, ``max_displacement_mm`` and ``mean_displacement_mm`` (over
-the ROI), ``min_jacobian``, ``redraws``, ``halvings``, ``dose_per_mm2`` (0: noise-free), ``wire`` (bool).
+the ROI), ``min_jacobian``, ``redraws``, ``halvings``, ``dose_per_mm2`` (0: noise-free), ``wire`` (bool), ``prior``
+(bool: drawn from the breathing prior, :mod:`fluoro_motion.core.breathing_prior`, whose whole 3D field is a
+target) and ``perturbed`` (the scale of the random field added to a prior sample, 0: none).
 Displacement convention: Lagrangian, the preoperative tissue at ``x`` moves to ``x + u(x)``.
 
 Reproducible: shard ``i`` draws from ``SeedSequence([seed, i])`` whatever the number of workers; resumable:
@@ -49,6 +51,7 @@ from guidewire_sim.core.imaging.fluoro_image import (
 )
 from guidewire_sim.core.imaging.frames import ROI_SPACING_MM, field_grid, roi_grid
 
+from .breathing_prior import BreathingPrior, BreathingPriorConfig
 from .random_fields import RandomFieldConfig, RandomFieldGenerator
 
 log = logging.getLogger(__name__)
@@ -86,6 +89,13 @@ class DatasetConfig:
     #: multiply the random velocity by the sliding weight map of the CT (guidewire_sim.core.anatomy.motion_models:
     #: 0 at the bones and under the skin, 1 deep in the body): the skeleton and body wall do not deform
     static_bones: bool = True
+    #: share of samples from the physiological breathing prior (issue 40), the rest random fields; 0: the paper's
+    #: random fields only (the shipped weights' datasets). Prior samples carry ``prior = True``: their whole 3D
+    #: field is a training target, along the rays too
+    prior: BreathingPriorConfig = BreathingPriorConfig()
+    #: a second C-arm (biplane, issue 40; None: one view): every sample is rendered in it too (``images_b``), with
+    #: the same field, wire and dose and its own noise
+    carm_b: CArmConfig | None = None
 
     def __post_init__(self) -> None:
         if not (isinstance(self.seed, int) and self.seed >= 0):
@@ -93,6 +103,8 @@ class DatasetConfig:
         if not (isinstance(self.shard_size, int) and 1 <= self.shard_size <= 100_000):
             raise ValueError(f'shard_size must be an integer in [1, 100000], got {self.shard_size!r}')
         self.carm.binned(self.image_binning)     # validates the binning
+        if self.carm_b is not None:
+            self.carm_b.binned(self.image_binning)
         for name in ('wire_probability', 'noise_probability'):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f'{name} must be in [0, 1]')
@@ -116,10 +128,13 @@ def config_from_dict(d: dict) -> DatasetConfig:
     def tup(v):
         return tuple(tup(x) for x in v) if isinstance(v, list) else v
     d = dict(d)
-    sub = {'carm': CArmConfig, 'drr': DRRConfig, 'field': RandomFieldConfig, 'wire': WireImageConfig}
+    sub = {'carm': CArmConfig, 'drr': DRRConfig, 'field': RandomFieldConfig, 'wire': WireImageConfig,
+           'prior': BreathingPriorConfig}
     for key, cls in sub.items():
         if key in d:
             d[key] = cls(**{k: tup(v) for k, v in d[key].items()})
+    if d.get('carm_b') is not None:
+        d['carm_b'] = CArmConfig(**{k: tup(v) for k, v in d['carm_b'].items()})
     return DatasetConfig(**{k: tup(v) for k, v in d.items()})
 
 
@@ -191,6 +206,10 @@ class SampleMaker:
         self.carm = CArm(c.carm.binned(c.image_binning))
         vol = ct_attenuation(c.drr)
         self.projector = SlabProjector(self.carm, vol, c.drr)
+        self.carm_b = self.projector_b = None
+        if c.carm_b is not None:
+            self.carm_b = CArm(c.carm_b.binned(c.image_binning))
+            self.projector_b = SlabProjector(self.carm_b, vol, c.drr)
         self.roi = roi_grid(c.carm.isocenter_mm)
         self.field_grid = field_grid(vol.corners_mm(), self.roi)
         self.fields = field_generator(c, self.field_grid, self.roi)
@@ -199,41 +218,65 @@ class SampleMaker:
         nx, ny, nz = self.roi.shape_xyz
         self._crop = (slice(None), slice(off[2], off[2] + nz), slice(off[1], off[1] + ny), slice(off[0], off[0] + nx))
         self.paths = paths if paths is not None else []
-        self.photons_scale = photons_per_pixel(self.carm, 1.0)
+        self.prior = None
+        if c.prior.probability > 0:
+            flow = self.fields.flow
+            self.prior = BreathingPrior(self.field_grid, c.prior, c.seed, perturb=lambda r: self.fields.sample(r).dvf,
+                                        jacobian=lambda u: float(flow.jacobian_determinant(u).min()))
 
-    def sample(self, rng: np.random.Generator, gen: torch.Generator) -> dict:
-        c = self.config
+    def _field(self, rng: np.random.Generator) -> tuple[object, dict]:
+        """(DisplacementGrid, per-sample record) from the prior or the random fields; with no prior the draws are
+        exactly those of the datasets before it (no extra random number)."""
+        if self.prior is not None and rng.random() < self.config.prior.probability:
+            dvf, rec = self.prior.sample(rng)
+            return dvf, {'scale': 0.0, 'control_points': 0, 'min_jacobian': rec['min_jacobian'], 'redraws': 0,
+                         'halvings': 0, 'prior': True, 'perturbed': rec['perturbed']}
         f = self.fields.sample(rng)
-        img = self.projector.render(f.dvf)
+        return f.dvf, {'scale': f.params.scale, 'control_points': len(f.params.centers_mm),
+                       'min_jacobian': f.min_jacobian, 'redraws': f.redraws, 'halvings': f.halvings,
+                       'prior': False, 'perturbed': 0.0}
+
+    def sample(self, rng: np.random.Generator, gen: torch.Generator, gen_b: torch.Generator | None = None) -> dict:
+        """One sample; ``gen`` draws the first view's noise, ``gen_b`` the second's (biplane; its own stream, so
+        the first view's frames are those of a single-view dataset of the same seed)."""
+        c = self.config
+        dvf, record = self._field(rng)
+        views = [(self.carm, self.projector)] + ([(self.carm_b, self.projector_b)] if self.carm_b else [])
+        imgs = [projector.render(dvf) for _, projector in views]
         wire = bool(self.paths) and rng.random() < c.wire_probability
         if wire:
             poly, s0 = self.paths[int(rng.integers(len(self.paths)))]
             total = float(np.linalg.norm(np.diff(poly, axis=0), axis=1).sum())
             length = s0 + rng.uniform(min(c.wire_min_length_mm, total - s0), total - s0)
             pts = torch.tensor(truncate_polyline(poly, length), dtype=torch.float32)
-            moved = (pts + f.dvf.sample(pts)).numpy()
-            img = img + wire_line_integral(self.carm, moved, c.wire)
+            moved = (pts + dvf.sample(pts)).numpy()
+            imgs = [img + wire_line_integral(carm, moved, c.wire) for img, (carm, _) in zip(imgs, views)]
         dose = 0.0
         if rng.random() < c.noise_probability:
             lo, hi = c.dose_range_per_mm2
             dose = float(math.exp(rng.uniform(math.log(lo), math.log(hi))))
-            img = quantum_noise(img, dose * self.photons_scale, gen)
-        roi = f.dvf.values[self._crop]
+            gens = [gen, gen_b if gen_b is not None else gen]
+            imgs = [quantum_noise(img, dose * photons_per_pixel(carm, 1.0), g)
+                    for img, (carm, _), g in zip(imgs, views, gens)]
+        roi = dvf.values[self._crop]
         mag = roi.norm(dim=0)
-        return {'images': img.numpy().astype(np.float16), 'dvf': roi.numpy().astype(np.float16),
-                'scale': f.params.scale, 'control_points': len(f.params.centers_mm),
-                'max_displacement_mm': float(mag.max()), 'mean_displacement_mm': float(mag.mean()),
-                'min_jacobian': f.min_jacobian, 'redraws': f.redraws, 'halvings': f.halvings,
-                'dose_per_mm2': dose, 'wire': wire}
+        out = {'images': imgs[0].numpy().astype(np.float16), 'dvf': roi.numpy().astype(np.float16),
+               'max_displacement_mm': float(mag.max()), 'mean_displacement_mm': float(mag.mean()),
+               'dose_per_mm2': dose, 'wire': wire, **record}
+        if len(imgs) == 2:
+            out['images_b'] = imgs[1].numpy().astype(np.float16)
+        return out
 
     def shard(self, index: int, first: int, count: int, progress=None) -> dict[str, np.ndarray]:
         """Samples ``first .. first + count - 1`` of shard ``index`` (seeded by ``[seed, index]``)."""
         ss = np.random.SeedSequence([self.config.seed, index])
         rng = np.random.default_rng(ss)
         gen = torch.Generator().manual_seed(int(ss.generate_state(1, np.uint64)[0] >> np.uint64(1)))
+        ss_b = np.random.SeedSequence([self.config.seed, index, 2])
+        gen_b = torch.Generator().manual_seed(int(ss_b.generate_state(1, np.uint64)[0] >> np.uint64(1)))
         rows = []
         for _ in range(count):
-            rows.append(self.sample(rng, gen))
+            rows.append(self.sample(rng, gen, gen_b))
             if progress is not None:
                 progress(1)
         out = {k: np.stack([r[k] for r in rows]) for k in rows[0]}
@@ -278,6 +321,8 @@ def base_manifest(config: DatasetConfig, samples: int) -> dict:
     roi = roi_grid(c.carm.isocenter_mm)
     return {'format': FORMAT, 'samples': samples, 'seed': c.seed, 'shard_size': c.shard_size,
             'config': c.to_dict(), 'geometry': carm.to_dict(), 'P': carm.P.tolist(),
+            **({'geometry_b': CArm(c.carm_b.binned(c.image_binning)).to_dict(),
+                'P_b': CArm(c.carm_b.binned(c.image_binning)).P.tolist()} if c.carm_b is not None else {}),
             'image': {'shape': list(carm.shape), 'dtype': 'float16', 'quantity': 'line integral -log(I / I0)',
                       'mode': 'contrast' if c.drr.contrast else 'non-contrast', 'renderer': 'SlabProjector'},
             'dvf': {'grid': roi.to_dict(), 'dtype': 'float16', 'units': 'mm',
@@ -287,7 +332,7 @@ def base_manifest(config: DatasetConfig, samples: int) -> dict:
                        'sigma_mm': list(c.field.sigma_mm),
                        'control_points': list(c.field.control_points), 'global_scale': [-1.0, 1.0],
                        'dose_per_mm2': list(c.dose_range_per_mm2), 'wire_probability': c.wire_probability,
-                       'noise_probability': c.noise_probability},
+                       'noise_probability': c.noise_probability, 'prior_probability': c.prior.probability},
             'shards': []}
 
 

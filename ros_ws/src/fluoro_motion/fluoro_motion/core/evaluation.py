@@ -44,6 +44,9 @@ def evaluate_sequence(predictor: MotionPredictor, sequence_dir: str | Path, fram
     if not same_projection(P, predictor.P):
         raise ValueError('the test sequence was rendered for another C-arm pose than the network was trained for '
                          '(regenerate it with `gwnav motion testseq` and the same --lao / --cranial)')
+    if predictor.views == 2 and ('P_b' not in manifest or not same_projection(np.asarray(manifest['P_b'], float),
+                                                                              predictor.P_b)):
+        raise ValueError('a biplane network needs a sequence rendered in its second view too')
     if tuple(manifest['image']['shape']) != predictor.image_hw:
         raise ValueError(f'test frames are {manifest["image"]["shape"]}, the network takes {predictor.image_hw}')
     n = len(arr['images'])
@@ -57,7 +60,8 @@ def evaluate_sequence(predictor: MotionPredictor, sequence_dir: str | Path, fram
         from tqdm import tqdm
         it = tqdm(idx, desc='motion eval', unit='frame', dynamic_ncols=True)
     for i in it:
-        field = predictor.predict(arr['images'][i])
+        frames = (arr['images'][i],) + ((arr['images_b'][i],) if predictor.views == 2 else ())
+        field = predictor.predict(*frames)
         cl_pred.append(predictor.displace(field, cl_rest))
         mesh_pred.append(predictor.displace(field, mesh_rest))
     cl_pred, mesh_pred = np.stack(cl_pred), np.stack(mesh_pred)

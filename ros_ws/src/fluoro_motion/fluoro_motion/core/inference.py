@@ -28,7 +28,7 @@ import torch
 from torch import nn
 from torch.nn.utils.fusion import fuse_conv_bn_eval
 
-from .network import MotionNet, prepare_image
+from .network import MotionNet, fuse_views, prepare_image
 
 log = logging.getLogger(__name__)
 
@@ -76,8 +76,8 @@ def fold_batch_norm(seq: nn.Sequential) -> nn.Sequential:
 
 
 class InferenceMotionNet(nn.Module):
-    """Eval-only copy of a :class:`MotionNet`: image (B, 1, H, W) or (B, H, W) -> field (B, 3, nz, ny, nx) mm,
-    float32 out whatever the precision inside. The source network is not modified."""
+    """Eval-only copy of a :class:`MotionNet`: image (B, V, H, W) (or (B, H, W), one view) -> field
+    (B, 3, nz, ny, nx) mm, float32 out whatever the precision inside. The source network is not modified."""
 
     def __init__(self, model: MotionNet, precision: Precision = 'auto'):
         super().__init__()
@@ -86,12 +86,15 @@ class InferenceMotionNet(nn.Module):
         self.config, self.grid = model.config, model.grid
         self.dtype = torch.bfloat16 if self.precision == 'bf16' else torch.float32
         memory = torch.channels_last if self.precision == 'bf16' else torch.contiguous_format
-        encoder = fold_batch_norm(model.encoder)
-        first_relu = next(i for i, mod in enumerate(encoder) if isinstance(mod, nn.ReLU))
-        self.stem = encoder[:first_relu + 1]           # first convolution + ReLU, float32
-        self.encoder = encoder[first_relu + 1:].to(self.dtype).to(memory_format=memory)
-        self.head = model.head.to(self.dtype).to(memory_format=memory)
-        self.backproject = model.backproject
+        self.stems, self.encoders, self.heads = nn.ModuleList(), nn.ModuleList(), nn.ModuleList()
+        self.backprojections = nn.ModuleList()
+        for enc, head, bp in model.view_modules():
+            encoder = fold_batch_norm(enc)
+            first_relu = next(i for i, mod in enumerate(encoder) if isinstance(mod, nn.ReLU))
+            self.stems.append(encoder[:first_relu + 1])            # first convolution + ReLU, float32
+            self.encoders.append(encoder[first_relu + 1:].to(self.dtype).to(memory_format=memory))
+            self.heads.append(head.to(self.dtype).to(memory_format=memory))
+            self.backprojections.append(bp)
         self.decoder = fold_batch_norm(model.decoder).to(self.dtype)
         self.output = model.output
         self._memory = memory
@@ -105,8 +108,11 @@ class InferenceMotionNet(nn.Module):
         return super().train(False)
 
     def forward(self, image: torch.Tensor) -> torch.Tensor:
-        x = self.stem(prepare_image(self.config, image.float()))     # as MotionNet.forward, float32
-        feats = self.head(self.encoder(x.to(self.dtype).contiguous(memory_format=self._memory)))
-        vol = self.backproject(feats.float().contiguous())
+        x = prepare_image(self.config, image.float())                # as MotionNet.forward, float32
+        vols = []
+        for v, (stem, enc, head, bp) in enumerate(zip(self.stems, self.encoders, self.heads, self.backprojections)):
+            feats = head(enc(stem(x[:, v:v + 1]).to(self.dtype).contiguous(memory_format=self._memory)))
+            vols.append(bp(feats.float().contiguous()))
+        vol = fuse_views(vols, [bp.frustum for bp in self.backprojections])
         out = self.decoder(vol.to(self.dtype))
         return self.output(out.float()) * self.config.output_scale_mm

@@ -54,15 +54,21 @@ class InPlaneMSELoss(nn.Module):
         rays = self.rays.to(field.dtype)
         return field - (field * rays).sum(dim=1, keepdim=True) * rays
 
-    def forward(self, predicted: torch.Tensor, target: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
-        """Scalar loss; ``mask`` (optional) overrides the constructor's, broadcastable to (B, 1, nz, ny, nx)."""
+    def forward(self, predicted: torch.Tensor, target: torch.Tensor, mask: torch.Tensor | None = None,
+                full: torch.Tensor | None = None) -> torch.Tensor:
+        """Scalar loss; ``mask`` (optional) overrides the constructor's, broadcastable to (B, 1, nz, ny, nx).
+        ``full`` (optional, (B,) bool): samples whose whole error counts, along the rays too (targets from the
+        breathing prior, every sample of a biplane dataset); the others' in-plane error only."""
         predicted = check_field(predicted, self.grid)
         target = check_field(target, self.grid)
         if predicted.shape != target.shape:
             raise ValueError(f'predicted {tuple(predicted.shape)} and target {tuple(target.shape)} shapes differ')
         weights = self.mask if mask is None else _as_weights(mask, self.grid).to(predicted.device)
         weights = weights.to(predicted.dtype)
-        err = self.in_plane(predicted - target)
+        err = predicted - target
+        if full is None or not bool(torch.all(full)):
+            in_plane = self.in_plane(err)
+            err = in_plane if full is None else torch.where(full.view(-1, 1, 1, 1, 1).to(err.device), err, in_plane)
         per_voxel = (err * err).sum(dim=1, keepdim=True)                          # |e_perp|^2, (B, 1, nz, ny, nx)
         total = (weights.expand_as(per_voxel)).sum()
         if total <= 0:

@@ -8,8 +8,12 @@ seed, configs, validation metrics). It is loaded with ``weights_only=True`` (pla
 :class:`MotionPredictor` turns a frame into a displacement field, with the network's inference form
 (:mod:`fluoro_motion.core.inference`: batch norm folded, bfloat16 convolutions where the CPU has them). The
 loss constrains only the components perpendicular to each voxel's projection ray (paper II-B), so the along-ray
-output is unconstrained: the predictor drops it (``along_ray='zero'``, the default), which estimates the
-unobservable component by zero, the mean of the training fields; ``'keep'`` returns the raw output.
+output is unconstrained: the predictor drops it (``along_ray='zero'``), which estimates the unobservable
+component by zero, the mean of the random training fields; ``'keep'`` returns the raw output. ``'auto'`` (the
+default) keeps it for a biplane network (two views see every component) and drops it for one view. Breathing-prior
+samples (issue 40) train a single-view network on the whole field, yet its along-ray output stays their
+conditional mean, about zero: on the validation shards of the prior dataset, whole-field TRE 2.971 mm kept
+against 2.972 mm dropped, and worse kept on random fields (7.39 against 7.04 mm).
 """
 from __future__ import annotations
 
@@ -31,6 +35,8 @@ from .network import MotionNet, MotionNetConfig
 
 #: the shipped weights (fluoro_motion/models/README.md has the command that made them)
 SHIPPED_MODEL = Path(__file__).resolve().parents[1] / 'models' / 'motion_net.pt'
+#: the shipped biplane weights (lateral + frontal C-arms, issue 40)
+SHIPPED_BIPLANE_MODEL = Path(__file__).resolve().parents[1] / 'models' / 'motion_net_biplane.pt'
 
 FORMAT = 'gwnav-motion-net/1'
 
@@ -40,6 +46,7 @@ def save_model(path: str | Path, model: MotionNet, provenance: dict) -> Path:
     path = Path(path)
     obj = {'format': FORMAT, 'config': json.loads(json.dumps(dataclasses.asdict(model.config))),
            'P': model.backproject.P.tolist(), 'grid': model.grid.to_dict(),
+           **({'P_b': model.backproject_b.P.tolist()} if model.config.views == 2 else {}),
            'state_dict': {k: v.detach().cpu().clone() for k, v in model.state_dict().items()},
            'provenance': json.loads(json.dumps(provenance))}
     tmp = path.with_name(path.name + '.tmp')
@@ -61,7 +68,11 @@ def load_model(path: str | Path) -> tuple[MotionNet, dict]:
         raise ValueError(f'{path}: not a {FORMAT} model file')
     cfg = dict(obj['config'])
     config = MotionNetConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in cfg.items()})
-    model = MotionNet(config, np.asarray(obj['P'], float), VoxelGrid.from_dict(obj['grid']))
+    P_b = np.asarray(obj['P_b'], float) if 'P_b' in obj else None
+    try:
+        model = MotionNet(config, np.asarray(obj['P'], float), VoxelGrid.from_dict(obj['grid']), P_b)
+    except ValueError as exc:
+        raise ValueError(f'{path}: {exc}') from None
     try:
         model.load_state_dict(obj['state_dict'])
     except RuntimeError as exc:
@@ -83,26 +94,34 @@ def same_projection(P_a: np.ndarray, P_b: np.ndarray, atol: float = 1e-6) -> boo
     return bool(np.allclose(normalize_projection(P_a), normalize_projection(P_b), atol=atol))
 
 
+AlongRay = Literal['auto', 'zero', 'keep']
+
+
 class MotionPredictor:
     """Frame (H, W) line integrals -> displacement field (3, nz, ny, nx) mm on ``grid`` (eval mode, no grad).
 
     ``model`` is the trained network (left unchanged); ``net`` its :class:`InferenceMotionNet` at ``precision``
     ('auto': bf16 where the CPU has native bf16 convolutions, else fp32), which is what :meth:`predict` runs."""
 
-    def __init__(self, model: MotionNet, along_ray: Literal['zero', 'keep'] = 'zero', precision: Precision = 'auto'):
-        if along_ray not in ('zero', 'keep'):
-            raise ValueError(f"along_ray must be 'zero' or 'keep', got {along_ray!r}")
+    def __init__(self, model: MotionNet, along_ray: AlongRay = 'auto', precision: Precision = 'auto'):
+        if along_ray not in ('auto', 'zero', 'keep'):
+            raise ValueError(f"along_ray must be 'auto', 'zero' or 'keep', got {along_ray!r}")
+        if along_ray == 'auto':
+            along_ray = 'keep' if model.config.views == 2 else 'zero'
+        if along_ray == 'zero' and model.config.views == 2:
+            raise ValueError("a biplane network sees every component: along_ray must be 'auto' or 'keep'")
         self.model = model.eval()
         self.net = InferenceMotionNet(self.model, precision)
         self.precision = self.net.precision
         self.grid: VoxelGrid = model.grid
         self.P = model.backproject.P
+        #: the second view's projection (biplane), else None
+        self.P_b = model.backproject_b.P if model.config.views == 2 else None
         self.along_ray = along_ray
         self._in_plane = InPlaneMSELoss(self.P, self.grid)
 
     @classmethod
-    def load(cls, path: str | Path, along_ray: Literal['zero', 'keep'] = 'zero',
-             precision: Precision = 'auto') -> MotionPredictor:
+    def load(cls, path: str | Path, along_ray: AlongRay = 'auto', precision: Precision = 'auto') -> MotionPredictor:
         return cls(load_model(path)[0], along_ray, precision)
 
     @property
@@ -118,10 +137,18 @@ class MotionPredictor:
             raise ValueError('image has non-finite pixels')
         return img.float()
 
+    @property
+    def views(self) -> int:
+        return int(self.model.config.views)
+
     @torch.inference_mode()
-    def predict(self, image) -> torch.Tensor:
-        """(H, W) -> (3, nz, ny, nx) float32 mm."""
-        field = self.net(self.check_image(image)[None, None])
+    def predict(self, image, image_b=None) -> torch.Tensor:
+        """(H, W) -> (3, nz, ny, nx) float32 mm; a biplane network takes the second view's frame ``image_b``."""
+        if (image_b is not None) != (self.views == 2):
+            raise ValueError('a biplane network needs the second view\'s frame' if self.views == 2
+                             else 'a single-view network takes one frame')
+        frames = [self.check_image(image)] + ([self.check_image(image_b)] if image_b is not None else [])
+        field = self.net(torch.stack(frames)[None])
         if self.along_ray == 'zero':
             field = self._in_plane.in_plane(field)
         return field[0]

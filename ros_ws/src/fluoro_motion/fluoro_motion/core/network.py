@@ -69,6 +69,9 @@ class MotionNetConfig:
     decoder_width: float = 1.0
     output_scale_mm: float = 10.0
     normalize_input: bool = True
+    #: 1: one C-arm view (the paper); 2: biplane, a second C-arm with its own encoder and back-projection, the two
+    #: CT-space volumes averaged where both views see a voxel (issue 40)
+    views: int = 1
 
     def __post_init__(self):
         for name in ('image_hw', 'grid_shape', 'encoder_channels', 'encoder_extra_convs', 'decoder_channels'):
@@ -86,6 +89,8 @@ class MotionNetConfig:
             raise ValueError(f'decoder_channels must be non-empty integers >= 1, got {self.decoder_channels}')
         if int(self.depth_bins) != self.depth_bins or self.depth_bins < 1 or self.decoder_convs < 0:
             raise ValueError('depth_bins must be an integer >= 1 and decoder_convs >= 0')
+        if self.views not in (1, 2):
+            raise ValueError(f'views must be 1 or 2, got {self.views!r}')
         if self.output_kernel not in (1, 3):
             raise ValueError(f'output_kernel must be 1 or 3, got {self.output_kernel}')
         if not (self.encoder_width > 0 and self.decoder_width > 0 and self.output_scale_mm > 0):
@@ -134,12 +139,12 @@ class Conv3d(nn.Conv3d):
 
 
 def prepare_image(config: MotionNetConfig, image: torch.Tensor) -> torch.Tensor:
-    """(B, 1, H, W) or (B, H, W) -> (B, 1, H, W), standardised per image if ``config.normalize_input``; a
-    ``ValueError`` for any other shape."""
-    if image.dim() == 3:
+    """(B, V, H, W) (V = ``config.views``; (B, H, W) for one view) -> (B, V, H, W), each view standardised if
+    ``config.normalize_input``; a ``ValueError`` for any other shape."""
+    if image.dim() == 3 and config.views == 1:
         image = image.unsqueeze(1)
-    if image.dim() != 4 or image.shape[1] != 1 or tuple(image.shape[2:]) != config.image_hw:
-        raise ValueError(f'image must be (B, 1, {config.image_hw[0]}, {config.image_hw[1]}), '
+    if image.dim() != 4 or image.shape[1] != config.views or tuple(image.shape[2:]) != config.image_hw:
+        raise ValueError(f'image must be (B, {config.views}, {config.image_hw[0]}, {config.image_hw[1]}), '
                          f'got {tuple(image.shape)}')
     if not config.normalize_input:
         return image
@@ -157,25 +162,47 @@ def _conv3d_block(c_in: int, c_out: int) -> list[nn.Module]:
     return [Conv3d(c_in, c_out, 3, padding=1, bias=False), nn.BatchNorm3d(c_out), nn.ReLU(inplace=True)]
 
 
-class MotionNet(nn.Module):
-    """Image (B, 1, H, W) or (B, H, W) -> displacement field (B, 3, nz, ny, nx) mm on ``grid`` (torch layout)."""
+def _encoder(config: MotionNetConfig) -> tuple[nn.Sequential, nn.Conv2d]:
+    """One view's 2D encoder and its 1x1 head."""
+    layers: list[nn.Module] = []
+    c_prev = 1
+    for c, extra in zip(config.encoder_widths, config.encoder_extra_convs):
+        layers += _conv2d_block(c_prev, c, 2)
+        for _ in range(extra):
+            layers += _conv2d_block(c, c, 1)
+        c_prev = c
+    return nn.Sequential(*layers), nn.Conv2d(c_prev, config.depth_bins * config.decoder_widths[0], 1)
 
-    def __init__(self, config: MotionNetConfig, P: np.ndarray, grid: VoxelGrid):
+
+def fuse_views(volumes: list[torch.Tensor], frusta: list[torch.Tensor]) -> torch.Tensor:
+    """CT-space volumes of the views (each zero outside its frustum) averaged over the views that see a voxel."""
+    if len(volumes) == 1:
+        return volumes[0]
+    seen = torch.clamp(sum(f.to(volumes[0].dtype) for f in frusta), min=1.0)
+    return sum(volumes) / seen
+
+
+class MotionNet(nn.Module):
+    """Image (B, V, H, W) (V = ``config.views``; (B, H, W) or (B, 1, H, W) for one view) -> displacement field
+    (B, 3, nz, ny, nx) mm on ``grid`` (torch layout). ``P_b``: the second view's projection (biplane only); its
+    encoder, head and back-projection are ``encoder_b``, ``head_b``, ``backproject_b`` (the first view's keep the
+    single-view names, so single-view weights load into a biplane network's first view)."""
+
+    def __init__(self, config: MotionNetConfig, P: np.ndarray, grid: VoxelGrid, P_b: np.ndarray | None = None):
         super().__init__()
         if tuple(grid.shape) != config.grid_shape:
             raise ValueError(f'grid shape {grid.shape} differs from config.grid_shape {config.grid_shape}')
+        if (P_b is not None) != (config.views == 2):
+            raise ValueError(f'a {config.views}-view network needs {"a" if config.views == 2 else "no"} second '
+                             'projection matrix P_b')
         self.config, self.grid = config, grid
-        enc, dec = config.encoder_widths, config.decoder_widths
-        layers: list[nn.Module] = []
-        c_prev = 1
-        for c, extra in zip(enc, config.encoder_extra_convs):
-            layers += _conv2d_block(c_prev, c, 2)
-            for _ in range(extra):
-                layers += _conv2d_block(c, c, 1)
-            c_prev = c
-        self.encoder = nn.Sequential(*layers)
-        self.head = nn.Conv2d(c_prev, config.depth_bins * dec[0], 1)
-        self.backproject = BackProjection(P, grid.coarsened(config.decoder_factor), config.ray_space(), dec[0])
+        dec = config.decoder_widths
+        coarse = grid.coarsened(config.decoder_factor)
+        self.encoder, self.head = _encoder(config)
+        self.backproject = BackProjection(P, coarse, config.ray_space(), dec[0])
+        if config.views == 2:
+            self.encoder_b, self.head_b = _encoder(config)
+            self.backproject_b = BackProjection(P_b, coarse, config.ray_space(), dec[0])
         layers = []
         for _ in range(config.decoder_convs):
             layers += _conv3d_block(dec[0], dec[0])
@@ -188,10 +215,18 @@ class MotionNet(nn.Module):
         # paper Fig. 4: the last layer maps the 12 feature maps to the 3-channel displacement field
         self.output = Conv3d(dec[-1], 3, config.output_kernel, padding=config.output_kernel // 2)
 
+    def view_modules(self) -> list[tuple[nn.Module, nn.Module, BackProjection]]:
+        """(encoder, head, back-projection) per view."""
+        views = [(self.encoder, self.head, self.backproject)]
+        if self.config.views == 2:
+            views.append((self.encoder_b, self.head_b, self.backproject_b))
+        return views
+
     def forward(self, image: torch.Tensor) -> torch.Tensor:
         x = prepare_image(self.config, image)
-        feats = self.head(self.encoder(x))
-        vol = self.backproject(feats)
+        views = self.view_modules()
+        vols = [bp(head(enc(x[:, v:v + 1]))) for v, (enc, head, bp) in enumerate(views)]
+        vol = fuse_views(vols, [bp.frustum for _, _, bp in views])
         return self.output(self.decoder(vol)) * self.config.output_scale_mm
 
 
@@ -217,7 +252,7 @@ def measure_inference_ms(model: nn.Module, repeats: int = 30, warmup: int = 5, t
     previous, was_training = torch.get_num_threads(), model.training
     torch.set_num_threads(threads)
     model.eval()
-    image = torch.rand(batch, 1, *cfg.image_hw)
+    image = torch.rand(batch, cfg.views, *cfg.image_hw)
     times, cpu_times = [], []
     try:
         with torch.inference_mode():
@@ -246,7 +281,7 @@ def measure_training_ms_per_sample(model: nn.Module, batch: int = 16, steps: int
     torch.set_num_threads(threads)
     model.train()
     opt = torch.optim.Adam(model.parameters(), lr=1e-4)
-    image = torch.rand(batch, 1, *cfg.image_hw)
+    image = torch.rand(batch, cfg.views, *cfg.image_hw)
     target = torch.randn(batch, 3, *model.grid.torch_shape)
     times = []
     try:

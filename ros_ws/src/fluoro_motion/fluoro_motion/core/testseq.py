@@ -52,6 +52,8 @@ class BreathingSequenceConfig:
     carm: CArmConfig = MOTION_VIEW
     drr: DRRConfig = DRRConfig(oversample=2)
     mesh_sections: int = 16
+    #: a second C-arm (biplane): every frame is rendered in it too (``images_b``, its own noise)
+    carm_b: CArmConfig | None = None
 
     def __post_init__(self) -> None:
         if not (isinstance(self.frames, int) and 1 <= self.frames <= 10_000):
@@ -65,6 +67,8 @@ class BreathingSequenceConfig:
         if not (isinstance(self.mesh_sections, int) and self.mesh_sections >= 3):
             raise ValueError('mesh_sections must be an integer >= 3')
         self.carm.binned(self.image_binning)
+        if self.carm_b is not None:
+            self.carm_b.binned(self.image_binning)
 
     def to_dict(self) -> dict:
         return json.loads(json.dumps(dataclasses.asdict(self)))
@@ -132,6 +136,8 @@ def _render_sequence(out_dir, c: BreathingSequenceConfig, field, times: np.ndarr
     carm = CArm(c.carm.binned(c.image_binning))
     vol = ct_attenuation(c.drr)
     projector = SlabProjector(carm, vol, c.drr)
+    carm_b = CArm(c.carm_b.binned(c.image_binning)) if c.carm_b is not None else None
+    projector_b = SlabProjector(carm_b, vol, c.drr) if carm_b is not None else None
     roi = roi_grid(c.carm.isocenter_mm)
     fgrid = field_grid(vol.corners_mm(), roi)
     tree = build_tree('liver')
@@ -147,6 +153,10 @@ def _render_sequence(out_dir, c: BreathingSequenceConfig, field, times: np.ndarr
     h, w = carm.shape
     images = np.empty((c.frames, h, w), np.float32)
     clean = np.empty_like(images)
+    images_b = np.empty_like(images) if carm_b is not None else None
+    # the second view's noise has its own stream, so the first view's frames are those of a single-view sequence
+    gen_b = torch.Generator().manual_seed(c.seed + 1_000_003)
+    photons_b = photons_per_pixel(carm_b, c.dose_per_mm2) if carm_b is not None else None
     dvf = np.empty((c.frames, 3, *roi.shape_zyx), np.float32)
     cls = np.empty((c.frames, *cl_rest.shape))
     verts = np.empty((c.frames, *mesh_rest.shape))
@@ -161,6 +171,8 @@ def _render_sequence(out_dir, c: BreathingSequenceConfig, field, times: np.ndarr
         img = projector.render(grid_dvf)
         clean[i] = img.numpy()
         images[i] = quantum_noise(img, photons, gen).numpy()
+        if projector_b is not None:
+            images_b[i] = quantum_noise(projector_b.render(grid_dvf), photons_b, gen_b).numpy()
         dvf[i] = np.moveaxis(disp['roi'].reshape(*roi.shape_zyx, 3), -1, 0)
         cls[i] = cl_rest + disp['cl']
         verts[i] = mesh_rest + disp['mesh']
@@ -169,11 +181,13 @@ def _render_sequence(out_dir, c: BreathingSequenceConfig, field, times: np.ndarr
     save_npz_atomic(out / 'testseq.npz', {
         'images': images, 'images_clean': clean, 'times_s': times, 'breathing_level': field.level(times),
         'dvf': dvf, 'centerlines_rest_mm': cl_rest, 'centerlines_mm': cls, 'centerline_branch': cl_branch,
-        'mesh_rest_mm': mesh_rest, 'mesh_vertices_mm': verts, 'mesh_faces': np.asarray(mesh.faces, np.int32)})
+        'mesh_rest_mm': mesh_rest, 'mesh_vertices_mm': verts, 'mesh_faces': np.asarray(mesh.faces, np.int32),
+        **({'images_b': images_b} if images_b is not None else {})})
     tree.save(out / 'anatomy.json')
     manifest = {
         'format': FORMAT, 'frames': c.frames, 'cycles': c.cycles, 'period_s': period, 'seed': c.seed,
         'config': c.to_dict(), 'geometry': carm.to_dict(), 'P': carm.P.tolist(),
+        **({'geometry_b': carm_b.to_dict(), 'P_b': carm_b.P.tolist()} if carm_b is not None else {}),
         'image': {'shape': [h, w], 'quantity': 'line integral -log(I / I0)',
                   'mode': 'contrast' if c.drr.contrast else 'non-contrast', 'photons_per_pixel': photons},
         'dvf': {'grid': roi.to_dict(), 'units': 'mm',

@@ -9,8 +9,13 @@
 * **Optimiser**: Adam, linear warm-up then cosine decay to ``lr_final_fraction * lr`` over the planned steps.
 * **Validation** (every ``eval_every_steps`` and at the end): RMS in-plane error over the frustum, and the in-plane
   TRE of the liver's hepatic-vein centerline points (preoperative points moved by the predicted vs the true
-  field, the along-ray components dropped from both), the quantity the controller uses. The checkpoint with the
-  lowest validation in-plane TRE is kept as ``best.pt``.
+  field, the along-ray components dropped from both), the quantity the controller uses. With breathing-prior
+  samples in the data (:mod:`.breathing_prior`) the loss takes their whole error, and the validation adds
+  ``val_tre_mm`` (whole TRE on prior samples and on every sample of a biplane dataset, in-plane on the others) and
+  ``val_tre_prior_mm`` (whole TRE on the prior samples). A biplane dataset (``P_b`` in its manifest, frames
+  ``images_b``) trains a two-view network on the whole error of every sample, over the voxels either view sees.
+  The checkpoint with the lowest ``val_tre_mm`` (prior samples or two views) or in-plane TRE (neither) is kept as
+  ``best.pt``.
 * **Files** in ``out_dir``: ``checkpoint.pt`` (model, optimiser, step; written atomically every
   ``checkpoint_every_steps``: an interrupted run resumes from it with the same command), ``best.pt`` and
   ``final.pt`` (model files, :mod:`fluoro_motion.core.model_io`), ``log.csv`` (one row per logged step),
@@ -41,7 +46,7 @@ from .train_config import TrainConfig
 log = logging.getLogger(__name__)
 
 LOG_FIELDS = ('step', 'epoch', 'samples', 'seconds', 'lr', 'train_loss_mm2', 'val_rms_inplane_mm',
-              'val_tre_inplane_mm', 'val_tre_none_inplane_mm')
+              'val_tre_inplane_mm', 'val_tre_none_inplane_mm', 'val_tre_mm', 'val_tre_prior_mm')
 
 
 class InMemoryDataset:
@@ -57,34 +62,51 @@ class InMemoryDataset:
         if len(shards) <= val_shards:
             raise ValueError(f'{self.folder}: {len(shards)} shard(s), need more than val_shards={val_shards}')
         self.P = np.asarray(m['P'], float)
+        #: the second view's projection (biplane datasets), else None
+        self.P_b = np.asarray(m['P_b'], float) if 'P_b' in m else None
         self.grid = VoxelGrid.from_dict(m['dvf']['grid'])
         self.image_hw = tuple(m['image']['shape'])
         it = shards
         if progress:
             from tqdm import tqdm
             it = tqdm(shards, desc='load shards', unit='shard', dynamic_ncols=True)
-        images, dvf, split = [], [], []
+        images, dvf, split, prior = [], [], [], []
         for pos, s in enumerate(it):
             with np.load(self.folder / shard_name(s['index'])) as z:
-                images.append(z['images'])
+                images.append(np.stack([z['images'], z['images_b']], axis=1) if self.P_b is not None
+                              else z['images'][:, None])
                 dvf.append(z['dvf'])
+                # datasets before the breathing prior have no 'prior' array: random fields only
+                prior.append(z['prior'].astype(bool) if 'prior' in z.files else np.zeros(len(z['images']), bool))
             split.append(np.full(len(images[-1]), pos >= len(shards) - val_shards))
         self.images = np.concatenate(images)
         self.dvf = np.concatenate(dvf)
+        #: (N,) bool: samples of the breathing prior, whose whole 3D field is a target (along the rays too)
+        self.prior = np.concatenate(prior)
         is_val = np.concatenate(split)
         self.train_index = np.flatnonzero(~is_val)
         self.val_index = np.flatnonzero(is_val)
-        if self.images.shape[1:] != self.image_hw or self.dvf.shape[1:] != (3,) + self.grid.torch_shape:
+        if self.images.shape[1:] != (self.views,) + self.image_hw or self.dvf.shape[1:] != (3,) + self.grid.torch_shape:
             raise ValueError(f'{self.folder}: arrays {self.images.shape} / {self.dvf.shape} disagree with the '
                              f'manifest (image {self.image_hw}, grid {self.grid.torch_shape})')
         if not (np.all(np.isfinite(self.images[:64])) and np.all(np.isfinite(self.dvf[:64]))):
             raise ValueError(f'{self.folder}: non-finite values in the first samples')
 
-    def batch(self, index: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
-        """(B, 1, H, W) images and (B, 3, nz, ny, nx) fields, float32."""
+    @property
+    def has_prior(self) -> bool:
+        return bool(self.prior.any())
+
+    @property
+    def views(self) -> int:
+        return 1 if self.P_b is None else 2
+
+    def batch(self, index: np.ndarray) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(B, V, H, W) images, (B, 3, nz, ny, nx) fields, float32, and (B,) bool: samples whose whole error is
+        a target (breathing-prior samples; every sample of a biplane dataset, which sees all three axes)."""
         idx = np.sort(np.asarray(index))
-        return (torch.from_numpy(self.images[idx].astype(np.float32))[:, None],
-                torch.from_numpy(self.dvf[idx].astype(np.float32)))
+        full = np.ones(len(idx), bool) if self.views == 2 else self.prior[idx]
+        return (torch.from_numpy(self.images[idx].astype(np.float32)),
+                torch.from_numpy(self.dvf[idx].astype(np.float32)), torch.from_numpy(full))
 
 
 def centerline_points(anatomy: str = 'liver') -> np.ndarray:
@@ -114,22 +136,32 @@ class Validator:
         was_training = model.training
         model.eval()
         sq, n, tre, tre0, count = 0.0, 0, 0.0, 0.0, 0
+        tre_mixed, tre_prior, n_prior = 0.0, 0.0, 0
         try:
             for i in range(0, len(self.index), self.batch_size):
-                images, target = self.data.batch(self.index[i:i + self.batch_size])
+                index = self.index[i:i + self.batch_size]
+                images, target, full = self.data.batch(index)
+                prior = torch.from_numpy(self.data.prior[np.sort(index)])
                 pred = model(images)
                 sq += float(self.loss(pred, target)) * len(images)
                 n += len(images)
                 pts = self.points.float()[None].expand(len(images), -1, -1)
-                u_pred = self._in_plane_points(sample_field(pred, self.data.grid, pts, 'border'))
-                u_true = self._in_plane_points(sample_field(target, self.data.grid, pts, 'border'))
-                tre += float((u_pred - u_true).norm(dim=-1).mean(dim=1).sum())
-                tre0 += float(u_true.norm(dim=-1).mean(dim=1).sum())
+                u_pred = sample_field(pred, self.data.grid, pts, 'border')
+                u_true = sample_field(target, self.data.grid, pts, 'border')
+                in_plane = (self._in_plane_points(u_pred) - self._in_plane_points(u_true)).norm(dim=-1).mean(dim=1)
+                whole = (u_pred - u_true).norm(dim=-1).mean(dim=1)
+                tre += float(in_plane.sum())
+                tre0 += float(self._in_plane_points(u_true).norm(dim=-1).mean(dim=1).sum())
+                tre_mixed += float(torch.where(full, whole, in_plane).sum())
+                tre_prior += float(whole[prior].sum())
+                n_prior += int(prior.sum())
                 count += len(images)
         finally:
             model.train(was_training)
+        # val_tre_mm: what the loss asks for, the whole error on prior samples and the in-plane one on the others
         return {'val_rms_inplane_mm': math.sqrt(sq / n), 'val_tre_inplane_mm': tre / count,
-                'val_tre_none_inplane_mm': tre0 / count}
+                'val_tre_none_inplane_mm': tre0 / count, 'val_tre_mm': tre_mixed / count,
+                'val_tre_prior_mm': tre_prior / n_prior if n_prior else float('nan')}
 
 
 def _save_atomic(obj, path: Path) -> None:
@@ -154,13 +186,19 @@ def train(dataset_dir: str | Path, out_dir: str | Path, config: TrainConfig = Tr
     torch.set_num_threads(c.threads)
     t_start = time.perf_counter()
     data = InMemoryDataset(dataset_dir, c.val_shards, progress=progress)
-    if tuple(net_config.image_hw) != data.image_hw or tuple(net_config.grid_shape) != data.grid.shape:
-        raise ValueError(f'network config (image {net_config.image_hw}, grid {net_config.grid_shape}) does not match '
-                         f'the dataset (image {data.image_hw}, grid {data.grid.shape})')
+    if (tuple(net_config.image_hw) != data.image_hw or tuple(net_config.grid_shape) != data.grid.shape
+            or net_config.views != data.views):
+        raise ValueError(f'network config (image {net_config.image_hw}, grid {net_config.grid_shape}, '
+                         f'{net_config.views} view(s)) does not match the dataset (image {data.image_hw}, grid '
+                         f'{data.grid.shape}, {data.views} view(s))')
     load_s = time.perf_counter() - t_start
     torch.manual_seed(c.seed)
-    model = MotionNet(net_config, data.P, data.grid)
-    mask = frustum_mask(data.P, data.grid, net_config.ray_space()) if c.frustum_only else None
+    model = MotionNet(net_config, data.P, data.grid, data.P_b)
+    mask = None
+    if c.frustum_only:      # the voxels some view sees
+        mask = frustum_mask(data.P, data.grid, net_config.ray_space())
+        if data.P_b is not None:
+            mask = mask | frustum_mask(data.P_b, data.grid, net_config.ray_space())
     loss_fn = InPlaneMSELoss(data.P, data.grid, mask)
     validator = Validator(data, loss_fn, c.val_samples, centerline_points())
     opt = torch.optim.Adam(model.parameters(), lr=c.lr, weight_decay=c.weight_decay)
@@ -174,18 +212,32 @@ def train(dataset_dir: str | Path, out_dir: str | Path, config: TrainConfig = Tr
                                  'P': data.manifest['P'], 'grid': data.manifest['dvf']['grid']}}
     if init_from is not None:
         init_model, init_prov = load_model(init_from)
-        if init_model.config != net_config:
+        one_to_two = (net_config.views == 2 and init_model.config.views == 1
+                      and dataclasses.replace(init_model.config, views=2) == net_config)
+        if init_model.config != net_config and not one_to_two:
             raise ValueError(f'{init_from}: its architecture differs from the configured network')
-        model.load_state_dict(init_model.state_dict())
+        if one_to_two:
+            # a single-view network starts a biplane one: its encoder and head start both views (the second
+            # view's back-projection has its own geometry), its decoder the fused volume
+            missing, unexpected = model.load_state_dict(init_model.state_dict(), strict=False)
+            if unexpected or any(not k.startswith(('encoder_b.', 'head_b.')) for k in missing):
+                raise ValueError(f'{init_from}: its weights do not fit the biplane network')
+            model.encoder_b.load_state_dict(init_model.encoder.state_dict())
+            model.head_b.load_state_dict(init_model.head.state_dict())
+        else:
+            model.load_state_dict(init_model.state_dict())
         init_data = init_prov.get('dataset', {})
         # the whole chain of provenance: what made the starting weights, and on which data
         config_record['init_from'] = {'path': str(init_from), 'step': init_prov.get('step'),
+                                      'views': init_model.config.views,
                                       'dataset': init_data.get('folder'), 'command': init_prov.get('command'),
                                       'dataset_seed': init_data.get('seed'),
                                       'dataset_samples': init_data.get('samples'),
                                       'dataset_config': init_data.get('config'),
                                       'validation': init_prov.get('validation'),
                                       'init_from': init_prov.get('init_from')}
+    # the checkpoint kept as best.pt: on the loss's own TRE when the data have prior samples, else in-plane
+    select = 'val_tre_mm' if data.has_prior or data.views == 2 else 'val_tre_inplane_mm'
     ckpt_path = out / 'checkpoint.pt'
     step, best, train_seconds = 0, math.inf, 0.0
     if ckpt_path.exists():
@@ -231,13 +283,13 @@ def train(dataset_dir: str | Path, out_dir: str | Path, config: TrainConfig = Tr
             break
         epoch, pos = divmod(step, steps_per_epoch)
         order = np.random.default_rng([c.seed, epoch]).permutation(data.train_index)
-        images, target = data.batch(order[pos * c.batch_size:(pos + 1) * c.batch_size])
+        images, target, full = data.batch(order[pos * c.batch_size:(pos + 1) * c.batch_size])
         lr = c.learning_rate(step, total_steps)
         for g in opt.param_groups:
             g['lr'] = lr
         t0 = time.perf_counter()
         opt.zero_grad(set_to_none=True)
-        loss = loss_fn(model(images), target)
+        loss = loss_fn(model(images), target, full=full if data.has_prior or data.views == 2 else None)
         if not torch.isfinite(loss):
             raise FloatingPointError(f'non-finite loss at step {step}; lower --lr')
         loss.backward()
@@ -254,8 +306,8 @@ def train(dataset_dir: str | Path, out_dir: str | Path, config: TrainConfig = Tr
         if step % c.eval_every_steps == 0 or step == total_steps:
             metrics = validator(model)
             row.update(metrics)
-            if metrics['val_tre_inplane_mm'] < best:
-                best = metrics['val_tre_inplane_mm']
+            if metrics[select] < best:
+                best = metrics[select]
                 save_model(out / 'best.pt', model, provenance('best', metrics))
         if step % c.log_every_steps == 0 or row:
             row.update({'step': step, 'epoch': f'{step / steps_per_epoch:.4f}', 'samples': step * c.batch_size,
@@ -275,7 +327,8 @@ def train(dataset_dir: str | Path, out_dir: str | Path, config: TrainConfig = Tr
     summary = {'out': str(out), 'step': step, 'total_steps': total_steps, 'complete': not stopped_early,
                'epochs': step / steps_per_epoch, 'train_seconds': train_seconds,
                'seconds_per_step': train_seconds / max(1, step), 'load_seconds': load_s,
-               'best_val_tre_inplane_mm': best, 'final_validation': metrics, 'command': command, **config_record}
+               'best_validation': best, 'selected_on': select, 'final_validation': metrics, 'command': command,
+               **config_record}
     (out / 'training.json').write_text(json.dumps(summary, indent=1))
     return summary
 

@@ -13,6 +13,9 @@ option              effect
                     remap ``guidewire/tip_shape:=guidewire/shape_truth`` (no shape node)
 ``centerlines``     ``predicted``: ``fluoro_motion_node``'s; ``truth``: remap to ``vessels/centerlines_truth``;
                     ``rest``: remap to a topic nobody publishes (the preoperative tree stays in use)
+``biplane``         with predicted centerlines: a second C-arm (``carm_b_sim_node``: ``carm_sim_node`` at LAO
+                    ``BIPLANE_LAO_DEG``, remapped to ``fluoro_b/*``) and the shipped biplane network in
+                    ``fluoro_motion_node`` (``model_biplane``)
 ==================  ===========================================================================================
 
 Nodes start in :data:`START_ORDER`: every consumer first, the simulator (the clock's source) last, so the first
@@ -34,8 +37,14 @@ SHAPES = ('fbg', 'truth')
 CENTERLINES = ('predicted', 'truth', 'rest')
 #: anatomies with a motion network (the shipped one: the liver's lateral view)
 PREDICTED_CENTERLINES = ('liver',)
-START_ORDER = ('fluoro_motion_node', 'fbg_shape_node', 'carm_sim_node', 'nav_policy_node', 'guidewire_sim_node')
-EXECUTABLES = {n: n for n in START_ORDER}
+START_ORDER = ('fluoro_motion_node', 'fbg_shape_node', 'carm_sim_node', 'carm_b_sim_node', 'nav_policy_node',
+               'guidewire_sim_node')
+#: nodes a scenario file need not name (they are made from another node's parameters)
+DERIVED_NODES = ('carm_b_sim_node',)
+EXECUTABLES = {**{n: n for n in START_ORDER}, 'carm_b_sim_node': 'carm_sim_node'}
+#: the second C-arm of a biplane run: frontal (AP), the view the lateral one cannot replace
+BIPLANE_LAO_DEG = 0.0
+BIPLANE_TOPICS = ('fluoro/image', 'fluoro/camera_info', 'fluoro/extrinsics')
 UNPUBLISHED_CENTERLINES = 'vessels/centerlines_preoperative_only'
 #: with predicted centerlines the controller holds the wire when the newest is older than this (s of sim time;
 #: 7.5 frame periods at 15 Hz)
@@ -65,6 +74,7 @@ class GraphOptions:
     seed: int = 0
     policy: str | None = None
     driver: str | None = None
+    biplane: bool = False
 
     def __post_init__(self) -> None:
         if self.condition not in CONDITIONS:
@@ -121,6 +131,13 @@ class GraphPlan:
         return cmd
 
 
+def shipped_biplane_model() -> Path:
+    """fluoro_motion's shipped biplane weights (found without importing torch)."""
+    import importlib.util
+    spec = importlib.util.find_spec('fluoro_motion')
+    return Path(list(spec.submodule_search_locations)[0]) / 'models' / 'motion_net_biplane.pt'
+
+
 def scenario_defaults(anatomy: str) -> dict[str, dict]:
     """``{node: parameters}`` of the scenario file (a JSON anatomy takes the Y's file with its own path)."""
     name = anatomy if anatomy in NAMED else 'ybif'
@@ -137,7 +154,7 @@ def scenario_defaults(anatomy: str) -> dict[str, dict]:
 def plan_graph(options: GraphOptions) -> GraphPlan:
     """The nodes, parameters and remaps of a run (module docstring)."""
     defaults = copy.deepcopy(scenario_defaults(options.anatomy))
-    missing = [n for n in START_ORDER if n not in defaults]
+    missing = [n for n in START_ORDER if n not in defaults and n not in DERIVED_NODES]
     if missing:
         raise ScenarioError(f'the scenario file lacks the nodes {missing}')
     scene_motion = defaults['guidewire_sim_node'].get('motion', 'none')
@@ -149,8 +166,12 @@ def plan_graph(options: GraphOptions) -> GraphPlan:
             and options.condition == 'dynamic-update'):
         raise ScenarioError(f'no motion network for the motion of {options.anatomy!r} (the shipped one is the '
                             f'liver\'s breathing): use --centerlines truth or rest')
+    if options.biplane and centerlines != 'predicted':
+        raise ScenarioError('--biplane feeds the motion network: it needs predicted centerlines')
     plan = GraphPlan(options, motion, centerlines)
     for node in START_ORDER:
+        if node in DERIVED_NODES:
+            continue
         p = defaults[node]
         if node in ANATOMY_PARAMS:
             p[ANATOMY_PARAMS[node]] = options.anatomy
@@ -178,4 +199,11 @@ def plan_graph(options: GraphOptions) -> GraphPlan:
         del plan.params['fluoro_motion_node']
     else:   # frames come at the C-arm's rate: older centerlines mean the motion node stopped
         plan.params['nav_policy_node']['max_centerlines_age'] = PREDICTED_CENTERLINES_MAX_AGE_S
+    if options.biplane:
+        second = dict(plan.params['carm_sim_node'], lao_deg=BIPLANE_LAO_DEG,
+                      noise_seed=int(plan.params['carm_sim_node'].get('noise_seed', 0)) + 1)
+        plan.params['carm_b_sim_node'] = second
+        plan.remaps['carm_b_sim_node'] = [('__node', 'carm_b_sim_node')] + [
+            (t, t.replace('fluoro/', 'fluoro_b/')) for t in BIPLANE_TOPICS]
+        plan.params['fluoro_motion_node']['model_biplane'] = str(shipped_biplane_model())
     return plan

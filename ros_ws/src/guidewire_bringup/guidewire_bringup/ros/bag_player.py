@@ -68,7 +68,7 @@ class PlayResult:
     messages: int
     payload_bytes: int
     elapsed_s: float
-    loops: int
+    loops: int              # passes through the bag begun, the interrupted one included
     clock_messages: int
     clock_source: str       # 'bag', 'generated' or 'none'
     interrupted: bool
@@ -197,8 +197,8 @@ def play(config: PlayConfig, args=None) -> PlayResult:
             time.sleep(config.delay_s)
         t_start = time.monotonic()
         while True:
+            loops += 1          # counted before the pass: a signal may end it from inside play_once
             finished = node.play_once(counters)
-            loops += 1
             if not finished:
                 interrupted = True
                 break

@@ -40,7 +40,8 @@ name               default                 meaning
 Stale perception (safety): the device's time is the newest ``/joint_states`` stamp; when the newest tip shape is
 older than ``max_shape_age`` by that time, or the newest centerlines older than ``max_centerlines_age``, the node
 commands zero insertion and rotation (at every joint state and shape), says why (a throttled warning and
-``nav_policy/diagnostics``, one ``nav_policy: perception`` status per change: ``ok`` | ``stale``), and resumes
+``nav_policy/diagnostics``, one ``nav_policy: perception`` status per change of the stale input: ``ok`` |
+``stale`` with the ``reason``, tip shape before centerlines), and resumes
 when fresh data returns; the controller's state does not advance while it holds.
 
 Topics (QoS of :mod:`guidewire_common.ros.qos`, so it matches the simulator and the bag tools): subscribes
@@ -145,7 +146,7 @@ class NavPolicyNode(Node):
         self._last_stamp_s = -math.inf
         self._device_s = -math.inf           # newest /joint_states stamp: the device's time
         self._centerlines_stamp_s = -math.inf
-        self._stale_reason: str | None = None
+        self._stale_kind: str | None = None        # 'tip shape' | 'centerlines' | None: what the last report named
         self.holds = 0
         self.episodes = 0
         self.steps = 0
@@ -245,16 +246,19 @@ class NavPolicyNode(Node):
             self._hold()
 
     def _stale(self) -> str | None:
-        """Why the perception is stale now (None: fresh); reports each change once."""
-        reason = None
+        """Why the perception is stale now (None: fresh); reports each change of the stale input once (ok ->
+        tip shape -> centerlines -> ok: a user sees what the controller waits for now, not only that it waits)."""
+        reason, kind = None, None
         shape_age = self._device_s - self._last_stamp_s
         if shape_age > float(self.params['max_shape_age']):
             reason = (f'tip shape {shape_age:.3f} s old' if math.isfinite(shape_age) else 'no tip shape yet')
+            kind = 'tip shape'
         limit = float(self.params['max_centerlines_age'])
         cl_age = self._device_s - self._centerlines_stamp_s
         if reason is None and limit > 0 and cl_age > limit:
             reason = (f'centerlines {cl_age:.3f} s old' if math.isfinite(cl_age) else 'no centerlines yet')
-        if (reason is None) != (self._stale_reason is None):
+            kind = 'centerlines'
+        if kind != self._stale_kind:
             level = sim_conv.DiagnosticStatus.OK if reason is None else sim_conv.DiagnosticStatus.WARN
             state = 'ok' if reason is None else 'stale'
             status = sim_conv.DiagnosticStatus(level=level, name='nav_policy: perception', message=state,
@@ -267,7 +271,7 @@ class NavPolicyNode(Node):
                 self.get_logger().info('perception fresh again: navigating')
         if reason is not None:
             self.get_logger().warning(f'holding the wire (zero command): {reason}', throttle_duration_sec=THROTTLE_S)
-        self._stale_reason = reason
+        self._stale_kind = kind
         return reason
 
     def _hold(self) -> None:
