@@ -83,3 +83,25 @@ def test_shipped_model_bf16_inference_moves_the_centerlines_like_float32(shipped
         b = bf16.displace(bf16.predict(arr['images'][i]), rest)
         d = np.linalg.norm(a - b, axis=1)
         assert d.mean() < 0.1 and d.max() < 0.25, (i, d.mean(), d.max())
+
+
+#: the shipped biplane weights on the same 10 frames (models/README.md): 1.24 mm, LR 0.39 mm; + margin. One view
+#: measures LR 1.15 mm there (its rays run along LR): a biplane network that ignored its second view would fail
+MAX_BIPLANE_TRE_MM = 1.45
+MAX_BIPLANE_LR_MM = 0.6
+
+
+@pytest.mark.numerical
+def test_shipped_biplane_model_sees_the_motion_along_the_lateral_rays(tmp_path):
+    from fluoro_motion.core.model_io import SHIPPED_BIPLANE_MODEL
+    model, prov = load_model(SHIPPED_BIPLANE_MODEL)
+    assert SHIPPED_BIPLANE_MODEL.stat().st_size < 20e6 and model.config.views == 2
+    assert prov['dataset']['config']['carm_b']['lao_deg'] == 0.0 and prov['init_from']['views'] == 1
+    out = subprocess.run([sys.executable, '-m', 'guidewire_bringup.cli', 'motion', 'eval', '--model',
+                          str(SHIPPED_BIPLANE_MODEL), '--frames', '10', '--out', str(tmp_path), '--quiet', '--json'],
+                         capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr
+    res = json.loads(out.stdout)
+    assert res['along_ray'] == 'keep' and res['frames'] == 10
+    assert res['tre_centerline_mm']['mean'] <= MAX_BIPLANE_TRE_MM, res['tre_centerline_mm']
+    assert res['tre_axis_mm']['LR'] <= MAX_BIPLANE_LR_MM, res['tre_axis_mm']

@@ -231,6 +231,11 @@ class FluoroMotionNode(Node):
                                   values=[KeyValue(key=k, value=v) for k, v in values.items()])
         self.pub_diag.publish(DiagnosticArray(header=conv.header(t_s, ''), status=[status]))
 
+    def destroy_node(self) -> None:
+        self.get_logger().info(f'fluoro_motion_node: {self.frames} frames predicted ({self.biplane_frames} from two '
+                               f'views, {self.unpaired} unpaired), {self.dropped} messages dropped')
+        super().destroy_node()
+
 
 def main(args=None) -> int:
     return run_node(FluoroMotionNode, 'fluoro_motion_node', args)

@@ -117,7 +117,7 @@ class CArmSimNode(Node):
         self.skipped_frames = 0     # frame slots of the rate that were never taken (late ticks)
         self.timer = self.create_timer(self.device.period_s, self._on_timer)   # the node's clock: sim time
         self.get_logger().info(
-            f"carm_sim_node ready: anatomy={self.tree.name}, motion={p['motion']}, {self._w}x{self._h} "
+            f"{self.get_name()} ready: anatomy={self.tree.name}, motion={p['motion']}, {self._w}x{self._h} "
             f"{p['encoding']}, LAO {p['lao_deg']:.0f} deg, {p['rate_hz']} Hz of sim time, "
             f"{'contrast' if p['contrast'] else 'non-contrast'}, noise {'on' if p['noise'] else 'off'}")
 
@@ -166,8 +166,8 @@ class CArmSimNode(Node):
 
 
     def destroy_node(self) -> None:
-        self.get_logger().info(f'carm_sim_node: {self.device.frames} frames taken, {self.skipped_frames} frame slots '
-                               f'skipped (late ticks), {self.dropped} wire shapes dropped')
+        self.get_logger().info(f'{self.get_name()}: {self.device.frames} frames taken, {self.skipped_frames} frame '
+                               f'slots skipped (late ticks), {self.dropped} wire shapes dropped')
         super().destroy_node()
 
 
