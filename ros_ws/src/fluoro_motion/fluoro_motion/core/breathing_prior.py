@@ -34,21 +34,13 @@ import torch
 from guidewire_sim.core.anatomy.motion_models import BreathingConfig, BreathingField, breathing_waveform
 from guidewire_sim.core.imaging.drr import DisplacementGrid, GridSpec
 
-
-def _pair(name: str, v, lo: float, hi: float) -> tuple[float, float]:
-    if (not isinstance(v, (tuple, list)) or len(v) != 2
-            or not all(isinstance(x, (int, float)) and math.isfinite(x) for x in v)):
-        raise ValueError(f'{name} must be two finite numbers (lo, hi), got {v!r}')
-    a, b = float(v[0]), float(v[1])
-    if not lo <= a <= b <= hi:
-        raise ValueError(f'{name} must satisfy {lo} <= lo <= hi <= {hi}, got {v!r}')
-    return a, b
+from .config_checks import finite_range
 
 
 @dataclass(frozen=True)
 class BreathingPriorConfig:
     """Ranges of the breathing prior (uniform draws). ``probability``: share of a dataset's samples drawn from it
-    (0: the paper's random fields only, the datasets of the shipped weights)."""
+    (0: the paper's random fields only, as stages 1-3 of the shipped weights)."""
 
     probability: float = 0.0
     amplitude_lr_mm: tuple[float, float] = (0.0, 5.0)      #: |LR|, the sign drawn too
@@ -77,7 +69,7 @@ class BreathingPriorConfig:
                              ('superior_falloff_mm', 1, 1000), ('bone_falloff_mm', 1, 200),
                              ('skin_falloff_mm', 1, 200), ('anisotropy_lr', 0.05, 10),
                              ('perturbation_scale', 0, 1)):
-            object.__setattr__(self, name, _pair(name, getattr(self, name), lo, hi))
+            object.__setattr__(self, name, finite_range(name, getattr(self, name), lo, hi))
         if (not isinstance(self.lujan_n, (tuple, list)) or not self.lujan_n
                 or not all(isinstance(n, int) and 1 <= n <= 6 for n in self.lujan_n)):
             raise ValueError(f'lujan_n must be integers in [1, 6], got {self.lujan_n!r}')

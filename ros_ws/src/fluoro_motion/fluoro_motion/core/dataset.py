@@ -90,7 +90,7 @@ class DatasetConfig:
     #: 0 at the bones and under the skin, 1 deep in the body): the skeleton and body wall do not deform
     static_bones: bool = True
     #: share of samples from the physiological breathing prior (issue 40), the rest random fields; 0: the paper's
-    #: random fields only (the shipped weights' datasets). Prior samples carry ``prior = True``: their whole 3D
+    #: random fields only (stages 1-3 of the shipped weights). Prior samples carry ``prior = True``: their whole 3D
     #: field is a training target, along the rays too
     prior: BreathingPriorConfig = BreathingPriorConfig()
     #: a second C-arm (biplane, issue 40; None: one view): every sample is rendered in it too (``images_b``), with

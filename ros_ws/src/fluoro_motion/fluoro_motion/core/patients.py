@@ -44,6 +44,8 @@ import numpy as np
 
 from guidewire_sim.core.anatomy.motion_models import BreathingConfig, BreathingField
 
+from .config_checks import finite_range
+
 #: patient i has the seed TEST_PATIENT_SEED_BASE + i; the range [10000, 20000) is reserved for testing
 TEST_PATIENT_SEED_BASE = 10_000
 MAX_TEST_PATIENTS = 10_000
@@ -51,16 +53,6 @@ MAX_TEST_PATIENTS = 10_000
 GENERATOR_VERSION = 1
 #: cycles generated explicitly; the phase repeats after them (more than an hour of breathing)
 _CYCLES = 1500
-
-
-def _range(name: str, v, lo: float, hi: float) -> tuple[float, float]:
-    if (not isinstance(v, (tuple, list)) or len(v) != 2
-            or not all(isinstance(x, (int, float)) and math.isfinite(x) for x in v)):
-        raise ValueError(f'{name} must be two finite numbers (lo, hi), got {v!r}')
-    a, b = float(v[0]), float(v[1])
-    if not lo <= a <= b <= hi:
-        raise ValueError(f'{name} must satisfy {lo} <= lo <= hi <= {hi}, got {v!r}')
-    return a, b
 
 
 @dataclass(frozen=True)
@@ -83,7 +75,7 @@ class PatientFamilyConfig:
         for name, lo, hi in (('amplitude_lr_mm', 0, 50), ('amplitude_ap_mm', 0, 50), ('amplitude_is_mm', 0, 50),
                              ('period_s', 0.5, 60), ('axis_lag_s', -5, 5), ('drift_mm_per_min', 0, 60),
                              ('drift_period_s', 10, 1e5)):
-            object.__setattr__(self, name, _range(name, getattr(self, name), lo, hi))
+            object.__setattr__(self, name, finite_range(name, getattr(self, name), lo, hi))
         for name in ('period_variation', 'depth_variation'):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and 0 <= v <= 0.5):
