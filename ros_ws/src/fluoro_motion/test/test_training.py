@@ -152,6 +152,9 @@ def test_update_tree_moves_points_and_keeps_ids():
     np.testing.assert_allclose(moved.insertion.point, np.asarray(tree.insertion.point) + shift.view(3).numpy(),
                                atol=1e-9)
     assert [t.branch for t in moved.targets] == [t.branch for t in tree.targets]
+    # outside the network's grid nothing moves (its border value is no estimate)
+    far = predictor.grid.upper_mm + 50.0
+    np.testing.assert_allclose(predictor.displace(field, far[None]), far[None], atol=1e-12)
 
 
 class _TruthPredictor(MotionPredictor):

@@ -40,6 +40,8 @@ class CenterlineUpdater:
         self.predictor = predictor
         self.tree = tree
         self.rest_mm = tree.all_points()
+        #: centerline points outside the network's grid: not moved (:meth:`MotionPredictor.displace`)
+        self.outside_points = int((~predictor.grid.contains(self.rest_mm)).sum())
         self.factors: list[int | None] = [None] * predictor.views
 
     @property

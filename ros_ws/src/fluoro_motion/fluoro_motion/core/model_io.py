@@ -154,11 +154,14 @@ class MotionPredictor:
         return field[0]
 
     def displace(self, field: torch.Tensor, points_mm: np.ndarray) -> np.ndarray:
-        """(N, 3) preoperative points moved by ``field`` (points outside the grid take its border value)."""
-        return np.asarray(points_mm, float) + sample_field(field.double().numpy(), self.grid, points_mm, 'border')
+        """(N, 3) preoperative points moved by ``field``. Points outside the network's grid are not moved (blended
+        to zero within one voxel of its boundary): it knows nothing there, and its border value is no estimate
+        (on the unmoved CT the border moved the Y's centerlines, all outside the liver's grid, by 12-17 mm)."""
+        return np.asarray(points_mm, float) + sample_field(field.double().numpy(), self.grid, points_mm, 'zeros')
 
     def update_tree(self, tree, field: torch.Tensor):
         """The preoperative ``VesselTree`` moved by ``field``: same ids, radii and targets' branches; points,
-        insertion point and target points displaced (``guidewire-anatomy/1`` when saved)."""
+        insertion point and target points displaced (``guidewire-anatomy/1`` when saved); as :meth:`displace`,
+        nothing outside the grid moves."""
         values = field.double().numpy()
-        return tree.displaced(lambda p: sample_field(values, self.grid, np.asarray(p, float), 'border'))
+        return tree.displaced(lambda p: sample_field(values, self.grid, np.asarray(p, float), 'zeros'))

@@ -122,6 +122,10 @@ class FluoroMotionNode(Node):
                                      lambda m, c=cam: self._on_extrinsics(c, m), qos.FLUORO)
             self.create_subscription(fluoro_msgs.Image, f'{cam.prefix}/image',
                                      self._on_image if view == 0 else self._on_image_b, qos.FLUORO)
+        if self.updater.outside_points:
+            self.get_logger().warning(
+                f'{self.updater.outside_points} of {len(self.updater.rest_mm)} centerline points of {tree.name} lie '
+                'outside the motion network\'s grid: they are not moved (the network knows nothing there)')
         h, w = self.updater.predictor.image_hw
         self.get_logger().info(f"fluoro_motion_node ready: anatomy={tree.name} ({len(tree.branches)} branches), "
                                f"network input {w}x{h} ({self.updater.predictor.precision}), model {p['model']}"
