@@ -130,3 +130,11 @@ def test_spin_once_returns_after_shutdown(tolerant_node):
     executor.spin_once(timeout_sec=0.01)
     executor.shutdown(timeout_sec=1.0)
     executor.spin_once(timeout_sec=5.0)        # returns at once: nothing to wait on
+
+
+def test_an_executor_interrupted_in_its_constructor_is_collected_silently():
+    """SIGINT inside rclpy's ``Executor.__init__`` (a node stopped right after it was ready) leaves an object
+    whose ``__del__`` reads ``_sigint_gc``: it must not raise (a CI run printed that AttributeError)."""
+    from guidewire_common.ros.executor import TolerantExecutor
+    partial = TolerantExecutor.__new__(TolerantExecutor)
+    partial.__del__()

@@ -56,6 +56,9 @@ class TolerantExecutor(Executor):
     ``logger``: where the lost-message warnings go (the node's, from :func:`~.node_util.spin_tolerant`)."""
 
     THROTTLE_S = 2.0
+    #: rclpy's ``Executor.__del__`` reads it: a SIGINT inside ``Executor.__init__``, before it is set, otherwise
+    #: ends the process with an AttributeError traceback (seen on a node interrupted right after it was ready)
+    _sigint_gc = None
 
     def __init__(self, *, context=None, logger=None) -> None:
         super().__init__(context=context)
