@@ -210,6 +210,8 @@ class SampleMaker:
         if c.carm_b is not None:
             self.carm_b = CArm(c.carm_b.binned(c.image_binning))
             self.projector_b = SlabProjector(self.carm_b, vol, c.drr)
+        #: photons per pixel at a dose of 1 /mm^2, per view (the noise scales with the dose)
+        self._photons_scale = [photons_per_pixel(carm, 1.0) for carm in (self.carm, self.carm_b) if carm is not None]
         self.roi = roi_grid(c.carm.isocenter_mm)
         self.field_grid = field_grid(vol.corners_mm(), self.roi)
         self.fields = field_generator(c, self.field_grid, self.roi)
@@ -256,8 +258,7 @@ class SampleMaker:
             lo, hi = c.dose_range_per_mm2
             dose = float(math.exp(rng.uniform(math.log(lo), math.log(hi))))
             gens = [gen, gen_b if gen_b is not None else gen]
-            imgs = [quantum_noise(img, dose * photons_per_pixel(carm, 1.0), g)
-                    for img, (carm, _), g in zip(imgs, views, gens)]
+            imgs = [quantum_noise(img, dose * scale, g) for img, scale, g in zip(imgs, self._photons_scale, gens)]
         roi = dvf.values[self._crop]
         mag = roi.norm(dim=0)
         out = {'images': imgs[0].numpy().astype(np.float16), 'dvf': roi.numpy().astype(np.float16),

@@ -76,5 +76,5 @@ class CenterlineUpdater:
             if self.predictor.views != 2:
                 raise ValueError('a single-view network takes one frame')
             frames.append(bin_image(image_b, self.factors[1]))
-        field = self.predictor.predict(*frames) if len(frames) == 2 else self.predictor.predict(frames[0])
+        field = self.predictor.predict(*frames)
         return self.predictor.displace(field, self.rest_mm)
