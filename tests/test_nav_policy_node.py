@@ -215,3 +215,65 @@ def test_node_rejects_a_missing_policy_file(start_process, tmp_path):
     proc = start_process(['nav_policy_node', '--ros-args', '-p', f'policy:={tmp_path / "missing.zip"}'])
     assert proc.wait(60) == 2
     assert 'cannot start' in proc.output() and 'policy file not found' in proc.output()
+
+
+def _learned_policy_file(path):
+    """An (untrained) learned-insertion SAC policy saved as gwnav policy learn saves one (small networks)."""
+    from nav_policy.core.env import EnvConfig, GuidewireNavEnv
+    from nav_policy.core.learned_insertion import LearnedInsertion
+    from nav_policy.core.policies import LEARNED_INTERFACE_ATTRIBUTE
+    from nav_policy.core.training import SacConfig, make_sac
+    env = GuidewireNavEnv(config=EnvConfig(learned=LearnedInsertion(action_repeat=4)))
+    model = make_sac(SacConfig(net_arch=(16, 16), update='sb3', buffer_size=256, batch_size=32), env)
+    setattr(model, LEARNED_INTERFACE_ATTRIBUTE, LearnedInsertion(action_repeat=4).to_dict())
+    model.save(path)
+    return path
+
+
+@pytest.mark.ros
+def test_node_runs_a_learned_insertion_policy(ros_context, ros_node, tmp_path):
+    """A policy of gwnav policy learn commands insertion and rotation itself on the node (no driver): each
+    decision held for its action repeat, within the interface's speed limits."""
+    from geometry_msgs.msg import PointStamped
+    from nav_msgs.msg import Path
+    from rclpy.parameter import Parameter
+    from std_msgs.msg import Float64MultiArray
+    from visualization_msgs.msg import MarkerArray
+
+    from guidewire_common.ros import qos
+    from guidewire_common.ros.conversions import point_stamped, shape_path
+    from nav_policy.ros.nav_policy_node import NavPolicyNode
+
+    tree = _ybif()
+    policy = _learned_policy_file(tmp_path / 'learned.zip')
+    commands = []
+    sub = ros_node.create_subscription(Float64MultiArray, 'guidewire_controller/commands', commands.append,
+                                       qos.COMMANDS)
+    pub_shape = ros_node.create_publisher(Path, 'guidewire/tip_shape', qos.SHAPE)
+    pub_cl = ros_node.create_publisher(MarkerArray, 'vessels/centerlines', qos.CENTERLINES)
+    pub_target = ros_node.create_publisher(PointStamped, 'navigation/target', qos.TARGET)
+    node = NavPolicyNode(context=ros_context, parameter_overrides=[
+        Parameter('anatomy', value='ybif'), Parameter('policy', value=str(policy))])
+    try:
+        assert node.controller.config.learned is not None
+        ros_node.executor.add_node(node)
+        wait_for_publisher_count(sub, 1, timeout_s=NODE_START_TIMEOUT_S)
+        for pub in (pub_shape, pub_cl, pub_target):
+            wait_for_subscription_count(pub, 1, timeout_s=10)
+        pub_cl.publish(_markers(tree))
+        pub_target.publish(point_stamped(0.0, tree.targets[0].point))
+        spin_until(lambda: node._target_name == tree.targets[0].name, 10, ros_node, 'the target')
+        p0, d = tree.insertion.point, tree.insertion.direction
+        for k in range(8):
+            n = len(commands)
+            pos = p0 + np.outer(np.linspace(0.0, 12.0 + 0.2 * k, 6), d)
+            pub_shape.publish(shape_path(0.01 * (k + 1), pos, np.repeat(np.eye(3)[None], 5, axis=0)))
+            spin_until(lambda n=n: len(commands) > n, 10, ros_node, 'a command')
+        data = np.array([c.data for c in commands[-8:]])
+        assert np.all(np.abs(data[:, 0]) <= 0.020 + 1e-12) and np.all(np.abs(data[:, 1]) <= 2 * math.pi + 1e-9)
+        np.testing.assert_array_equal(data[0], data[3])      # one decision over 4 control periods
+        np.testing.assert_array_equal(data[4], data[7])
+    finally:
+        if node.executor is not None:
+            node.executor.remove_node(node)
+        node.destroy_node()

@@ -14,13 +14,14 @@ from .core.driver import DEFAULT_DRIVER, DRIVER_HELP, DRIVERS
 from .core.policies import DEFAULT_POLICY  # noqa: F401  (re-exported: the node and tests take it from here)
 from .core.precision import MATMUL_PRECISIONS, SAC_UPDATES
 from .evaluation_cli import add_eval_commands
+from .learn_cli import add_learn_commands
 
 
 def register_policy(subparsers) -> None:
     p = subparsers.add_parser('policy', help='navigation policy: SAC training, evaluation, Table I, validation trees',
                               description='SAC navigation controller of the paper (section II-A).')
-    sub = p.add_subparsers(dest='policy_command', metavar='{train,eval,table,validate,heldout,ceiling,bench}',
-                           required=True)
+    sub = p.add_subparsers(dest='policy_command', required=True,
+                           metavar='{train,learn,eval,table,validate,heldout,trees,ceiling,bench}')
 
     t = sub.add_parser('train', help='train SAC on the procedural bifurcations (paper settings)',
                        description='Train the SAC policy on procedural Y bifurcations with continuous shape '
@@ -95,6 +96,7 @@ def register_policy(subparsers) -> None:
     b.set_defaults(func=cli_errors(_bench))
 
     add_eval_commands(sub)
+    add_learn_commands(sub)
     add_ceiling_command(sub)
 
 

@@ -7,7 +7,7 @@ from pathlib import Path
 
 from .arguments import check_file, check_finite, cli_errors, nonneg_int, positive_int
 from .core.driver import DEFAULT_DRIVER, DRIVER_HELP, DRIVERS
-from .core.policies import DEFAULT_POLICY, load_policy
+from .core.policies import DEFAULT_POLICY, env_config_for, load_policy
 
 ANATOMY_HELP = 'heart, liver, or a guidewire-anatomy/1 JSON file'
 POLICY_HELP = ('policy .zip (default: the shipped one), or rule[:THRESHOLD[,ZETA[,ZETA_RATE]]] for the fixed '
@@ -97,24 +97,23 @@ def add_eval_commands(sub) -> None:
 
 
 def _validate(args) -> int:
-    from .core.env import EnvConfig
     from .core.validation import parse_cells, validate
     cells = parse_cells(args.cells)
     policies = [(name, load_policy(name)) for name in args.policies]       # every name checked before any run
-    env_config = EnvConfig.with_driver(args.driver)
     for name, policy in policies:
-        line = {'policy': name, 'driver': args.driver, 'condition': args.condition, 'episodes': args.episodes}
+        env_config = env_config_for(policy, args.driver)
+        line = {'policy': name, 'driver': args.driver if env_config.learned is None else 'none (learned insertion)',
+                'condition': args.condition, 'episodes': args.episodes}
         line.update(validate(policy, cells, args.episodes, args.condition, env_config))
         print(json.dumps(line), flush=True)
     return 0
 
 
 def _heldout(args) -> int:
-    from .core.env import EnvConfig
     from .core.validation import heldout
     policies = [(name, load_policy(name)) for name in args.policies]
-    env_config = EnvConfig.with_driver(args.driver)
     for name, policy in policies:
+        env_config = env_config_for(policy, args.driver)
         line = {'policy': name, 'driver': args.driver, 'episodes': args.episodes}
         line.update(heldout(policy, args.episodes, env_config))
         print(json.dumps(line), flush=True)
@@ -148,17 +147,17 @@ def _eval(args) -> int:
                     fbg_sensor=args.fbg_sensor, fbg_reconstruction=args.fbg_reconstruction)
     policy = load_policy(args.policy)
     scen = build_scenarios(spec)
-    from .core.env import EnvConfig
-    env_config = EnvConfig.with_driver(args.driver)
+    env_config = env_config_for(policy, args.driver)      # a learned-insertion policy needs no driver
     with _progress(spec.episodes, f'{args.anatomy} {args.condition}') as bar:
         res = evaluate(policy, spec, env_config, progress=bar, scenarios=scen)
     res['policy'] = str(args.policy)
-    res['driver'] = args.driver
+    res['driver'] = args.driver if env_config.learned is None else 'none (learned insertion)'
     if args.random_episodes:
         rspec = EvalSpec(args.anatomy, args.condition, args.random_episodes, args.seed + 1, args.anatomy_seed,
                          args.wire, args.motion)
         with _progress(rspec.episodes, 'random actions') as bar:
-            rnd = evaluate(RandomPolicy(args.seed + 1), rspec, env_config, progress=bar, scenarios=scen)
+            rnd = evaluate(RandomPolicy(args.seed + 1, env_config.action_dim), rspec, env_config, progress=bar,
+                           scenarios=scen)
         res['random_measured'] = {'success_rate': rnd['success_rate'], 'success_ci95': rnd['success_ci95'],
                                   'episodes': rnd['episodes']}
     if args.out:
@@ -207,7 +206,7 @@ def _table(args) -> int:
     for a in anatomies:
         if a not in PAPER_TABLE:
             raise ValueError(f'table anatomies must be among {sorted(PAPER_TABLE)}, got {a!r}')
-    load_policy(args.policy)            # fail fast on a bad path
+    learned = env_config_for(load_policy(args.policy), args.driver).learned is not None   # fail fast on a bad path
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     tasks = []
@@ -232,7 +231,8 @@ def _table(args) -> int:
                 cells[key[0]][key[1]] = res
                 bar.update(1)
     cells = {a: {k: cells[a][k] for k in (*CONDITIONS, 'random_measured') if k in cells[a]} for a in anatomies}
-    result = {'policy': args.policy, 'driver': args.driver, 'episodes': args.episodes, 'seed': args.seed,
+    result = {'policy': args.policy, 'driver': 'none (learned insertion)' if learned else args.driver,
+              'episodes': args.episodes, 'seed': args.seed,
               'cells': cells,
               'paper': PAPER_TABLE}
     (out / 'table1.json').write_text(json.dumps(result, indent=2))
@@ -251,9 +251,9 @@ def _table_cell(task):
     from .core.evaluation import EvalSpec, RandomPolicy, evaluate
     anatomy, condition, episodes, seed, policy_path, random, centerlines, driver = task
     spec = EvalSpec(anatomy, condition, episodes, seed, centerlines=centerlines)
-    policy = RandomPolicy(seed) if random else load_policy(policy_path)
-    from .core.env import EnvConfig
-    env_config = EnvConfig.with_driver(driver)
+    trained = load_policy(policy_path)
+    env_config = env_config_for(trained, driver)         # random actions of the same interface as the policy
+    policy = RandomPolicy(seed, env_config.action_dim) if random else trained
     return (anatomy, 'random_measured' if random else condition), evaluate(policy, spec, env_config)
 
 

@@ -9,6 +9,9 @@ distal wire shape and the newest centerlines, asks the policy for the rotation, 
     Omega_t = update(shape_t, centerlines_t, a_{t-1});  a_t = policy(Omega_t);  v_t = driver(tip_t, Omega_t)
 
 and the rotation is ``a_t * max_rotation_rad_s`` unless the driver turns the wire itself (rotate on retract).
+With ``ControllerConfig.learned`` (:mod:`.learned_insertion`) no driver runs: the policy's action
+``[insertion, rotation]`` is the command, a new decision every ``action_repeat`` steps (the observation is updated
+every step), as in the env; the device's safety layer is the device's, not the controller's.
 Given the same shapes, centerlines and driver state it returns exactly the env's actions (tested).
 
 Helpers for the node's inputs: :func:`sensed_shape` (the distal sensed length of a shape that may be shorter
@@ -23,6 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .driver import DEFAULT_DRIVER, DriverConfig, InsertionDriver, driver_config
+from .learned_insertion import LearnedInsertion, learned_vector
 from .observation import Observation, ObservationBuilder, ObservationConfig
 from .path_geometry import PathPolyline, wire_arc
 from .shape_sources import SENSED_LENGTH_MM, distal_part
@@ -39,6 +43,8 @@ class ControllerConfig:
     driver: DriverConfig = field(default_factory=lambda: driver_config(DEFAULT_DRIVER))
     observation: ObservationConfig = field(default_factory=ObservationConfig)
     sensed_length_mm: float = SENSED_LENGTH_MM
+    #: None: the paper's interface (the policy rotates, ``driver`` inserts); else the policy inserts too
+    learned: LearnedInsertion | None = None
 
     def __post_init__(self) -> None:
         for name in ('dt_s', 'max_rotation_rad_s', 'sensed_length_mm'):
@@ -51,9 +57,10 @@ class ControllerConfig:
 class ControlCommand:
     insertion_mm_s: float
     rotation_rad_s: float
-    action: float                   # the policy's action in [-1, 1] (kept in Omega even while the driver turns)
+    action: float                   # the policy's rotation action in [-1, 1] (in Omega even while the driver turns)
     observation: Observation
     driver_turning: bool            # the rotation is the driver's (rotate on retract), not the policy's
+    insertion_action: float | None = None   # learned interface: the policy's insertion action in [-1, 1]
 
 
 def policy_action(policy, obs: np.ndarray, deterministic: bool = True) -> np.ndarray:
@@ -80,6 +87,8 @@ class NavigationController:
         self._builder: ObservationBuilder | None = None
         self.driver: InsertionDriver | None = None
         self._action = 0.0
+        self._a_insert = 0.0
+        self._held: tuple[float, float, float, float] | None = None
 
     def start(self, target: str, rng: np.random.Generator) -> None:
         """A new episode towards ``target`` (a target name of the tree); ``rng`` drives the driver's speeds."""
@@ -89,8 +98,10 @@ class NavigationController:
         self._builder = ObservationBuilder(self.tree, target, self.tip_length_mm, self.config.dt_s,
                                            self.config.observation)
         self.driver = InsertionDriver(self.config.driver, self.config.dt_s)
-        self.driver.reset(rng)
+        self.driver.reset(rng)      # drawn in both interfaces, as the env does
         self._action = 0.0
+        self._a_insert = 0.0
+        self._held = None
         self.steps = 0
 
     @property
@@ -106,6 +117,8 @@ class NavigationController:
             raise RuntimeError('call start() before step()')
         shape = np.asarray(shape_mm, float)
         ob = self._builder.update(shape, centerline_points_mm, self._action)
+        if self.config.learned is not None:
+            return self._step_learned(ob)
         act = policy_action(self.policy, ob.vector)
         a = float(np.asarray(act, float).reshape(-1)[0])
         if not math.isfinite(a):
@@ -117,6 +130,16 @@ class NavigationController:
         self._action = a
         self.steps += 1
         return ControlCommand(float(v), rotation, a, ob, turn is not None)
+
+    def _step_learned(self, ob: Observation) -> ControlCommand:
+        learned = self.config.learned
+        if self._held is None or self.steps % learned.action_repeat == 0:
+            act = policy_action(self.policy, learned_vector(self._builder, ob, self._a_insert))
+            self._held = learned.command(act)      # ValueError on a non-finite or wrong-length action
+        v, w, ai, ar = self._held
+        self._action, self._a_insert = ar, ai
+        self.steps += 1
+        return ControlCommand(float(v), float(w), ar, ob, False, ai)
 
 
 def sensed_shape(positions_mm: np.ndarray, insertion_direction: np.ndarray, length_mm: float,

@@ -10,7 +10,14 @@ driver's other behaviours (:mod:`.driver`, not the paper's) retry out of a wrong
 and the reward), and so on. By default the environment runs the driver
 :data:`~nav_policy.core.driver.DEFAULT_DRIVER`.
 
-Observation and reward: :mod:`observation` (the paper's Omega and r); the three reward terms are in ``info``.
+With ``EnvConfig.learned`` (:class:`~nav_policy.core.learned_insertion.LearnedInsertion`) the action is
+``[insertion, rotation]`` and no driver runs: the policy advances and draws back the wire itself, through the
+device's safety layer (:class:`~guidewire_common.core.device_safety.DeviceSafety`: speed and force limits), each
+action held for ``action_repeat`` simulator steps; the observation adds
+:data:`~nav_policy.core.learned_insertion.EXTRA_FEATURES` to Omega.
+
+Observation and reward: :mod:`observation` (the paper's Omega and r); ``EnvConfig.reward`` may add terms beyond the
+paper's (:class:`~nav_policy.core.learned_insertion.RewardConfig`); every term is in ``info``.
 Episode outcome: the judge of ``guidewire_sim.core.episode`` (ARCHITECTURE.md), on the *true* current vessels;
 ``terminated`` on success or failure, ``truncated`` on timeout (also when the simulator has not converged for
 ``EnvConfig.max_jammed_steps`` steps in a row: a jammed wire, ended early). All randomness comes from the
@@ -24,10 +31,19 @@ from dataclasses import dataclass, field
 import gymnasium as gym
 import numpy as np
 
+from guidewire_common.core.device_safety import DeviceSafety, SafetyConfig
 from guidewire_sim.core.episode import MAX_JAMMED_STEPS, EpisodeJudge, JamWatch
 
 from .driver import DEFAULT_DRIVER, DriverConfig, InsertionDriver, driver_config
-from .observation import ObservationBuilder, ObservationConfig, reward_terms
+from .learned_insertion import (
+    LearnedInsertion,
+    PathProgress,
+    RewardConfig,
+    extra_bounds,
+    learned_vector,
+    local_diameter_mm,
+)
+from .observation import ObservationBuilder, ObservationConfig
 from .scenarios import Episode, ProceduralScenarios
 from .shape_sources import SENSED_LENGTH_MM, TrueShapeSource
 
@@ -41,6 +57,11 @@ class EnvConfig:
     #: this many non-converged simulator steps in a row end the episode early as a timeout (a jammed wire:
     #: guidewire_sim.core.episode.MAX_JAMMED_STEPS)
     max_jammed_steps: int = MAX_JAMMED_STEPS
+    #: None: the paper's interface (the policy rotates, ``driver`` inserts); else the policy inserts too
+    learned: LearnedInsertion | None = None
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    #: the device's safety layer, run by the environment in the learned interface (the device runs it on the graph)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
 
     @classmethod
     def with_driver(cls, name: str) -> EnvConfig:
@@ -55,6 +76,10 @@ class EnvConfig:
             raise ValueError('sensed_length_mm must be > 0')
         if self.max_jammed_steps < 1:
             raise ValueError('max_jammed_steps must be >= 1')
+
+    @property
+    def action_dim(self) -> int:
+        return 1 if self.learned is None else 2
 
 
 class GuidewireNavEnv(gym.Env):
@@ -72,10 +97,15 @@ class GuidewireNavEnv(gym.Env):
         self.shape_source = shape_source or TrueShapeSource(config.sensed_length_mm)
         self.scenarios = scenarios if scenarios is not None else ProceduralScenarios()
         low, high = config.observation.bounds()
+        if config.learned is not None:
+            lo_x, hi_x = extra_bounds()
+            low, high = np.concatenate([low, lo_x]), np.concatenate([high, hi_x])
         self.observation_space = gym.spaces.Box(low, high, dtype=np.float32)
-        self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(config.action_dim,), dtype=np.float32)
         self.episode: Episode | None = None
         self._driver: InsertionDriver | None = None
+        self._safety = DeviceSafety(config.safety)
+        self._progress = PathProgress()
 
     # ------------------------------------------------------------------ gym API
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -88,7 +118,10 @@ class GuidewireNavEnv(gym.Env):
         self._t0 = sim.time_s
         dt = sim.config.dt_s
         self._driver = InsertionDriver(self.config.driver, dt)
-        self._driver.reset(rng)
+        self._driver.reset(rng)      # drawn in both interfaces: an episode seed means the same scene in both
+        self._safety.reset()
+        self._progress.reset()
+        self._a_insert = 0.0
         self.shape_source.reset(int(rng.integers(2 ** 31)))
         provider_reset = getattr(ep.centerlines, 'reset', None)
         if callable(provider_reset):    # a centerline provider with randomness of its own (predicted: frame noise)
@@ -100,12 +133,21 @@ class GuidewireNavEnv(gym.Env):
         self._jam = JamWatch(self.config.max_jammed_steps)
         ob = self._obs.update(self.shape_source(sim.state), ep.centerlines(sim), 0.0)
         self._last = ob
-        return ob.vector, self._info(ob, 'running', '')
+        self._progress.update(ob.s_tip_mm, self._diameter(ob))
+        return self._vector(ob), self._info(ob, 'running', '')
+
+    def _diameter(self, ob) -> float:
+        return local_diameter_mm(self._obs, ob)
+
+    def _vector(self, ob) -> np.ndarray:
+        return ob.vector if self.config.learned is None else learned_vector(self._obs, ob, self._a_insert)
 
     def step(self, action):
         ep = self.episode
         if ep is None:
             raise RuntimeError('call reset() before step()')
+        if self.config.learned is not None:
+            return self._step_learned(action)
         a = float(np.asarray(action, dtype=float).reshape(-1)[0])
         if not math.isfinite(a):
             raise ValueError(f'non-finite action {action!r}')
@@ -120,7 +162,8 @@ class GuidewireNavEnv(gym.Env):
         verdict = self._jam.update(verdict, res.converged, sim.config.dt_s)
         ob = self._obs.update(self.shape_source(st), ep.centerlines(sim), a)
         self._last = ob
-        terms = reward_terms(ob.omega, ob.lambda_t, a)
+        progress = self._progress.update(ob.s_tip_mm, self._diameter(ob))
+        terms = self.config.reward.terms(ob, a, progress, sim.config.dt_s, verdict.outcome)
         reward = float(sum(terms.values()))
         terminated = verdict.outcome in ('success', 'failure')
         truncated = verdict.outcome == 'timeout'
@@ -131,6 +174,43 @@ class GuidewireNavEnv(gym.Env):
         info['jammed_steps'] = self._jam.steps
         info['retries'] = self._driver.retries
         return ob.vector, reward, terminated, truncated, info
+
+    def _step_learned(self, action):
+        """One decision of the learned interface: ``action_repeat`` simulator steps of the command through the
+        device's safety layer; the reward terms are summed over them."""
+        ep, learned = self.episode, self.config.learned
+        v_cmd, w_cmd, ai, ar = learned.command(action)
+        self._a_insert = ai
+        sim = ep.sim
+        dt = sim.config.dt_s
+        total: dict[str, float] = {}
+        safety_states = set()
+        for _ in range(learned.action_repeat):
+            self._safety.accept(sim.time_s, v_cmd, w_cmd)
+            safe = self._safety.apply(sim.time_s, sim.state.proximal_force_n)
+            safety_states.add(safe.state)
+            res = sim.step(safe.insertion_mm_s, safe.rotation_rad_s)
+            st = res.state
+            verdict = self._judge.evaluate(st.tip_mm, st.out_of_vessel, sim.time_s - self._t0,
+                                           sim.centerline_points_now() if ep.moving else None)
+            verdict = self._jam.update(verdict, res.converged, dt)
+            ob = self._obs.update(self.shape_source(st), ep.centerlines(sim), ar)
+            progress = self._progress.update(ob.s_tip_mm, self._diameter(ob))
+            for k, x in self.config.reward.terms(ob, ar, progress, dt, verdict.outcome).items():
+                total[k] = total.get(k, 0.0) + x
+            if verdict.outcome != 'running':
+                break
+        self._last = ob
+        terminated = verdict.outcome in ('success', 'failure')
+        truncated = verdict.outcome == 'timeout'
+        info = self._info(ob, verdict.outcome, verdict.reason)
+        info.update(total)
+        info['insertion_mm_s'] = safe.insertion_mm_s
+        info['converged'] = res.converged
+        info['jammed_steps'] = self._jam.steps
+        info['retries'] = 0
+        info['safety'] = 'force_limit' if 'force_limit' in safety_states else safe.state
+        return self._vector(ob), float(sum(total.values())), terminated, truncated, info
 
     def _info(self, ob, outcome: str, reason: str) -> dict:
         ep = self.episode

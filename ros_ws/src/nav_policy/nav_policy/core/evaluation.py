@@ -127,13 +127,17 @@ def predicted_provider(spec: EvalSpec, tree, motion):
 
 
 class RandomPolicy:
-    """Uniformly random rotation actions (the paper's random baseline), seeded."""
+    """Uniformly random actions in [-1, 1]^action_dim, seeded: the paper's random baseline (rotation, 1) or the
+    learned interface's (insertion and rotation, 2)."""
 
-    def __init__(self, seed: int) -> None:
+    def __init__(self, seed: int, action_dim: int = 1) -> None:
+        if action_dim not in (1, 2):
+            raise ValueError(f'action_dim must be 1 or 2, got {action_dim}')
         self.rng = np.random.default_rng(seed)
+        self.action_dim = action_dim
 
     def __call__(self, obs) -> np.ndarray:
-        return self.rng.uniform(-1.0, 1.0, size=1).astype(np.float32)
+        return self.rng.uniform(-1.0, 1.0, size=self.action_dim).astype(np.float32)
 
 
 def episode_seeds(spec: EvalSpec) -> np.ndarray:

@@ -186,3 +186,42 @@ def split_ensemble_spec(text: str) -> list[str]:
     if len(members) < 2:
         raise ValueError(f"an ensemble is two or more policies joined by '{ENSEMBLE_SEPARATOR}', got {text!r}")
     return members
+
+
+#: attribute of a saved SB3 model holding its learned-insertion interface (a dict; core.learned_training sets it)
+LEARNED_INTERFACE_ATTRIBUTE = 'gwnav_learned_insertion'
+
+
+def policy_interface(policy):
+    """The :class:`~.learned_insertion.LearnedInsertion` a policy was trained with, or None for a rotation-only
+    policy (the paper's interface: an insertion driver advances the wire). An ensemble's members must agree.
+    ValueError for a two-action model without its interface, or an unknown action size."""
+    from .learned_insertion import LearnedInsertion
+    if isinstance(policy, PolicyEnsemble):
+        kinds = {repr(policy_interface(m)) for m in policy.members}
+        if len(kinds) != 1:
+            raise ValueError('an ensemble mixes policies of different action interfaces')
+        return policy_interface(policy.members[0])
+    space = getattr(policy, 'action_space', None)
+    if space is None:
+        return None                               # a rule: rotation only
+    if space.shape == (1,):
+        return None
+    if space.shape != (2,):
+        raise ValueError(f'a policy with {space.shape} actions: expected 1 (rotation) or 2 (insertion, rotation)')
+    data = getattr(policy, LEARNED_INTERFACE_ATTRIBUTE, None)
+    if data is None:
+        raise ValueError('a two-action policy without its learned-insertion interface (not made by gwnav policy '
+                         'learn)')
+    return LearnedInsertion.from_dict(dict(data))
+
+
+def env_config_for(policy, driver: str | None = None):
+    """The :class:`~.env.EnvConfig` ``policy`` acts in: its learned interface, or the insertion driver ``driver``
+    (default: the default driver) for a rotation-only policy."""
+    from .driver import DEFAULT_DRIVER
+    from .env import EnvConfig
+    learned = policy_interface(policy)
+    if learned is not None:
+        return EnvConfig(learned=learned)
+    return EnvConfig.with_driver(driver or DEFAULT_DRIVER)

@@ -25,7 +25,9 @@ name               default                 meaning
 ``policy``         the shipped policy      SB3 ``.zip``, or ``rule[:THRESHOLD[,ZETA[,ZETA_RATE]]]``, or
                                            ``A+B+...`` of those (the mean of their actions)
 ``driver``         the main job's          insertion driver (``gwnav policy eval --driver``), by default
-                                           ``retry-search-short-transit`` (``controller.DEFAULT_DRIVER``)
+                                           ``retry-search-short-transit`` (``controller.DEFAULT_DRIVER``);
+                                           unused for a learned-insertion policy (``gwnav policy learn``),
+                                           which commands insertion itself
 ``dt``             0.01                    control period (s) the observation history and the driver count in
 ``max_rotation``   2 pi                    rad/s of action 1 (the training's)
 ``seed``           0                       seeds the driver's random insertion speeds (per episode: seed + k)
@@ -123,7 +125,7 @@ class NavPolicyNode(Node):
 
         from guidewire_sim.core.scenes import WIRES as WIRE_CONFIGS
         from guidewire_sim.core.scenes import build_tree, choose_wire
-        from nav_policy.core.policies import load_policy
+        from nav_policy.core.policies import load_policy, policy_interface
         torch.set_num_threads(int(p['threads']))
         self.tree = build_tree(p['anatomy'], int(p['anatomy_seed']))
         if not self.tree.targets:
@@ -131,8 +133,10 @@ class NavPolicyNode(Node):
         wire_name, _ = choose_wire(p['anatomy'], self.tree, p['wire'])
         wire = WIRE_CONFIGS[wire_name]
         policy = load_policy(p['policy'])
+        # a learned-insertion policy commands insertion itself (its interface is saved with it): no driver runs
+        learned = policy_interface(policy)
         config = ControllerConfig(dt_s=float(p['dt']), max_rotation_rad_s=float(p['max_rotation']),
-                                  driver=driver_config(p['driver']))
+                                  driver=driver_config(p['driver']), learned=learned)
         self.controller = NavigationController(self.tree, wire.tip_length_mm, policy, config)
         self.insertion_direction = np.asarray(self.tree.insertion.direction, float)
 
@@ -162,7 +166,8 @@ class NavPolicyNode(Node):
         self.pub_diag = self.create_publisher(sim_conv.DiagnosticArray, 'nav_policy/diagnostics', qos.DIAGNOSTICS)
         self.get_logger().info(
             f"nav_policy_node ready: anatomy={self.tree.name} ({len(self.tree.branches)} branches, targets "
-            f"{[t.name for t in self.tree.targets]}), wire={wire_name}, policy={p['policy']}, driver={p['driver']}")
+            f"{[t.name for t in self.tree.targets]}), wire={wire_name}, policy={p['policy']}, "
+            + ('insertion: learned (no driver)' if learned is not None else f"driver={p['driver']}"))
 
     # ---------------------------------------------------------------------------------- inputs
     def _drop(self, topic: str, exc: Exception) -> None:
