@@ -61,6 +61,9 @@ def add_eval_commands(sub) -> None:
     t.add_argument('--seed', type=int, default=0, help='seed of every cell (default: %(default)s)')
     t.add_argument('--random-episodes', type=nonneg_int, default=100,
                    help='episodes of the measured random baseline per anatomy (static)')
+    t.add_argument('--random-cells', choices=('static', 'all'), default='static',
+                   help='the measured random baseline in the static cell of each anatomy (default), or in every '
+                        'cell (random actions of the policy\'s interface, the same episodes count)')
     t.add_argument('--anatomies', default='heart,liver', help='comma-separated (default: %(default)s)')
     t.add_argument('--jobs', type=positive_int, default=1, help='cells evaluated in parallel (processes)')
     t.add_argument('--liver-update', choices=('truth', 'predicted'), default='predicted',
@@ -215,7 +218,9 @@ def _table(args) -> int:
             source = args.liver_update if (a == 'liver' and cond == 'dynamic-update') else 'truth'
             tasks.append((a, cond, args.episodes, args.seed, args.policy, False, source, args.driver))
         if args.random_episodes:
-            tasks.append((a, 'static', args.random_episodes, args.seed + 1, args.policy, True, 'truth', args.driver))
+            for cond in (CONDITIONS if args.random_cells == 'all' else ('static',)):
+                source = args.liver_update if (a == 'liver' and cond == 'dynamic-update') else 'truth'
+                tasks.append((a, cond, args.random_episodes, args.seed + 1, args.policy, True, source, args.driver))
     cells: dict = {a: {} for a in anatomies}
     from tqdm import tqdm
     with tqdm(total=len(tasks), desc='Table I cells', unit='cell') as bar:
@@ -230,7 +235,8 @@ def _table(args) -> int:
                 key, res = _table_cell(task)
                 cells[key[0]][key[1]] = res
                 bar.update(1)
-    cells = {a: {k: cells[a][k] for k in (*CONDITIONS, 'random_measured') if k in cells[a]} for a in anatomies}
+    order = (*CONDITIONS, 'random_measured', *(f'random_{c}' for c in CONDITIONS))
+    cells = {a: {k: cells[a][k] for k in order if k in cells[a]} for a in anatomies}
     result = {'policy': args.policy, 'driver': 'none (learned insertion)' if learned else args.driver,
               'episodes': args.episodes, 'seed': args.seed,
               'cells': cells,
@@ -254,7 +260,8 @@ def _table_cell(task):
     trained = load_policy(policy_path)
     env_config = env_config_for(trained, driver)         # random actions of the same interface as the policy
     policy = RandomPolicy(seed, env_config.action_dim) if random else trained
-    return (anatomy, 'random_measured' if random else condition), evaluate(policy, spec, env_config)
+    key = condition if not random else ('random_measured' if condition == 'static' else f'random_{condition}')
+    return (anatomy, key), evaluate(policy, spec, env_config)
 
 
 def table_markdown(result: dict) -> str:
@@ -263,13 +270,13 @@ def table_markdown(result: dict) -> str:
     lines = ['| anatomy | condition | ours [%] (95% CI) | paper [%] | random, analytic [%] | random, measured [%] |',
              '|---|---|---|---|---|---|']
     for a, cells in result['cells'].items():
-        rnd = cells.get('random_measured')
         for cond in CONDITIONS:
             if cond not in cells:
                 continue
             c = cells[cond]
             lo, hi = c['success_ci95']
-            meas = f"{100 * rnd['success_rate']:.0f}" if rnd and cond == 'static' else ''
+            rnd = cells.get('random_measured' if cond == 'static' else f'random_{cond}')
+            meas = f"{100 * rnd['success_rate']:.0f}" if rnd else ''
             label = f"{cond} ({c['centerlines']})" if c.get('centerlines') else cond
             lines.append(f"| {a} | {label} | {100 * c['success_rate']:.0f} ({100 * lo:.0f}-{100 * hi:.0f}) | "
                          f"{PAPER_TABLE[a][cond]:.0f} | {100 * c['random_baseline']:.1f} | {meas} |")

@@ -45,7 +45,8 @@ def add_learn_commands(sub) -> None:
     t.add_argument('--eval-episodes', type=int, default=20, help='episodes per validation evaluation (default 20)')
     t.add_argument('--buffer', type=positive_int, default=300_000, help='replay buffer size (default %(default)s)')
     t.add_argument('--gamma', type=float, default=0.99, help='discount per decision (default %(default)s)')
-    t.add_argument('--learning-starts', type=int, default=5_000, help='random steps before learning (default 5000)')
+    t.add_argument('--learning-starts', type=int, default=20_000,
+                   help='steps of the teacher\'s demonstrations before learning (default %(default)s)')
     t.add_argument('--json', action='store_true', help='print the summary as one JSON object')
     t.set_defaults(func=cli_errors(_learn))
 

@@ -182,3 +182,36 @@ class PathProgress:
         d = (s_tip_mm - self._s) / max(diameter_mm, 1e-6)
         self._s = s_tip_mm
         return 0.0 if abs(d) > PROGRESS_JUMP_DIAMETERS else float(d)
+
+
+@dataclass(frozen=True)
+class TeacherWarmup:
+    """Demonstrations for the replay buffer before learning starts (not the paper's; a training aid, never run
+    around the trained policy): instead of uniform random actions, SAC's first ``learning_starts`` steps take
+    the teacher's action plus Gaussian noise of ``noise`` (clipped to [-1, 1]), and a uniform random action with
+    probability ``random_probability``. The teacher advances at ``insertion`` of full speed, backs off at full
+    speed while the tip is in a wrong branch, and turns by the Omega rule (turn at full speed while omega >
+    ``omega_threshold``, :class:`~nav_policy.core.policies.OmegaRule`)."""
+
+    insertion: float = 0.5
+    omega_threshold: float = -0.15
+    noise: float = 0.3
+    random_probability: float = 0.2
+
+    def __post_init__(self) -> None:
+        if not (0 < self.insertion <= 1 and -1 <= self.omega_threshold <= 1):
+            raise ValueError('TeacherWarmup: need 0 < insertion <= 1 and omega_threshold in [-1, 1]')
+        if not (math.isfinite(self.noise) and self.noise >= 0 and 0 <= self.random_probability <= 1):
+            raise ValueError('TeacherWarmup: need noise >= 0 and random_probability in [0, 1]')
+
+    def action(self, obs: np.ndarray) -> np.ndarray:
+        """The teacher's action (2,) for a learned-interface observation (15,)."""
+        o = np.asarray(obs, float).reshape(-1)
+        omega, wrong = o[OMEGA_INDEX], o[OMEGA_SIZE + EXTRA_FEATURES.index('wrong_branch')]
+        insert = -1.0 if wrong > 0.05 else self.insertion
+        return np.array([insert, 1.0 if omega > self.omega_threshold else 0.0], np.float32)
+
+
+#: where omega and the end of Omega are in the learned observation (ObservationConfig's default N = 3 points)
+OMEGA_SIZE = 11
+OMEGA_INDEX = 9

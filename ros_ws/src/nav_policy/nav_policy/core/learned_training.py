@@ -37,7 +37,7 @@ import numpy as np
 
 from .config_io import config_from_dict, config_to_dict
 from .env import EnvConfig, GuidewireNavEnv
-from .learned_insertion import REWARD_TERMS, LearnedInsertion, RewardConfig
+from .learned_insertion import REWARD_TERMS, LearnedInsertion, RewardConfig, TeacherWarmup
 from .policies import LEARNED_INTERFACE_ATTRIBUTE
 from .precision import matmul_precision, resolve_matmul_precision
 from .rollout import run_policy_episode
@@ -52,7 +52,7 @@ VALIDATION_SEED_OFFSET = 20_000
 
 def _learned_sac() -> SacConfig:
     # the paper's networks and learning rate; a longer memory and horizon for the longer task (insertion too)
-    return SacConfig(total_steps=1_000_000, buffer_size=300_000, gamma=0.99, learning_starts=5_000,
+    return SacConfig(total_steps=1_000_000, buffer_size=300_000, gamma=0.99, learning_starts=20_000,
                      eval_every_steps=25_000, eval_episodes=20, update='sb3')
 
 
@@ -64,6 +64,12 @@ class LearnedTrainConfig:
     mix: TrainingMix = field(default_factory=TrainingMix)
     n_envs: int = 2
     save_every_steps: int = 50_000
+    #: SAC's entropy coefficient is learned from this start ('auto_<x>'): SB3's default 1.0 outweighs this
+    #: reward (about 0.2 per decision of progress) for tens of thousands of updates (measured: 0.35 after 10,000,
+    #: every episode still a timeout of aimless actions)
+    init_ent_coef: float = 0.02
+    #: None: SB3's uniform random actions before learning starts; else the teacher's demonstrations
+    warmup: TeacherWarmup | None = field(default_factory=TeacherWarmup)
 
     def __post_init__(self) -> None:
         if self.env.learned is None:
@@ -72,6 +78,8 @@ class LearnedTrainConfig:
             raise ValueError(f'n_envs must be in [1, 16], got {self.n_envs}')
         if self.save_every_steps < 1:
             raise ValueError('save_every_steps must be >= 1')
+        if not 0 < self.init_ent_coef <= 10:
+            raise ValueError(f'init_ent_coef must be in (0, 10], got {self.init_ent_coef}')
         if self.sac.update != 'sb3':
             raise ValueError("the learned interface trains with SacConfig.update='sb3' (the fused update handles "
                              'one action dimension)')
@@ -99,6 +107,27 @@ def _vec_env(cfg: LearnedTrainConfig):
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
     makers = [_EnvFactory(cfg) for _ in range(cfg.n_envs)]
     return DummyVecEnv(makers) if cfg.n_envs == 1 else SubprocVecEnv(makers, start_method='forkserver')
+
+
+def _warmup_sac_class(warmup: TeacherWarmup | None, seed: int):
+    """SB3's SAC, or a subclass whose steps before ``learning_starts`` take the teacher's noisy actions."""
+    from stable_baselines3 import SAC
+    if warmup is None:
+        return SAC
+    rng = np.random.default_rng(seed + 7_919)
+
+    class WarmupSAC(SAC):
+        def _sample_action(self, learning_starts, action_noise=None, n_envs=1):
+            if self.num_timesteps >= learning_starts:
+                return super()._sample_action(learning_starts, action_noise, n_envs)
+            acts = np.stack([warmup.action(o) for o in self._last_obs])
+            acts = acts + warmup.noise * rng.normal(size=acts.shape)
+            uniform = rng.random(len(acts)) < warmup.random_probability
+            acts[uniform] = rng.uniform(-1.0, 1.0, size=(int(uniform.sum()), acts.shape[1]))
+            acts = np.clip(acts, -1.0, 1.0).astype(np.float32)
+            return acts, acts           # the action space is [-1, 1]^2: scaled and unscaled are the same
+
+    return WarmupSAC
 
 
 def _save_state(model, out: Path, progress: dict) -> None:
@@ -177,7 +206,7 @@ def _run_chunk(cfg: LearnedTrainConfig, out: Path, resume_from: Path | None, chu
     env = _vec_env(cfg)
     try:
         if resume_from is None:
-            model = make_sac(sac, env)
+            model = make_sac(sac, env, _warmup_sac_class(cfg.warmup, sac.seed), ent_coef=f'auto_{cfg.init_ent_coef}')
             # who loads the model knows how its actions are meant (policies.policy_interface)
             setattr(model, LEARNED_INTERFACE_ATTRIBUTE, cfg.env.learned.to_dict())
             progress = {'steps': 0, 'episodes': 0, 'chunks': []}
