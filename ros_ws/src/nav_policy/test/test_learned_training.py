@@ -164,3 +164,58 @@ def test_tree_evaluation_of_both_interfaces():
     assert sum(t['episodes'] for t in res['per_tree'].values()) == 2
     with pytest.raises(ValueError):
         evaluate_trees(OmegaRule(), 'train', trees=2, episodes=1)
+
+
+@pytest.mark.unit
+def test_warmup_takes_the_teachers_actions_before_learning_starts():
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from nav_policy.core.learned_insertion import TeacherWarmup
+    from nav_policy.core.learned_training import _warmup_sac_class
+    teacher = TeacherWarmup(noise=0.0, random_probability=0.0)
+    cfg = EnvConfig(learned=LearnedInsertion())
+    env = DummyVecEnv([lambda: GuidewireNavEnv(config=cfg)] * 2)
+    model = make_sac(SacConfig(net_arch=(16, 16), update='sb3', buffer_size=256, batch_size=32),
+                     env, _warmup_sac_class(teacher, 0))
+    obs = env.reset()
+    obs[0, 9], obs[0, 13] = 0.5, 0.0          # tip towards the wrong branch: turn, advance
+    obs[1, 9], obs[1, 13] = -0.5, 0.8         # in the wrong branch: back off, no turn
+    model._last_obs = obs
+    acts, buffer_acts = model._sample_action(learning_starts=10, n_envs=2)
+    np.testing.assert_array_equal(acts, [[0.5, 1.0], [-1.0, 0.0]])
+    np.testing.assert_array_equal(acts, buffer_acts)
+    model.num_timesteps = 10                  # learning has started: the policy's own actions
+    acts, _ = model._sample_action(learning_starts=10, n_envs=2)
+    assert acts.shape == (2, 2) and not np.array_equal(acts, [[0.5, 1.0], [-1.0, 0.0]])
+    with pytest.raises(ValueError):
+        TeacherWarmup(insertion=0.0)
+
+
+@pytest.mark.unit
+def test_sigterm_ends_a_chunk_saved(tmp_path):
+    import dataclasses
+    import os
+    import signal
+    import threading
+    import time
+    cfg = _tiny_run()
+    cfg = dataclasses.replace(cfg, sac=dataclasses.replace(cfg.sac, total_steps=100_000, eval_episodes=0))
+    original = signal.getsignal(signal.SIGTERM)
+    done = threading.Event()
+
+    def terminate_once_learning():            # the chunk's handler in place, some steps taken: SIGTERM
+        while not done.is_set() and signal.getsignal(signal.SIGTERM) is original:
+            time.sleep(0.05)
+        if not done.wait(1.0):
+            os.kill(os.getpid(), signal.SIGTERM)
+    thread = threading.Thread(target=terminate_once_learning, daemon=True)
+    thread.start()
+    try:
+        res = train_learned(cfg, tmp_path / 'run', progress_bar=False)
+    finally:
+        done.set()
+        thread.join(5)
+    assert 0 < res['steps'] < 100_000 and not res['done']
+    progress = json.loads((tmp_path / 'run' / 'state' / 'progress.json').read_text())
+    assert progress['steps'] == res['steps'] and progress['chunks'][-1]['finished']
+    assert signal.getsignal(signal.SIGTERM) is original            # the handler is the caller's again

@@ -216,7 +216,7 @@ class GuidewireNavEnv(gym.Env):
         ep = self.episode
         # past_junction_diameters, wrong_branch_diameters: where the tip is relative to the next bifurcation on
         # the controller's centerlines (Observation), for diagnostics and the retrying driver, not part of Omega
-        return {'outcome': outcome, 'reason': reason, 'target': ep.target, 'omega': ob.omega,
+        return {'outcome': outcome, 'reason': reason, 'target': ep.target, 'tree': ep.tree.name, 'omega': ob.omega,
                 'lambda': ob.lambda_t, 'next_junction': ob.next_junction,
                 'past_junction_diameters': ob.past_junction_diameters,
                 'wrong_branch_diameters': ob.wrong_branch_diameters,

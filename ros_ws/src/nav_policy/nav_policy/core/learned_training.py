@@ -18,7 +18,7 @@ episode running when a chunk ends is cut there (its transitions stay in the buff
 Logs appended across chunks: ``episodes.csv`` (every training episode: outcome, return, reward terms),
 ``evaluations.csv`` (deterministic episodes on the validation trees every ``sac.eval_every_steps``, the policy of
 each kept in ``checkpoints/``), SB3's ``sb3/progress.csv``; ``training.json`` and ``learning_curve.png`` after
-every chunk.
+every chunk. SIGINT (Ctrl-C) or SIGTERM ends a chunk early, saved as at its end.
 """
 from __future__ import annotations
 
@@ -29,6 +29,7 @@ import os
 import pickle
 import random
 import shutil
+import signal
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -100,6 +101,10 @@ class _EnvFactory:
         self.config = config
 
     def __call__(self) -> GuidewireNavEnv:
+        import multiprocessing
+        if multiprocessing.current_process().name != 'MainProcess':
+            # a Ctrl-C reaches the whole process group: the learner saves and stops, its workers must not die first
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
         return GuidewireNavEnv(build_mix(self.config.mix), self.config.env)
 
 
@@ -230,6 +235,11 @@ def _run_chunk(cfg: LearnedTrainConfig, out: Path, resume_from: Path | None, chu
         model.set_logger(configure(str(out / 'sb3'), ['csv']))
         validation = GuidewireNavEnv(validation_scenarios(cfg.mix), cfg.env)
         deadline = time.perf_counter() + max_hours * 3600.0
+        stop = {'signal': None}
+
+        def on_signal(signum, frame):            # SIGINT / SIGTERM: end the chunk at the next step, saved
+            stop['signal'] = signum
+        previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
         t_chunk = time.perf_counter()
         timing = {'eval_s': 0.0}
         stats = {'episodes': 0, 'outcomes': []}
@@ -288,7 +298,7 @@ def _run_chunk(cfg: LearnedTrainConfig, out: Path, resume_from: Path | None, chu
                         last = stats['outcomes'][-50:]
                         self.bar.set_postfix(episodes=stats['episodes'],
                                              success=f"{last.count('success') / len(last):.2f}")
-                return time.perf_counter() < deadline
+                return time.perf_counter() < deadline and stop['signal'] is None
 
             def _on_training_end(self) -> None:
                 self.ep_file.close()
@@ -296,9 +306,13 @@ def _run_chunk(cfg: LearnedTrainConfig, out: Path, resume_from: Path | None, chu
                 if self.bar is not None:
                     self.bar.close()
 
-        with matmul_precision(sac.matmul_precision):
-            model.learn(total_timesteps=remaining, callback=Monitor(), reset_num_timesteps=False,
-                        progress_bar=False)
+        try:
+            with matmul_precision(sac.matmul_precision):
+                model.learn(total_timesteps=remaining, callback=Monitor(), reset_num_timesteps=False,
+                            progress_bar=False)
+        finally:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
         steps = int(model.num_timesteps)
         progress = _progress(progress, steps, stats, t_chunk, chunk, True, timing['eval_s'])
         _save_state(model, out, progress)
