@@ -76,9 +76,10 @@ def test_reward_terms_paper_and_navigation():
     assert set(paper) == set(REWARD_TERMS)
     nav = RewardConfig.navigation()
     t = nav.terms(ob, 0.5, 0.25, 0.01, 'success')
-    assert t['r_path'] == pytest.approx(0.25) and t['r_terminal'] == 10.0 and t['r_time'] == pytest.approx(-0.01)
+    assert t['r_path'] == pytest.approx(0.25) and t['r_terminal'] == 10.0 and t['r_time'] == pytest.approx(-0.03)
     assert t['r_direction'] == 0.0
-    assert nav.terms(ob, 0.5, 0.0, 0.01, 'failure')['r_terminal'] == -10.0
+    assert nav.terms(ob, 0.5, 0.0, 0.01, 'failure')['r_terminal'] == -5.0
+    assert nav.terms(ob, 0.5, 0.0, 0.01, 'timeout')['r_terminal'] == -10.0
     with pytest.raises(ValueError):
         RewardConfig(success=float('nan'))
 
@@ -116,7 +117,7 @@ def test_env_spaces_and_reward_terms_on_the_y():
     assert info['outcome'] in ('success', 'failure', 'timeout')
     # one decision is action_repeat simulator steps (the last one may end early)
     assert info['elapsed_s'] == pytest.approx(steps * 4 * 0.01, abs=4 * 0.01)
-    assert info['r_terminal'] == {'success': 10.0, 'failure': -10.0, 'timeout': -5.0}[info['outcome']]
+    assert info['r_terminal'] == {'success': 10.0, 'failure': -5.0, 'timeout': -10.0}[info['outcome']]
 
 
 @pytest.mark.unit

@@ -142,12 +142,17 @@ class RewardConfig:
 
     @classmethod
     def navigation(cls) -> RewardConfig:
-        """The learned controller's reward: 1 per diameter of path progress of the tip, +10 at the target, -10
-        for a wrong branch or leaving the vessel, -5 at a timeout, -1 per second; none of the paper's terms. The
-        paper's terms reward states (the tip bent away from the wrong branch, the tip near the local goal) at up
-        to 1 per 10 ms step: any weight of them above the time cost pays a policy to stand still there."""
-        return cls(paper_weight=0.0, progress_per_diameter=1.0, success=10.0, failure=-10.0, timeout=-5.0,
-                   time_cost_per_s=1.0)
+        """The learned controller's reward: 1 per diameter of path progress of the tip, +10 at the target, -5
+        for a wrong branch or leaving the vessel, -10 at a timeout, -3 per second; none of the paper's terms.
+
+        Why these: the paper's terms reward states (the tip bent away from the wrong branch, the tip near the
+        local goal) at up to 1 per 10 ms step, so any weight of them above the time cost pays a policy to stand
+        still there. And with a discount of 0.99 per 40 ms decision (a 4 s horizon) the time cost must outweigh
+        a wrong branch within that horizon, and a timeout must be the worst end: with -10 for a wrong branch,
+        -5 for a timeout and -1/s, the policy learned to dither before hard junctions (measured: 70 % of the
+        validation episodes timed out at 50,000 steps)."""
+        return cls(paper_weight=0.0, progress_per_diameter=1.0, success=10.0, failure=-5.0, timeout=-10.0,
+                   time_cost_per_s=3.0)
 
     def terms(self, ob: Observation, rotation_action: float, progress_diameters: float, dt_s: float,
               outcome: str) -> dict[str, float]:

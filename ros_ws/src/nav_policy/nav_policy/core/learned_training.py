@@ -169,6 +169,17 @@ def _load_state(out: Path, env, sac_class):
     return model, progress
 
 
+def _git_commit() -> str | None:
+    """The commit of the code that runs (provenance of a run), when it runs from a git checkout."""
+    import subprocess
+    try:
+        out = subprocess.run(['git', 'rev-parse', 'HEAD'], cwd=Path(__file__).resolve().parent, capture_output=True,
+                             text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out.stdout.strip() or None if out.returncode == 0 else None
+
+
 def train_learned(cfg: LearnedTrainConfig, out_dir: str | Path, chunk_steps: int | None = None,
                   max_hours: float = 2.5, progress_bar: bool = True, command: str = '') -> dict:
     """Start a run in ``out_dir`` (it must not hold one) and train its first chunk."""
@@ -176,7 +187,8 @@ def train_learned(cfg: LearnedTrainConfig, out_dir: str | Path, chunk_steps: int
     if (out / 'state').exists() or (out / 'config.json').exists():
         raise FileExistsError(f'{out} already holds a run: continue it with --resume {out}')
     out.mkdir(parents=True, exist_ok=True)
-    (out / 'config.json').write_text(json.dumps({'command': command, **cfg.to_dict()}, indent=2))
+    (out / 'config.json').write_text(json.dumps({'command': command, 'commit': _git_commit(), **cfg.to_dict()},
+                                                indent=2))
     return _run_chunk(cfg, out, None, chunk_steps, max_hours, progress_bar, command)
 
 
@@ -188,6 +200,7 @@ def resume_learned(out_dir: str | Path, chunk_steps: int | None = None, max_hour
         raise FileNotFoundError(f'{out} holds no run (config.json missing)')
     data = json.loads((out / 'config.json').read_text())
     data.pop('command', None)
+    data.pop('commit', None)
     cfg = LearnedTrainConfig.from_dict(data)
     if total_steps is not None:
         cfg = replace(cfg, sac=replace(cfg.sac, total_steps=total_steps))
