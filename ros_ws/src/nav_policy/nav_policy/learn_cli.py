@@ -19,7 +19,7 @@ def add_learn_commands(sub) -> None:
                                    'insertion and rotation through the device\'s safety layer. One chunk per call: '
                                    'start with --out DIR, continue with --resume DIR (policy, optimisers, replay '
                                    'buffer and RNG are saved in DIR/state).')
-    where = t.add_mutually_exclusive_group(required=True)
+    where = t.add_mutually_exclusive_group()       # one of them (checked after the numbers: errors name those)
     where.add_argument('--out', help='a new run folder')
     where.add_argument('--resume', metavar='DIR', help='continue the run in DIR with its saved config')
     t.add_argument('--steps', type=positive_int, default=None,
@@ -78,6 +78,8 @@ def _learn(args) -> int:
     check_finite(args, 'max_hours', 'paper_fraction', 'motion_probability', 'gamma')
     if not args.max_hours > 0:
         raise ValueError(f'--max-hours must be > 0, got {args.max_hours}')
+    if not (args.out or args.resume):
+        raise ValueError('give --out DIR (a new run) or --resume DIR (continue one)')
     from .core.learned_training import LearnedTrainConfig, resume_learned, train_learned
     if args.resume:
         summary = resume_learned(args.resume, chunk_steps=args.chunk_steps, max_hours=args.max_hours,
