@@ -28,6 +28,23 @@ def _markers(tree, points_by_branch=None, t_s=1.0):
     return centerline_markers(t_s, [B(b, pts[b.id]) for b in tree.branches])
 
 
+def _node_io(ros_node):
+    """The test's side of nav_policy_node's topics: (commands received, their subscription, publishers of the
+    tip shape, centerlines and target)."""
+    from geometry_msgs.msg import PointStamped
+    from nav_msgs.msg import Path
+    from std_msgs.msg import Float64MultiArray
+    from visualization_msgs.msg import MarkerArray
+
+    from guidewire_common.ros import qos
+    commands = []
+    sub = ros_node.create_subscription(Float64MultiArray, 'guidewire_controller/commands', commands.append,
+                                       qos.COMMANDS)
+    return (commands, sub, ros_node.create_publisher(Path, 'guidewire/tip_shape', qos.SHAPE),
+            ros_node.create_publisher(MarkerArray, 'vessels/centerlines', qos.CENTERLINES),
+            ros_node.create_publisher(PointStamped, 'navigation/target', qos.TARGET))
+
+
 # ------------------------------------------------------------------------------------------------ conversions
 @pytest.mark.unit
 def test_centerline_markers_to_points_round_trip_and_errors():
@@ -99,23 +116,14 @@ def test_shape_target_joint_and_command_conversions():
 # ------------------------------------------------------------------------------------------------ node in-process
 @pytest.mark.ros
 def test_node_commands_from_its_inputs_and_drops_malformed_ones(ros_context, ros_node):
-    from geometry_msgs.msg import PointStamped
-    from nav_msgs.msg import Path
     from rclpy.parameter import Parameter
-    from std_msgs.msg import Float64MultiArray
     from visualization_msgs.msg import MarkerArray
 
-    from guidewire_common.ros import qos
     from guidewire_common.ros.conversions import point_stamped, shape_path
     from nav_policy.ros.nav_policy_node import NavPolicyNode
 
     tree = _ybif()
-    commands = []
-    sub = ros_node.create_subscription(Float64MultiArray, 'guidewire_controller/commands', commands.append,
-                                       qos.COMMANDS)
-    pub_shape = ros_node.create_publisher(Path, 'guidewire/tip_shape', qos.SHAPE)
-    pub_cl = ros_node.create_publisher(MarkerArray, 'vessels/centerlines', qos.CENTERLINES)
-    pub_target = ros_node.create_publisher(PointStamped, 'navigation/target', qos.TARGET)
+    commands, sub, pub_shape, pub_cl, pub_target = _node_io(ros_node)
     node = NavPolicyNode(context=ros_context, parameter_overrides=[
         Parameter('anatomy', value='ybif'), Parameter('policy', value='rule:-0.15')])
     try:
@@ -234,24 +242,14 @@ def _learned_policy_file(path):
 def test_node_runs_a_learned_insertion_policy(ros_context, ros_node, tmp_path):
     """A policy of gwnav policy learn commands insertion and rotation itself on the node (no driver): each
     decision held for its action repeat, within the interface's speed limits."""
-    from geometry_msgs.msg import PointStamped
-    from nav_msgs.msg import Path
     from rclpy.parameter import Parameter
-    from std_msgs.msg import Float64MultiArray
-    from visualization_msgs.msg import MarkerArray
 
-    from guidewire_common.ros import qos
     from guidewire_common.ros.conversions import point_stamped, shape_path
     from nav_policy.ros.nav_policy_node import NavPolicyNode
 
     tree = _ybif()
     policy = _learned_policy_file(tmp_path / 'learned.zip')
-    commands = []
-    sub = ros_node.create_subscription(Float64MultiArray, 'guidewire_controller/commands', commands.append,
-                                       qos.COMMANDS)
-    pub_shape = ros_node.create_publisher(Path, 'guidewire/tip_shape', qos.SHAPE)
-    pub_cl = ros_node.create_publisher(MarkerArray, 'vessels/centerlines', qos.CENTERLINES)
-    pub_target = ros_node.create_publisher(PointStamped, 'navigation/target', qos.TARGET)
+    commands, sub, pub_shape, pub_cl, pub_target = _node_io(ros_node)
     node = NavPolicyNode(context=ros_context, parameter_overrides=[
         Parameter('anatomy', value='ybif'), Parameter('policy', value=str(policy))])
     try:
