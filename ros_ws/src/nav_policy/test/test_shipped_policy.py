@@ -58,3 +58,20 @@ def test_shipped_policy_beats_random_actions_in_the_y(policy):
     ours = evaluate(policy, spec, paper)['outcomes']['success']
     rnd = evaluate(RandomPolicy(1), spec, paper)['outcomes']['success']
     assert ours > rnd
+
+
+LEARNED_POLICY = MODELS / 'learned_policy.zip'
+
+
+@pytest.mark.unit
+def test_learned_policy_ships_with_its_interface_run_and_choice():
+    from nav_policy.core.learned_insertion import LearnedInsertion
+    from nav_policy.core.policies import policy_interface
+    assert LEARNED_POLICY.is_file() and LEARNED_POLICY.stat().st_size < 20e6
+    learned = load_policy(str(LEARNED_POLICY))
+    assert policy_interface(learned) == LearnedInsertion(action_repeat=4)
+    config = json.loads((MODELS / 'learned_config.json').read_text())
+    assert config['command'].startswith('gwnav policy learn') and config['sac']['seed'] == 0
+    info = json.loads((MODELS / 'learned_training.json').read_text())
+    assert info['chunks'][0]['end_step'] == info['steps'] and info['shipped']['checkpoint_step'] == 200_000
+    assert (MODELS / 'learned_learning_curve.png').is_file() and (MODELS / 'learned_evaluations.csv').is_file()

@@ -339,7 +339,8 @@ def _run_chunk(cfg: LearnedTrainConfig, out: Path, resume_from: Path | None, chu
                'matmul_precision_used': resolve_matmul_precision(sac.matmul_precision), 'n_envs': cfg.n_envs}
     summary.update(_curves(out))
     (out / 'training.json').write_text(json.dumps(summary, indent=2))
-    plot_learning_curve(out, out / 'learning_curve.png')
+    plot_learning_curve(out, out / 'learning_curve.png', 'SAC, learned insertion, on procedural vessel trees',
+                        'validation trees (deterministic)')
     return summary
 
 

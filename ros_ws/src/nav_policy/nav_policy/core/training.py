@@ -257,7 +257,8 @@ def training_curves(out: Path) -> dict:
     return res
 
 
-def plot_learning_curve(out: Path, png: Path) -> None:
+def plot_learning_curve(out: Path, png: Path, title: str = 'SAC training on procedural bifurcations',
+                        eval_label: str = 'held-out bifurcations (deterministic)') -> None:
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
@@ -276,7 +277,7 @@ def plot_learning_curve(out: Path, png: Path) -> None:
             ax[1].plot(steps[k - 1:], np.convolve(succ, kern, 'valid'), color='C0', label=f'training success ({k} ep.)')
     if evs:
         ax[1].plot([int(e['step']) for e in evs], [float(e['success_rate']) for e in evs], 'o-', color='C3',
-                   label='held-out bifurcations (deterministic)')
+                   label=eval_label)
     ax[0].set_xlabel('environment step')
     ax[0].set_ylabel('reward per step')
     ax[1].set_xlabel('environment step')
@@ -285,7 +286,7 @@ def plot_learning_curve(out: Path, png: Path) -> None:
     for a in ax:
         a.grid(alpha=0.3)
         a.legend(loc='lower right', fontsize=8)
-    fig.suptitle('SAC training on procedural bifurcations')
+    fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(png, dpi=110)
     plt.close(fig)
