@@ -27,7 +27,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from .observation import Observation, reward_terms
+from .observation import Observation, ObservationConfig, reward_terms
 
 #: the features appended to Omega in the learned interface, in order
 EXTRA_FEATURES = ('a_insert', 'junction_position', 'wrong_branch', 'centerline_offset')
@@ -217,6 +217,6 @@ class TeacherWarmup:
         return np.array([insert, 1.0 if omega > self.omega_threshold else 0.0], np.float32)
 
 
-#: where omega and the end of Omega are in the learned observation (ObservationConfig's default N = 3 points)
-OMEGA_SIZE = 11
-OMEGA_INDEX = 9
+#: where omega and the end of Omega are in the learned observation (Omega of the default ObservationConfig)
+OMEGA_SIZE = ObservationConfig().size
+OMEGA_INDEX = ObservationConfig().names().index('omega')

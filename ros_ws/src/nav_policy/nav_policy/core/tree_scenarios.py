@@ -152,11 +152,3 @@ def validation_scenarios(mix: TrainingMix) -> RandomTreeScenarios:
     """The checkpoints' judge: ``mix.validation_trees`` trees of the validation split, moving as in training."""
     return RandomTreeScenarios(dataclasses.replace(mix.random_trees, split='validation', first_index=0,
                                                    count=mix.validation_trees))
-
-
-def test_scenarios(mix: TrainingMix, trees: int, motion_probability: float | None = None) -> RandomTreeScenarios:
-    """Held-out test trees (the ``test`` split: seeds never used in training or selection)."""
-    src = dataclasses.replace(mix.random_trees, split='test', first_index=0, count=trees)
-    if motion_probability is not None:
-        src = dataclasses.replace(src, motion_probability=motion_probability)
-    return RandomTreeScenarios(src)
