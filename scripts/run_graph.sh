@@ -5,7 +5,7 @@
 #
 # usage: scripts/run_graph.sh [--anatomy heart|liver|ybif|FILE.json] [--episodes N (0: until Ctrl-C)]
 #          [--condition static|dynamic|dynamic-update] [--shape fbg|truth] [--centerlines predicted|truth|rest]
-#          [--biplane] [--rate-factor F] [--catch-up-steps N] [--catch-up-backlog S] [--frame-nice N] [--seed S] [--out DIR] [--duration S]
+#          [--biplane] [--rate-factor F] [--catch-up-steps N] [--catch-up-backlog S] [--frame-nice N] [--device-nice N] [--seed S] [--out DIR] [--duration S]
 #          [--record] [--json] [--help]
 # Prints one line per episode and the success rate; writes DIR/summary.json, DIR/run.png, DIR/params.yaml,
 # DIR/logs/. Stops every process it started on exit, error, Ctrl-C or SIGTERM.

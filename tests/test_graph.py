@@ -38,6 +38,9 @@ def test_five_nodes_reach_a_target_on_the_y(start_process, tmp_path):
     assert proc.wait(timeout_s=500) == 0, proc.output()[-3000:]
     s = json.loads((out / 'summary.json').read_text())
     assert set(s['options']['nodes']) == FIVE_NODES
+    assert s['options']['device_nice'] == -5
+    if os.geteuid() == 0:           # raising a priority needs root (or CAP_SYS_NICE); otherwise a warning
+        assert s['options']['device_nice_applied'] is True
     # two episodes, one success at least: the controller's own misses (a few %) and a hold on perception that
     # arrived late on a loaded machine are not wiring faults; a broken loop reaches no target at all
     assert s['episodes'] == 2 and s['outcomes']['success'] >= 1, s['misses']

@@ -25,6 +25,12 @@ NODE_START_TIMEOUT_S = 180.0
 #: frame waits instead (the real C-arm is a machine of its own)
 FRAME_RATE_NODES = ('carm_sim_node', 'carm_b_sim_node')
 DEFAULT_FRAME_NICE = 8
+#: the device (robot + wire) steps on a 10 ms wall timer: above the default priority where the system permits it,
+#: as a robot's driver runs, so that the nodes it wakes with every step do not hold it back. Measured on this
+#: project's 2-core VM (liver, 120 s, catch-up 4 / backlog 10 s, 2026-12-25): at nice 0 the simulator waited on
+#: the run queue 29-46 % of the time and the graph ran at 0.89x real time; at -5, 7-16 % and 1.00x
+DEVICE_NODE = 'guidewire_sim_node'
+DEFAULT_DEVICE_NICE = -5
 
 
 class RunError(RuntimeError):
@@ -55,6 +61,9 @@ def parse_args(argv):
     p.add_argument('--frame-nice', type=int, default=DEFAULT_FRAME_NICE,
                    help=f"nice value of the frame-rate nodes ({', '.join(FRAME_RATE_NODES)}): the 100 Hz loop "
                         "device -> shape -> controller goes first, the images take the CPU left (0: equal shares)")
+    p.add_argument('--device-nice', type=int, default=DEFAULT_DEVICE_NICE,
+                   help=f'nice value of {DEVICE_NODE} (-20..0; below 0 needs root or CAP_SYS_NICE, else a warning and '
+                        'the default priority; 0: as every other node)')
     p.add_argument('--seed', type=int, default=0, help="seed of initial rotations, targets, noise and (heart, liver) "
                                                        "the tree's growth (0: Table I's trees)")
     p.add_argument('--biplane', action='store_true',
@@ -72,9 +81,17 @@ def parse_args(argv):
         p.error('--duration must be in [0, 1e6) s')
     if not 0 <= a.frame_nice <= 19:
         p.error('--frame-nice must be in 0..19')
+    if not -20 <= a.device_nice <= 0:
+        p.error('--device-nice must be in -20..0')
     if not 0 <= a.frames <= 12:
         p.error('--frames must be in 0..12')
     return a
+
+
+def _niceness(node: str, a) -> int:
+    if node in FRAME_RATE_NODES:
+        return a.frame_nice
+    return a.device_nice if node == DEVICE_NODE else 0
 
 
 def _say(msg: str) -> None:
@@ -132,7 +149,7 @@ def _run(a, plan, out: Path) -> int:
     params_path.write_text(yaml.safe_dump(plan.params_file(), sort_keys=False))
     bindir = Path(sys.executable).parent
     procs = [NodeProcess(n, plan.command(n, bindir, params_path), out / 'logs' / f'{n}.log',
-                         niceness=a.frame_nice if n in FRAME_RATE_NODES else 0) for n in plan.nodes]
+                         niceness=_niceness(n, a)) for n in plan.nodes]
 
     tree = build_tree(a.anatomy, a.seed)
     motion = make_motion(tree, plan.motion)
@@ -162,7 +179,9 @@ def _run(a, plan, out: Path) -> int:
         for proc in procs:
             proc.start(env)
             _wait_on_graph(executor, monitor, proc, procs)
-            _say(f'run_graph: {proc.name} up (pid {proc.pid})')
+            _say(f'run_graph: {proc.name} up (pid {proc.pid}{f", nice {proc.niceness}" if proc.niceness else ""})')
+            if proc.priority_error:
+                _say(f'run_graph: warning: {proc.name}: {proc.priority_error}; it runs at the default priority')
         if a.record:
             recorder = NodeProcess('bag_recorder', [str(bindir / 'gwnav'), 'bag', 'record', '--all', '--out',
                                                     str(out / 'bag')], out / 'logs' / 'bag_recorder.log')
@@ -211,7 +230,9 @@ def _run(a, plan, out: Path) -> int:
     options = {'anatomy': a.anatomy, 'condition': a.condition, 'shape': a.shape, 'centerlines': plan.centerlines,
                'motion': plan.motion, 'rate_factor': a.rate_factor,
                'catch_up_steps': a.catch_up_steps, 'catch_up_backlog_s': a.catch_up_backlog,
-               'frame_nice': a.frame_nice, 'seed': a.seed, 'biplane': a.biplane,
+               'frame_nice': a.frame_nice, 'device_nice': a.device_nice,
+               'device_nice_applied': bool(a.device_nice) and not any(
+                   p.priority_error for p in procs if p.name == DEVICE_NODE), 'seed': a.seed, 'biplane': a.biplane,
                'policy': a.policy or 'shipped',
                'driver': a.driver or 'default', 'nodes': plan.nodes,
                'ros_domain_id': int(os.environ.get('ROS_DOMAIN_ID', '0') or 0)}

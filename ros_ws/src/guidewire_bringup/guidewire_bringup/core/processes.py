@@ -3,6 +3,13 @@
 Every child runs in its own session (a Ctrl-C in the terminal reaches the runner only, which then stops the
 nodes in order) and gets ``SIGTERM`` from the kernel if the runner dies (``PR_SET_PDEATHSIG``), so no node
 outlives the run even when the runner is killed with ``SIGKILL``.
+
+A new session is also a new scheduler autogroup on Linux (``/proc/sys/kernel/sched_autogroup_enabled``): the
+CPU is shared between autogroups first, by the group's nice value, and a process's own nice value only weighs
+against the other processes of its group. So a child's ``niceness`` is given to its autogroup too
+(``/proc/self/autogroup``); set on the process alone it changed nothing (measured on this VM, 2026-12-25: the
+C-arm at nice 8 in its own group took 50 % of a core while the simulator waited on the run queue 56 % of the
+time).
 """
 from __future__ import annotations
 
@@ -20,6 +27,38 @@ PR_SET_PDEATHSIG = 1
 STOP_TIMEOUT_S = 5.0
 
 
+AUTOGROUP_PATH = '/proc/self/autogroup'
+
+
+def _lower_priority(niceness: int, autogroup_path: str = AUTOGROUP_PATH) -> None:
+    """Add ``niceness`` to this process's nice value, and set its autogroup's nice to the result (runs in the
+    child between fork and exec, after ``setsid``; a kernel without autogroups has no such file: nothing more
+    to do there)."""
+    value = os.nice(niceness)
+    try:
+        with open(autogroup_path, 'w') as f:
+            f.write(f'{value}\n')
+    except OSError:
+        pass
+
+
+def raise_priority(pid: int, nice: int, autogroup_path: str | None = None) -> str | None:
+    """Give process ``pid`` (and its autogroup) the nice value ``nice`` < 0, a higher CPU priority than the
+    default 0: that takes ``CAP_SYS_NICE`` (root) or an ``RLIMIT_NICE`` that allows it. None when done, else
+    why not (one line; the process runs on at its old priority)."""
+    if not -20 <= nice < 0:
+        raise ValueError(f'nice must be in [-20, 0), got {nice}')
+    path = autogroup_path if autogroup_path is not None else f'/proc/{pid}/autogroup'
+    try:
+        os.setpriority(os.PRIO_PROCESS, pid, nice)
+        if os.path.exists(path):
+            with open(path, 'w') as f:
+                f.write(f'{nice}\n')
+    except OSError as exc:
+        return f'could not set nice {nice} on pid {pid} ({exc.strerror or exc}); it needs root or CAP_SYS_NICE'
+    return None
+
+
 def _die_with_parent() -> None:   # runs in the child between fork and exec
     try:
         ctypes.CDLL('libc.so.6', use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
@@ -32,7 +71,10 @@ class NodeProcess:
     name: str
     cmd: list[str]
     log_path: Path
-    niceness: int = 0       #: added to the child's nice value (lower CPU priority) before it runs
+    #: > 0: added to the child's nice value before it runs (lower CPU priority); < 0: the nice value it gets
+    #: right after it started, where permitted (:func:`raise_priority`; ``priority_error`` says why not)
+    niceness: int = 0
+    priority_error: str | None = None
     popen: subprocess.Popen | None = None
     cpu_start: tuple[float, float] | None = None        # (wall, cpu seconds) when the measurement started
     peak_rss_mb: float = 0.0
@@ -46,11 +88,13 @@ class NodeProcess:
                                           env=env, start_new_session=True, preexec_fn=self._prepare_child)
         finally:
             log.close()
+        if self.niceness < 0:
+            self.priority_error = raise_priority(self.popen.pid, self.niceness)
 
     def _prepare_child(self) -> None:   # runs in the child between fork and exec
         _die_with_parent()
-        if self.niceness:
-            os.nice(self.niceness)
+        if self.niceness > 0:
+            _lower_priority(self.niceness)
 
     @property
     def pid(self) -> int:

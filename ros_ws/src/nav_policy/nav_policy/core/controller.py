@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .driver import DEFAULT_DRIVER, DriverConfig, InsertionDriver, driver_config
+from .inference import deterministic_action
 from .learned_insertion import LearnedInsertion, learned_vector
 from .observation import Observation, ObservationBuilder, ObservationConfig
 from .path_geometry import PathPolyline, wire_arc
@@ -64,9 +65,13 @@ class ControlCommand:
 
 
 def policy_action(policy, obs: np.ndarray, deterministic: bool = True) -> np.ndarray:
-    """The action of ``policy`` (an SB3 model, via ``predict``, or a callable ``obs -> action``) for ``obs``."""
+    """The action of ``policy`` (an SB3 model, via ``predict``, or a callable ``obs -> action``) for ``obs``;
+    deterministic SAC actions take :func:`~.inference.deterministic_action` (bit-identical, without predict's
+    overhead)."""
     if hasattr(policy, 'predict'):
-        return policy.predict(obs, deterministic=deterministic)[0]
+        if deterministic:
+            return deterministic_action(policy, obs)
+        return policy.predict(obs, deterministic=False)[0]
     return policy(obs)
 
 
