@@ -179,7 +179,7 @@ def _run(a, plan, out: Path) -> int:
         for proc in procs:
             proc.start(env)
             _wait_on_graph(executor, monitor, proc, procs)
-            _say(f'run_graph: {proc.name} up (pid {proc.pid}{f", nice {proc.niceness}" if proc.niceness else ""})')
+            _say(f'run_graph: {proc.name} up (pid {proc.pid}){f" at nice {proc.niceness}" if proc.niceness else ""}')
             if proc.priority_error:
                 _say(f'run_graph: warning: {proc.name}: {proc.priority_error}; it runs at the default priority')
         if a.record:

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 
 from ..core.bag_write import BagError, BagWriter, WriterConfig
@@ -160,7 +161,14 @@ class BagRecorder(Node):
 
     def spin_until_done(self, executor) -> None:
         while not self.stop_reason and self.context.ok():
-            executor.spin_once(timeout_sec=0.1)
+            try:
+                executor.spin_once(timeout_sec=0.1)
+            except _rclpy.RCLError:
+                # SIGINT/SIGTERM shut the context down between the check above and the executor's wait set
+                # ("the given context is not valid"): a normal stop, not an error (seen once in CI)
+                if self.context.ok():
+                    raise
+                return
 
     def close(self) -> RecordResult:
         """Stop receiving and finish the bag (summary, metadata.yaml)."""
