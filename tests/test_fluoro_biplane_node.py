@@ -1,8 +1,10 @@
-"""fluoro_motion_node with a biplane network over real DDS (issue 40): frames of two C-arms with the same stamp go
-to the biplane network together; when the second C-arm stops, the node falls back to its single-view network."""
+"""fluoro_motion_node over real DDS. With a biplane network (issue 40): frames of two C-arms with the same stamp go
+to the biplane network together; when the second C-arm stops, the node falls back to its single-view network.
+A matched C-arm that sends nothing is reported (issue 39: a restarted node that DDS matched but never served)."""
 from __future__ import annotations
 
 import dataclasses
+import re
 
 import numpy as np
 import pytest
@@ -88,3 +90,36 @@ def test_frames_of_two_carms_go_to_the_biplane_network_and_one_view_when_the_sec
     spin_until(lambda: tick(True) or views()[k:].count('2') >= 3, timeout_s=30, node=ros_node,
                what='biplane again')
     assert proc.alive
+
+
+def test_a_matched_carm_that_sends_nothing_is_reported_and_its_return_noted(start_process, ros_node, tmp_path):
+    from guidewire_common.ros import fluoro_msgs, qos
+    single, _, lateral, _ = _tiny_models(tmp_path)
+    proc = start_process(['fluoro_motion_node', '--ros-args', '-p', f'model:={single}', '-p', 'silence_warn:=1.0'],
+                         name='fluoro_motion_node')
+    image = ros_node.create_publisher(fluoro_msgs.Image, 'fluoro/image', qos.FLUORO)
+    info = ros_node.create_publisher(fluoro_msgs.CameraInfo, 'fluoro/camera_info', qos.FLUORO)
+    extr = ros_node.create_publisher(fluoro_msgs.TransformStamped, 'fluoro/extrinsics', qos.FLUORO)
+    for p in (image, info, extr):
+        wait_for_subscription_count(p, 1, timeout_s=NODE_START_TIMEOUT_S)
+    # matched, nothing sent yet: an info line (a graph's start looks like this while the clock is not up)
+    proc.wait_for_output(r'INFO.*fluoro/image: nothing for \d+\.\d s \(since the start\) although 1 publisher',
+                         timeout_s=20)
+    rng = np.random.default_rng(0)
+    sent = [0]
+
+    def send():
+        t_s = (sent[0] + 1) / 15
+        info.publish(fluoro_msgs.camera_info_msg(t_s, lateral.K, 64, 64))
+        extr.publish(fluoro_msgs.extrinsics_msg(t_s, lateral.source_mm, lateral.camera_axes))
+        image.publish(fluoro_msgs.image_msg(t_s, rng.random((64, 64)).astype(np.float32)))
+        sent[0] += 1
+        return False
+    spin_until(lambda: send() or 'fluoro/image: messages again after' in proc.output(), timeout_s=30,
+               node=ros_node, what='the note that frames returned')
+    # frames, then silence from a C-arm that stays matched: a warning naming the frames received before it
+    proc.wait_for_output(r'WARN.*fluoro/image: nothing for \d+\.\d s \(after \d+ received\) although 1 '
+                         r'publisher\(s\) are matched', timeout_s=20)
+    assert proc.alive
+    proc.stop()
+    assert re.search(r'frames predicted \(0 from two views, 0 unpaired\) of \d+ on fluoro/image', proc.output())

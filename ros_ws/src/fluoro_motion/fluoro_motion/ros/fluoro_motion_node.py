@@ -19,6 +19,7 @@ name              default               meaning
                                         ``fluoro_b/image`` of the same stamp (a second C-arm)
 ``biplane_timeout`` 0.5                 sim s without a ``fluoro_b`` frame before one view is used again
 ``threads``       1                     torch threads (the graph shares the machine's cores)
+``silence_warn``  5.0                   wall s without an image from a matched C-arm before a warning
 ================  ====================  =============================================================
 
 Topics (QoS :mod:`guidewire_common.ros.qos`): subscribes ``fluoro/image``, ``fluoro/camera_info``,
@@ -27,7 +28,10 @@ per branch, ``id`` = branch id, metres, latched) and ``fluoro_motion/diagnostics
 (``diagnostic_msgs/DiagnosticArray``, one status ``fluoro_motion: frame`` per frame, stamped like the frame,
 values ``latency_ms`` (wall time from the frame's arrival to the centerlines' publication), ``inference_ms``,
 ``frames``, ``dropped``, ``views`` (1 or 2), ``biplane_frames``, ``unpaired``). A malformed message is dropped
-with a throttled warning; the last centerlines stay.
+with a throttled warning; the last centerlines stay. An image topic whose C-arm is matched but sends nothing for
+``silence_warn`` wall seconds gets one warning (the C-arm paused, or the transport to it failed; an info line if
+no frame ever came, as at a graph's start, or in a restarted node that DDS matched but never served), and one
+note when frames return; the exit line gives the frames received per view beside those predicted.
 
 Biplane: with ``model_biplane`` the node also subscribes ``fluoro_b/image``, ``fluoro_b/camera_info`` and
 ``fluoro_b/extrinsics`` (a second ``carm_sim_node`` remapped there, ``run_graph.sh --biplane``). While that C-arm
@@ -42,8 +46,10 @@ import time
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterType
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
+from guidewire_common.core.input_watch import SilenceConfig, SilenceWatch
 from guidewire_common.ros import conversions as conv
 from guidewire_common.ros import fluoro_msgs, qos
 from guidewire_common.ros.node_util import descriptor, run_node
@@ -60,6 +66,8 @@ class _Camera:
         self.K = None               # (K, width, height) of the newest camera_info
         self.RT = None              # (R, t) of the newest extrinsics
         self.accepted: dict[int, tuple] = {}     # id(updater) -> the key it accepted
+        self.watch: SilenceWatch | None = None    # receipts of {prefix}/image against its matched C-arms
+        self.image_sub = None
 
     def key(self) -> tuple:
         return (self.K[0].tobytes(), self.K[1], self.K[2], self.RT[0].tobytes(), self.RT[1].tobytes())
@@ -84,8 +92,10 @@ class FluoroMotionNode(Node):
             'sim seconds without a fluoro_b frame after which the frames are predicted from one view', D,
             fp_range=(0.01, 60.0)))
         self.declare_parameter('threads', 1, descriptor('torch threads', N, int_range=(1, 64)))
+        self.declare_parameter('silence_warn', 5.0, descriptor(
+            'wall seconds without an image from a matched C-arm before a warning', D, fp_range=(0.1, 3600.0)))
         p = {name: self.get_parameter(name).value for name in ('anatomy', 'seed', 'model', 'model_biplane',
-                                                                 'biplane_timeout', 'threads')}
+                                                                 'biplane_timeout', 'threads', 'silence_warn')}
         self.params = p
 
         import torch
@@ -115,13 +125,18 @@ class FluoroMotionNode(Node):
         self.dropped = 0
         self.pub_centerlines = self.create_publisher(conv.MarkerArray, 'vessels/centerlines', qos.CENTERLINES)
         self.pub_diag = self.create_publisher(DiagnosticArray, 'fluoro_motion/diagnostics', qos.DIAGNOSTICS)
+        silence = SilenceConfig(warn_after_s=float(p['silence_warn']))
         for view, cam in enumerate(self._cams):
             self.create_subscription(fluoro_msgs.CameraInfo, f'{cam.prefix}/camera_info',
                                      lambda m, c=cam: self._on_info(c, m), qos.FLUORO)
             self.create_subscription(fluoro_msgs.TransformStamped, f'{cam.prefix}/extrinsics',
                                      lambda m, c=cam: self._on_extrinsics(c, m), qos.FLUORO)
-            self.create_subscription(fluoro_msgs.Image, f'{cam.prefix}/image',
-                                     self._on_image if view == 0 else self._on_image_b, qos.FLUORO)
+            cam.image_sub = self.create_subscription(fluoro_msgs.Image, f'{cam.prefix}/image',
+                                                     self._on_image if view == 0 else self._on_image_b, qos.FLUORO)
+            cam.watch = SilenceWatch(f'{cam.prefix}/image', silence, time.monotonic())
+        # wall time: a silence must be seen also when no clock drives anything
+        self.create_timer(min(1.0, silence.warn_after_s / 2), self._watch_inputs,
+                          clock=Clock(clock_type=ClockType.STEADY_TIME))
         if self.updater.outside_points:
             self.get_logger().warning(
                 f'{self.updater.outside_points} of {len(self.updater.rest_mm)} centerline points of {tree.name} lie '
@@ -130,6 +145,20 @@ class FluoroMotionNode(Node):
         self.get_logger().info(f"fluoro_motion_node ready: anatomy={tree.name} ({len(tree.branches)} branches), "
                                f"network input {w}x{h} ({self.updater.predictor.precision}), model {p['model']}"
                                + (f", biplane model {p['model_biplane']} (fluoro_b/*)" if self.biplane else ''))
+
+    def _watch_inputs(self) -> None:
+        now = time.monotonic()
+        for cam in self._cams:
+            silence = cam.watch.check(now, cam.image_sub.get_publisher_count())
+            if silence and cam.watch.received:
+                self.get_logger().warning(silence)
+            elif silence:       # nothing yet: at a graph's start the C-arm waits for the simulator's clock
+                self.get_logger().info(silence)
+
+    def _received(self, cam: _Camera) -> None:
+        note = cam.watch.on_message(time.monotonic())
+        if note:
+            self.get_logger().info(note)
 
     def _drop(self, topic: str, exc: Exception) -> None:
         self.dropped += 1
@@ -182,6 +211,7 @@ class FluoroMotionNode(Node):
 
     def _on_image(self, msg) -> None:
         arrived = time.perf_counter()
+        self._received(self._cams[0])
         frame = self._frame(msg, 0)
         if frame is None:
             return
@@ -198,6 +228,7 @@ class FluoroMotionNode(Node):
         self._predict(t_s, image, None, arrived)
 
     def _on_image_b(self, msg) -> None:
+        self._received(self._cams[1])
         frame = self._frame(msg, 1)
         if frame is None:
             return
@@ -236,8 +267,9 @@ class FluoroMotionNode(Node):
         self.pub_diag.publish(DiagnosticArray(header=conv.header(t_s, ''), status=[status]))
 
     def destroy_node(self) -> None:
+        received = ', '.join(f'{c.watch.received} on {c.prefix}/image' for c in self._cams)
         self.get_logger().info(f'fluoro_motion_node: {self.frames} frames predicted ({self.biplane_frames} from two '
-                               f'views, {self.unpaired} unpaired), {self.dropped} messages dropped')
+                               f'views, {self.unpaired} unpaired) of {received}, {self.dropped} messages dropped')
         super().destroy_node()
 
 
