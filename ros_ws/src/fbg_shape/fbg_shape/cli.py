@@ -1,4 +1,5 @@
-"""``gwnav fbg`` commands: ``eval`` (FBG shape reconstruction over simulated navigation runs, JSON + PNGs).
+"""``gwnav fbg`` commands: ``eval`` (FBG shape reconstruction over simulated navigation runs, JSON + PNGs) and
+``bench`` (reconstruction time per sample on one core, JSON).
 Heavy imports stay inside the command function so ``gwnav --help`` stays fast."""
 from __future__ import annotations
 
@@ -259,6 +260,48 @@ def cmd_eval(args) -> int:
     return 0
 
 
+def cmd_bench(args) -> int:
+    try:
+        from .core.bench import BENCH_DESIGNS, BenchConfig, pin_to_cpu
+        from .core.evaluation import RunConfig
+        cfg = BenchConfig(repeats=args.repeats, cpu=None if args.cpu < 0 else args.cpu)
+        scenes = tuple(s.strip() for s in args.scenes.split(',') if s.strip())
+        run_cfg = RunConfig(scenes=scenes, sample_every=args.sample_every, seed=args.seed, max_steps=args.max_steps)
+        cpu = pin_to_cpu(cfg.cpu)
+    except ValueError as exc:
+        return _error(str(exc))
+    from tqdm import tqdm
+
+    from .core.bench import time_design
+    from .core.evaluation import collect_samples
+    from .core.kernels import compile_kernels
+    compile_kernels()
+    t0 = time.perf_counter()
+    with tqdm(desc='simulating oracle runs', unit='step', file=sys.stderr, disable=args.no_progress) as bar:
+        samples = collect_samples(run_cfg, progress=bar)
+    if not samples:
+        return _error('the runs produced no converged sample; lower --sample-every')
+    results = []
+    with tqdm(total=len(samples) * len(BENCH_DESIGNS), desc='timing', unit='state', file=sys.stderr,
+              disable=args.no_progress) as bar:
+        for design in BENCH_DESIGNS:
+            results.append(time_design(samples, design, cfg, seed=args.seed, progress=bar))
+    res = {'cpu': cpu, 'states': len(samples), 'scenes': list(scenes), 'seed': args.seed, 'repeats': cfg.repeats,
+           'results': results, 'seconds': time.perf_counter() - t0}
+    if args.json:
+        print(json.dumps(_jsonable(res), allow_nan=False))
+        return 0
+    print(f'{len(samples)} states ({", ".join(scenes)}, seed {args.seed}), {cfg.repeats} calls each, '
+          f'CPU {cpu if cpu is not None else "any"}: median of the per-state medians (p95, max), ms')
+    for r in results:
+        d, ms = r['design'], r['reconstruct_ms']
+        lumen = (f'  lumen refined {r["lumen"]["refined_states"]}, {r["lumen"]["mean_iterations"]:.2f} iterations'
+                 if 'lumen' in r else '')
+        print(f'{d["sensor"]:>10} {d["distal_spacing_mm"]:5g} mm {d["reconstruction"]:>15}: {ms["p50"]:5.2f} '
+              f'({ms["p95"]:.2f}, {ms["max"]:.2f}) {"ok" if r["bar"]["pass"] else "over 2 ms"}{lumen}')
+    return 0
+
+
 def register_fbg(subparsers) -> None:
     p = subparsers.add_parser('fbg', help='FBG shape sensing: reconstruction accuracy',
                               description='Fibre Bragg grating shape sensing of the guidewire.')
@@ -314,3 +357,18 @@ def register_fbg(subparsers) -> None:
     e.add_argument('--no-progress', action='store_true', help='no progress bars')
     e.add_argument('--json', action='store_true', help='print one JSON object')
     e.set_defaults(func=cmd_eval)
+    b = sub.add_parser('bench', help='reconstruction time per sample on one core',
+                       description="Time the reconstruction fbg_shape_node runs per sample (the FBG array at 5 mm "
+                                   "with each reconstruction, the lumen included, and OFDR) on the wire states of "
+                                   "oracle runs: every state REPEATS times on one CPU, the per-state median, "
+                                   "summarised over the states; the bar is 2 ms on that median.")
+    b.add_argument('--scenes', default='heart,liver', help='comma-separated scenes (default heart,liver)')
+    b.add_argument('--sample-every', type=int, default=20, help='keep a state every N steps (default 20)')
+    b.add_argument('--max-steps', type=int, default=800, help='control steps per run at most (default 800)')
+    b.add_argument('--seed', type=int, default=1,
+                   help="seed of the oracle runs and the sensor noise (default 1; the evaluation's is 0)")
+    b.add_argument('--repeats', type=int, default=5, help='calls per state (default 5)')
+    b.add_argument('--cpu', type=int, default=0, help='the CPU to run on (default 0; -1: do not pin)')
+    b.add_argument('--no-progress', action='store_true', help='no progress bars')
+    b.add_argument('--json', action='store_true', help='print one JSON object')
+    b.set_defaults(func=cmd_bench)

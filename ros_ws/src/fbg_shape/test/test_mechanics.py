@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from fbg_shape.core.fibre import FibreCalibration
-from fbg_shape.core.mechanics import WIRES, MechanicsField, WireMechanics
+from fbg_shape.core.mechanics import WIRES, MechanicsField, WireMechanics, rest_profile_of_polyline
 from fbg_shape.core.reconstruct import ReconstructionConfig, ReferencePose, integrate_darboux, reconstruct_shape
 from fbg_shape.core.sensors import CALIBRATIONS, calibration_for, reconstruction_config
 from guidewire_sim.core.physics.wire import HEART_WIRE, LIVER_WIRE
@@ -192,7 +192,33 @@ def test_sensor_calibrations_match_the_simulator_presets(name):
 @pytest.mark.unit
 @pytest.mark.parametrize('name, wire', [('heart', HEART_WIRE), ('liver', LIVER_WIRE)])
 def test_wire_presets_are_the_simulators_wires(name, wire):
-    assert dataclasses.replace(WireMechanics.from_wire(wire), name=name) == WIRES[name]
+    ours, preset = WireMechanics.from_wire(wire), WIRES[name]
+    scalars = ('tip_length_mm', 'tip_curvature_per_mm', 'soft_length_mm', 'soft_stiffness_ratio')
+    assert dataclasses.replace(ours, name=name, rest_bounds_from_tip_mm=(), rest_curvature_per_mm=()) == \
+        dataclasses.replace(preset, rest_bounds_from_tip_mm=(), rest_curvature_per_mm=()), scalars
+    assert np.allclose(ours.rest_bounds_from_tip_mm, preset.rest_bounds_from_tip_mm, atol=1e-9)
+    assert np.allclose(ours.rest_curvature_per_mm, preset.rest_curvature_per_mm, atol=1e-4)
+
+
+@pytest.mark.unit
+def test_rest_profile_of_a_polyline_is_its_chord_turns():
+    """Nodes every h on a straight line then on a circle of curvature k: the chords turn by k h at every node
+    inside the arc, by k h / 2 at the node where it starts, and by nothing on the straight part; the tip's last
+    half edge carries no turn."""
+    h, k, straight, arc = 0.5, 0.3, 10, 8
+    s = h * np.arange(straight + arc + 1)
+    phi = k * np.clip(s - s[straight], 0.0, None)
+    pts = np.column_stack([np.where(phi > 0, (1 - np.cos(phi)) / k, 0.0), np.zeros_like(s),
+                           np.where(phi > 0, s[straight] + np.sin(phi) / k, s)])
+    bounds, curvature = rest_profile_of_polyline(s, pts)
+    assert np.allclose(bounds, 0.5 * h + h * np.arange(arc + 1), atol=1e-12)
+    assert np.allclose(curvature[:-1], k, atol=1e-9) and curvature[-1] == pytest.approx(0.5 * k, abs=1e-9)
+    # a field with that profile: its rest turn up to the tip is the polyline's total turn
+    wire = WireMechanics('custom', 0.0, 0.0, 0.0, 1.0, tuple(bounds), tuple(curvature))
+    field = MechanicsField(np.array([s[-1] - 20.0]), np.zeros((1, 2)), 0.0, s[-1], wire)
+    x = np.linspace(s[-1] - 10.0, s[-1], 200001)
+    turn = np.trapezoid(np.linalg.norm(field.curvature(x), axis=1), x)
+    assert turn == pytest.approx(k * h * (arc - 0.5), rel=1e-4)
 
 
 @pytest.mark.unit

@@ -303,4 +303,6 @@ def test_compiled_frame_scan_matches_the_numpy_scan():
 def test_compile_kernels_leaves_every_kernel_compiled():
     from fbg_shape.core import kernels
     kernels.compile_kernels()
-    assert kernels.frame_scan.signatures and kernels.capsule_distances.signatures
+    for kernel in (kernels.frame_scan, kernels.capsule_distances, kernels.magnus_scan, kernels.mechanics_curvature,
+                   kernels.hat_integrals, kernels.lumen_jacobian):
+        assert kernel.signatures, kernel

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .kernels import capsule_distances
+from .kernels import capsule_distances, lumen_jacobian
 from .so3 import cross
 
 #: prefilter: only segments whose box, grown by this much beyond their radius, holds a checked point
@@ -186,6 +186,21 @@ def _hinge_step(jac: np.ndarray, distance: np.ndarray, z: np.ndarray, regulariza
     return step
 
 
+def lumen_jacobian_numpy(b: np.ndarray, frames: np.ndarray, pos: np.ndarray, rows: np.ndarray,
+                         normal: np.ndarray) -> np.ndarray:
+    """:func:`.kernels.lumen_jacobian` in numpy (cumulative sums): the reference the tests compare it with."""
+    pm = 0.5 * (pos[1:] + pos[:-1])
+    jac = []
+    for axis, sign in ((1, 1.0), (0, -1.0)):        # kappa1 turns about f2, kappa2 about -f1 (omega = (-k2, k1))
+        v = sign * frames[:-1, :, axis]                                      # (N-1, 3)
+        s1 = np.concatenate([np.zeros((1, b.shape[1], 3)), np.cumsum(b[:, :, None] * v[:, None, :], axis=0)])
+        s2 = np.concatenate([np.zeros((1, b.shape[1], 3)), np.cumsum(
+            b[:, :, None] * cross(v, pm)[:, None, :], axis=0)])
+        dp = cross(s1[rows], pos[rows][:, None, :]) - s2[rows]           # (M, nz, 3)
+        jac.append(np.einsum('mzk,mk->mz', dp, normal))
+    return np.concatenate(jac, axis=1)
+
+
 def refine_in_lumen(field, reference, grid: np.ndarray, lumen: Lumen, integrate,
                     config: LumenConfig = LumenConfig(), check_from_mm: float | None = None):
     """The 'mechanics' ``field`` (a :class:`~.mechanics.MechanicsField`) refined so that the wire integrated
@@ -206,7 +221,7 @@ def refine_in_lumen(field, reference, grid: np.ndarray, lumen: Lumen, integrate,
     # everything here integrates on the checked points, knots and breakpoints (steps <= check_step_mm: the
     # 4th-order Magnus steps are exact to ~1e-3 mm there); the caller integrates the result on its own grid
     grid = np.unique(np.concatenate([[s0, tip], check_arcs, knots[(knots > s0) & (knots < tip)],
-                                     [b for b in (field.tip_start, field.soft_start) if s0 < b < tip]]))
+                                     [b for b in field.fixed_breakpoints if s0 < b < tip]]))
     check = np.searchsorted(grid, check_arcs - 1e-9)
     pos, frames = integrate(field, grid, reference)
     sd, normal, reachable = lumen.signed_distance(pos[check], near_mm=_REACH_MM)
@@ -253,17 +268,7 @@ def refine_in_lumen(field, reference, grid: np.ndarray, lumen: Lumen, integrate,
         # the points that may touch the wall after the step (not only those outside now)
         close = sd + config.margin_mm > -_NEAR_WALL_MM
         # 2. d(d_j)/dz: a rotation of step i (world vector v_i per unit curvature) moves p_j by v_i x (p_j - pm_i)
-        pm = 0.5 * (pos[1:] + pos[:-1])
-        rows = check[close]
-        jac = []
-        for axis, sign in ((1, 1.0), (0, -1.0)):        # kappa1 turns about f2, kappa2 about -f1 (omega = (-k2, k1))
-            v = sign * frames[:-1, :, axis]                                  # (N-1, 3)
-            s1 = np.concatenate([np.zeros((1, nz, 3)), np.cumsum(b[:, :, None] * v[:, None, :], axis=0)])
-            s2 = np.concatenate([np.zeros((1, nz, 3)), np.cumsum(
-                b[:, :, None] * cross(v, pm)[:, None, :], axis=0)])
-            dp = cross(s1[rows], pos[rows][:, None, :]) - s2[rows]       # (M, nz, 3)
-            jac.append(np.einsum('mzk,mk->mz', dp, normal[close]))
-        jac = np.concatenate(jac, axis=1)                                    # (M, 2 nz): kappa1 block, kappa2 block
+        jac = lumen_jacobian(b, frames, pos, check[close], np.ascontiguousarray(normal[close]))   # (M, 2 nz)
         zf = np.concatenate([z[:, 0], z[:, 1]])
         step = _hinge_step(jac, sd[close] + config.margin_mm, zf, config.regularization)
         for _ in range(4):                  # backtrack if the linear model was too optimistic

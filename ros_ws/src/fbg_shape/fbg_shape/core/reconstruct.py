@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .fibre import FibreCalibration, GratingFit, fit_gratings
-from .kernels import frame_scan
+from .kernels import frame_scan, magnus_scan
 from .lumen import Lumen, LumenConfig, LumenFit, refine_in_lumen
 from .mechanics import MechanicsField, WireMechanics
 from .so3 import cross, exp_map, exp_map_tangent, quat_from_rotvec, quat_prefix_products, quat_to_matrix
@@ -152,12 +152,17 @@ class DarbouxField:
         return np.column_stack([np.interp(s, self.s, self.omega[:, k]) for k in range(3)])
 
 
+def _magnus_points(s0: np.ndarray, h: np.ndarray) -> np.ndarray:
+    """(4N,) where a step's omega is needed: its two Gauss points, and the half-way points used for the
+    tangents there."""
+    return np.concatenate([s0 + _GAUSS[0] * h, s0 + _GAUSS[1] * h, s0 + 0.5 * _GAUSS[0] * h,
+                           s0 + 0.5 * _GAUSS[1] * h])
+
+
 def _magnus(darboux, s0: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Magnus rotation vectors (N, 3) and body-frame displacements (N, 3) of steps of length h (N,) from s0."""
     n = len(s0)
-    # omega at the two Gauss points and at the half-way points used for the tangents there, in one call
-    w = darboux(np.concatenate([s0 + _GAUSS[0] * h, s0 + _GAUSS[1] * h, s0 + 0.5 * _GAUSS[0] * h,
-                                s0 + 0.5 * _GAUSS[1] * h]))
+    w = darboux(_magnus_points(s0, h))            # omega at every point a step needs, in one call
     w1, w2, wh1, wh2 = w[:n], w[n:2 * n], w[2 * n:3 * n], w[3 * n:]
     hh = h[:, None]
     theta = 0.5 * hh * (w1 + w2) + _MAGNUS_COMMUTATOR * hh * hh * cross(w1, w2)
@@ -173,14 +178,31 @@ def _increments(darboux, s0: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, np.
     return exp_map(theta), disp
 
 
-def integrate_darboux(darboux, grid_mm: np.ndarray, reference: ReferencePose) -> tuple[np.ndarray, np.ndarray]:
-    """Positions (N, 3) and frames (N, 3, 3) on ``grid_mm`` (N,), increasing, starting at the reference arc
-    length, for a body Darboux field ``darboux(s) -> (len(s), 3)``."""
+def _check_grid(grid_mm, reference: ReferencePose) -> np.ndarray:
     grid = np.asarray(grid_mm, float)
     if grid.ndim != 1 or len(grid) < 2 or np.any(np.diff(grid) <= 0):
         raise ValueError('integration grid must be strictly increasing with at least 2 points')
     if abs(grid[0] - reference.arc_length_mm) > 1e-9:
         raise ValueError('integration grid must start at the reference arc length')
+    return grid
+
+
+def integrate_darboux(darboux, grid_mm: np.ndarray, reference: ReferencePose) -> tuple[np.ndarray, np.ndarray]:
+    """Positions (N, 3) and frames (N, 3, 3) on ``grid_mm`` (N,), increasing, starting at the reference arc
+    length, for a body Darboux field ``darboux(s) -> (len(s), 3)``: the field once on every point the steps
+    need, then the Magnus steps and the frame scan in one compiled pass (:func:`.kernels.magnus_scan`;
+    :func:`integrate_darboux_numpy` is the same in numpy)."""
+    grid = _check_grid(grid_mm, reference)
+    h = np.diff(grid)
+    w = np.ascontiguousarray(darboux(_magnus_points(grid[:-1], h)), dtype=float)
+    frames, pos = magnus_scan(h, w, np.ascontiguousarray(reference.frame, dtype=float),
+                              np.ascontiguousarray(reference.position_mm, dtype=float))
+    return pos, frames
+
+
+def integrate_darboux_numpy(darboux, grid_mm: np.ndarray, reference: ReferencePose) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`integrate_darboux` in numpy but for the frame scan: the reference the tests compare it with."""
+    grid = _check_grid(grid_mm, reference)
     theta, disp = _magnus(darboux, grid[:-1], np.diff(grid))
     # F_k = F_ref R(theta_0) ... R(theta_{k-1}), x_{k+1} = x_k + F_k d_k: one compiled pass
     frames, pos = frame_scan(quat_from_rotvec(theta), np.ascontiguousarray(reference.frame, dtype=float),
