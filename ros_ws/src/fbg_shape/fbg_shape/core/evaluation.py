@@ -50,6 +50,9 @@ SENSOR_BARS = {
              'limits': {('tip_error_mm', 'max'): 0.5}},
 }
 RECONSTRUCTION_MS_BAR = 2.0
+#: calls timed per state and design (their median is the state's time: one call alone is noisy on a shared
+#: machine); ``gwnav fbg bench`` times more calls on one pinned CPU
+TIMING_REPEATS = 3
 #: the policy runs whose wire states join the oracle's (heart, beating, centerlines updated, the main job's
 #: driver); their seed is not Table I's (0)
 POLICY_RUNS = {'anatomy': 'heart', 'condition': 'dynamic-update', 'driver': 'retry-search-short-transit',
@@ -318,13 +321,16 @@ def evaluate_sample(sample: WireSample, sensor, design: FibreDesign) -> dict:
     extra = np.concatenate([pts['nodes'], [pts['last_edge_middle'], pts['tip_middle']]])
     calibration = FibreCalibration.from_layout(sensor.layout)
     config = design.reconstruction_config(sample.wire)
-    t0 = time.perf_counter()          # the call a node makes (no extra output points)
     lumen = sample.lumen if design.lumen else None
     if design.lumen and lumen is None:
         raise ValueError('the lumen design needs samples with their vessels (WireSample.lumen)')
-    reconstruct_shape(meas.wavelength_shift_pm, meas.arc_length_mm, calibration, ref, meas.tip_arc_length_mm, config,
-                      lumen=lumen)
-    elapsed_ms = 1e3 * (time.perf_counter() - t0)
+    times = []
+    for _ in range(TIMING_REPEATS):   # the call a node makes (no extra output points); the median of a few
+        t0 = time.perf_counter()
+        reconstruct_shape(meas.wavelength_shift_pm, meas.arc_length_mm, calibration, ref, meas.tip_arc_length_mm,
+                          config, lumen=lumen)
+        times.append(1e3 * (time.perf_counter() - t0))
+    elapsed_ms = float(np.median(times))
     est = reconstruct_shape(meas.wavelength_shift_pm, meas.arc_length_mm, calibration, ref, meas.tip_arc_length_mm,
                             config, output_arc_mm=extra, lumen=lumen)
     out = _errors(sample, est.position_at(pts['nodes']), est.tangent_at([pts['last_edge_middle']])[0],
