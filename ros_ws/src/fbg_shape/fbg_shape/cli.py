@@ -274,8 +274,6 @@ def cmd_bench(args) -> int:
 
     from .core.bench import time_design
     from .core.evaluation import collect_samples
-    from .core.kernels import compile_kernels
-    compile_kernels()
     t0 = time.perf_counter()
     with tqdm(desc='simulating oracle runs', unit='step', file=sys.stderr, disable=args.no_progress) as bar:
         samples = collect_samples(run_cfg, progress=bar)

@@ -8,14 +8,11 @@ the bar (:data:`.evaluation.RECONSTRUCTION_MS_BAR`, 2 ms) is on the median over 
 from __future__ import annotations
 
 import os
-import time
 from dataclasses import dataclass
 
 import numpy as np
 
-from .evaluation import RECONSTRUCTION_MS_BAR, FibreDesign, WireSample, summarize
-from .fibre import FibreCalibration
-from .reconstruct import ReferencePose, reconstruct_shape
+from .evaluation import RECONSTRUCTION_MS_BAR, FibreDesign, WireSample, node_call, summarize, time_reconstruction
 
 #: the timed designs: the FBG array of the bar (5 mm, 1 pm) with each reconstruction, and OFDR (0.65 mm, 2 ue)
 BENCH_DESIGNS = (
@@ -53,18 +50,14 @@ def pin_to_cpu(cpu: int | None) -> int | None:
 
 
 def _calls(samples: list[WireSample], design: FibreDesign, seed: int) -> list[tuple]:
-    """The arguments of the node's call for every state, measured with the design's sensor."""
+    """(arguments, lumen) of the node's call for every state, measured with the design's sensor."""
     sensors: dict = {}
     calls = []
     for smp in samples:
         if smp.scene not in sensors:
             sensors[smp.scene] = design.make_sensor(smp.wire, seed)
-        sensor = sensors[smp.scene]
-        meas = sensor.measure(smp.state)
-        ref = ReferencePose(meas.reference_arc_length_mm, meas.reference_position_mm, meas.reference_frame)
-        calls.append(((meas.wavelength_shift_pm, meas.arc_length_mm, FibreCalibration.from_layout(sensor.layout),
-                       ref, meas.tip_arc_length_mm, design.reconstruction_config(smp.wire)),
-                      smp.lumen if design.lumen else None))
+        _, args, lumen = node_call(smp, sensors[smp.scene], design)
+        calls.append((args, lumen))
     return calls
 
 
@@ -75,15 +68,10 @@ def time_design(samples: list[WireSample], design: FibreDesign, config: BenchCon
     calls = _calls(samples, design, seed)
     if not calls:
         raise ValueError('no wire states to time')
-    args, lumen = calls[0]
-    reconstruct_shape(*args, lumen=lumen)           # compiled kernels loaded before the clock runs
+    time_reconstruction(*calls[0], 1)               # compiled kernels loaded before the clock runs
     per_state, iterations = [], []
     for args, lumen in calls:
-        times = []
-        for _ in range(config.repeats):
-            t0 = time.perf_counter()
-            est = reconstruct_shape(*args, lumen=lumen)
-            times.append(1e3 * (time.perf_counter() - t0))
+        times, est = time_reconstruction(args, lumen, config.repeats)
         per_state.append(float(np.median(times)))
         if est.lumen_fit is not None:
             iterations.append(est.lumen_fit.iterations)

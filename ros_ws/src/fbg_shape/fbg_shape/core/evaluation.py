@@ -310,47 +310,54 @@ def _truth(sample: WireSample, shape, points: dict):
     return pos[:m], frames[m][:, 2], bend, frames[:m]
 
 
-def evaluate_sample(sample: WireSample, sensor, design: FibreDesign) -> dict:
-    """Errors of one reconstruction (and the per-node errors ``node_errors_mm`` at ``node_arc_mm`` from the
-    reference) of one state measured by ``sensor`` (an ``FbgSensor`` for the sample's wire)."""
-    st = sample.state
-    meas = sensor.measure(st)
-    shape = sensor.shape(st)
-    ref = ReferencePose(meas.reference_arc_length_mm, meas.reference_position_mm, meas.reference_frame)
-    pts = _comparison_points(sample, ref.arc_length_mm)
-    extra = np.concatenate([pts['nodes'], [pts['last_edge_middle'], pts['tip_middle']]])
-    calibration = FibreCalibration.from_layout(sensor.layout)
-    config = design.reconstruction_config(sample.wire)
+def node_call(sample: WireSample, sensor, design: FibreDesign) -> tuple:
+    """One state measured by ``sensor`` and the reconstruction ``fbg_shape_node`` runs on it: (the
+    measurement, the positional arguments of ``reconstruct_shape``, the lumen or None)."""
+    meas = sensor.measure(sample.state)
     lumen = sample.lumen if design.lumen else None
     if design.lumen and lumen is None:
         raise ValueError('the lumen design needs samples with their vessels (WireSample.lumen)')
+    ref = ReferencePose(meas.reference_arc_length_mm, meas.reference_position_mm, meas.reference_frame)
+    args = (meas.wavelength_shift_pm, meas.arc_length_mm, FibreCalibration.from_layout(sensor.layout), ref,
+            meas.tip_arc_length_mm, design.reconstruction_config(sample.wire))
+    return meas, args, lumen
+
+
+def time_reconstruction(args: tuple, lumen, repeats: int) -> tuple[list[float], object]:
+    """``repeats`` timed calls ``reconstruct_shape(*args, lumen=lumen)`` (the node's call: no extra output
+    points): the times (ms) and the last estimate."""
     times = []
-    for _ in range(TIMING_REPEATS):   # the call a node makes (no extra output points); the median of a few
+    for _ in range(repeats):
         t0 = time.perf_counter()
-        reconstruct_shape(meas.wavelength_shift_pm, meas.arc_length_mm, calibration, ref, meas.tip_arc_length_mm,
-                          config, lumen=lumen)
+        est = reconstruct_shape(*args, lumen=lumen)
         times.append(1e3 * (time.perf_counter() - t0))
-    elapsed_ms = float(np.median(times))
-    est = reconstruct_shape(meas.wavelength_shift_pm, meas.arc_length_mm, calibration, ref, meas.tip_arc_length_mm,
-                            config, output_arc_mm=extra, lumen=lumen)
+    return times, est
+
+
+def evaluate_sample(sample: WireSample, sensor, design: FibreDesign) -> dict:
+    """Errors of one reconstruction (and the per-node errors ``node_errors_mm`` at ``node_arc_mm`` from the
+    reference) of one state measured by ``sensor`` (an ``FbgSensor`` for the sample's wire)."""
+    meas, args, lumen = node_call(sample, sensor, design)
+    ref = args[3]
+    shape = sensor.shape(sample.state)
+    pts = _comparison_points(sample, ref.arc_length_mm)
+    extra = np.concatenate([pts['nodes'], [pts['last_edge_middle'], pts['tip_middle']]])
+    times, _ = time_reconstruction(args, lumen, TIMING_REPEATS)     # the median of a few: one call is noisy
+    est = reconstruct_shape(*args, output_arc_mm=extra, lumen=lumen)
     out = _errors(sample, est.position_at(pts['nodes']), est.tangent_at([pts['last_edge_middle']])[0],
                   est.curvature_vector_at([pts['tip_middle']])[0], _truth(sample, shape, pts))
     out['node_arc_mm'] = pts['nodes'] - ref.arc_length_mm
     out['max_node_turn_deg'] = max_node_turn_deg(shape)
     out['dropped_gratings'] = len(est.dropped_gratings)
     out['max_strain'] = float(np.abs(meas.strain).max())
-    out['reconstruct_ms'] = elapsed_ms
+    out['reconstruct_ms'] = float(np.median(times))
     return out
 
 
 def reconstruct_sample(sample: WireSample, design: FibreDesign, seed: int = 0):
     """The :class:`ShapeEstimate` of one state measured with a fresh sensor of ``design``."""
-    sensor = design.make_sensor(sample.wire, seed)
-    meas = sensor.measure(sample.state)
-    ref = ReferencePose(meas.reference_arc_length_mm, meas.reference_position_mm, meas.reference_frame)
-    return reconstruct_shape(meas.wavelength_shift_pm, meas.arc_length_mm, FibreCalibration.from_layout(sensor.layout),
-                             ref, meas.tip_arc_length_mm, design.reconstruction_config(sample.wire),
-                             lumen=sample.lumen if design.lumen else None)
+    _, args, lumen = node_call(sample, design.make_sensor(sample.wire, seed), design)
+    return reconstruct_shape(*args, lumen=lumen)
 
 
 def floor_sample(sample: WireSample, sensor) -> dict:

@@ -11,6 +11,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from .so3 import SMALL_ANGLE
+
 
 @njit(cache=True)
 def frame_scan(q: np.ndarray, frame0: np.ndarray, position0: np.ndarray, displacement: np.ndarray):
@@ -76,10 +78,11 @@ def capsule_distances(p: np.ndarray, a: np.ndarray, ab: np.ndarray, len2: np.nda
     return best, normal, per_segment
 
 
-#: the Gauss points of a step and the Magnus commutator coefficient (``reconstruct._magnus``, its numpy twin)
-_G0, _G1 = 0.5 - np.sqrt(3.0) / 6.0, 0.5 + np.sqrt(3.0) / 6.0
-_COMMUTATOR = np.sqrt(3.0) / 12.0
-_SMALL_ANGLE = 1e-4         # so3._SMALL_ANGLE: below it the series forms of the Rodrigues coefficients
+#: the 2-point Gauss points of a step (fractions of its length) and the coefficient of the 4th-order Magnus
+#: commutator term: :func:`magnus_scan` and its numpy twin ``reconstruct._magnus`` share them
+GAUSS_POINTS = (0.5 - np.sqrt(3.0) / 6.0, 0.5 + np.sqrt(3.0) / 6.0)
+MAGNUS_COMMUTATOR = np.sqrt(3.0) / 12.0
+_G0, _G1 = GAUSS_POINTS
 
 
 @njit(cache=True)
@@ -87,7 +90,7 @@ def _rodrigues_tangent(x: float, y: float, z: float):
     """exp([v]x) e3 of the rotation vector v = (x, y, z) (``so3.exp_map_tangent`` for one vector)."""
     th2 = x * x + y * y + z * z
     th = np.sqrt(th2)
-    if th < _SMALL_ANGLE:
+    if th < SMALL_ANGLE:
         a = 1.0 - th2 / 6.0 + th2 * th2 / 120.0
         b = 0.5 - th2 / 24.0 + th2 * th2 / 720.0
     else:
@@ -110,12 +113,12 @@ def magnus_scan(h: np.ndarray, w: np.ndarray, frame0: np.ndarray, position0: np.
         hk = h[k]
         a1, a2, a3 = w[k, 0], w[k, 1], w[k, 2]
         b1, b2, b3 = w[n + k, 0], w[n + k, 1], w[n + k, 2]
-        c = _COMMUTATOR * hk * hk
+        c = MAGNUS_COMMUTATOR * hk * hk
         tx = 0.5 * hk * (a1 + b1) + c * (a2 * b3 - a3 * b2)
         ty = 0.5 * hk * (a2 + b2) + c * (a3 * b1 - a1 * b3)
         tz = 0.5 * hk * (a3 + b3) + c * (a1 * b2 - a2 * b1)
         th = np.sqrt(tx * tx + ty * ty + tz * tz)
-        s = 0.5 - th * th / 48.0 if th < _SMALL_ANGLE else np.sin(0.5 * th) / th
+        s = 0.5 - th * th / 48.0 if th < SMALL_ANGLE else np.sin(0.5 * th) / th
         q[k, 0], q[k, 1], q[k, 2], q[k, 3] = np.cos(0.5 * th), s * tx, s * ty, s * tz
         g0, g1 = _G0 * hk, _G1 * hk
         u1 = _rodrigues_tangent(g0 * w[2 * n + k, 0], g0 * w[2 * n + k, 1], g0 * w[2 * n + k, 2])

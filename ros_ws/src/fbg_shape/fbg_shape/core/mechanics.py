@@ -116,9 +116,8 @@ class WireMechanics:
             first = int(np.argmax(ei <= ei.min() * (1 + 1e-12)))
             if wire.soft_length_mm > 0 and first > 0:
                 soft = float(d.s[-1] - 0.5 * (d.s[first - 1] + d.s[first]))
-            if wire.tip_length_mm > 0 and wire.tip_curvature_per_mm > 0:
-                b, k = rest_profile_of_polyline(np.asarray(d.s, float), np.asarray(d.rest_x, float))
-                bounds, curvature = tuple(float(v) for v in b), tuple(float(v) for v in k)
+            b, k = rest_profile_of_polyline(np.asarray(d.s, float), np.asarray(d.rest_x, float))
+            bounds, curvature = tuple(float(v) for v in b), tuple(float(v) for v in k)
         return cls(name, float(wire.tip_length_mm), float(wire.tip_curvature_per_mm), soft,
                    float(wire.soft_young_modulus_mpa) / float(wire.young_modulus_mpa), bounds, curvature)
 
@@ -209,7 +208,6 @@ class MechanicsField:
         self.rest_arc_mm = self.s_tip - bounds[::-1]
         self._rest = np.ascontiguousarray(rest[::-1])
         self._rest_integral = np.concatenate([[0.0], np.cumsum(self._rest * np.diff(self.rest_arc_mm))])
-        self.tip_start = float(self.rest_arc_mm[0])
         self.soft_start = self.s_tip - wire.soft_length_mm
         self.k0 = float(rest.max())
         self.soft_compliance = 1.0 / wire.soft_stiffness_ratio
@@ -227,7 +225,6 @@ class MechanicsField:
         f = rest_mean / self.k0 if self.k0 > 0 else np.zeros(len(s))
         soft = np.where(point, (s >= self.soft_start).astype(float),
                         _overlap(lo, hi, self.soft_start, math.inf) / safe)
-        f = f * (self.k0 > 0)
         cbar = 1.0 + (self.soft_compliance - 1.0) * soft        # mean compliance over each grating
         on_tip = f > 0
         # step 2: the tip's bend direction from what the moment interpolated to the free end leaves unexplained

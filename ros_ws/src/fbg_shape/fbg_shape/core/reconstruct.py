@@ -26,6 +26,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .fibre import FibreCalibration, GratingFit, fit_gratings
+from .kernels import GAUSS_POINTS as _GAUSS
+from .kernels import MAGNUS_COMMUTATOR as _MAGNUS_COMMUTATOR
 from .kernels import frame_scan, magnus_scan
 from .lumen import Lumen, LumenConfig, LumenFit, refine_in_lumen
 from .mechanics import MechanicsField, WireMechanics
@@ -33,8 +35,6 @@ from .so3 import cross, exp_map, exp_map_tangent, quat_from_rotvec, quat_prefix_
 
 log = logging.getLogger(__name__)
 
-_GAUSS = (0.5 - math.sqrt(3.0) / 6.0, 0.5 + math.sqrt(3.0) / 6.0)
-_MAGNUS_COMMUTATOR = math.sqrt(3.0) / 12.0
 #: the reference frame must be a rotation to this accuracy (|F^T F - I|, det F > 0)
 FRAME_ORTHONORMAL_TOL = 1e-6
 INTERPOLATIONS = ('linear', 'cubic', 'nearest')

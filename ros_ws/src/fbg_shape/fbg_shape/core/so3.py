@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 
 #: below this angle (rad) the series forms of the Rodrigues coefficients are used
-_SMALL_ANGLE = 1e-4
+SMALL_ANGLE = 1e-4
 
 
 def hat(v: np.ndarray) -> np.ndarray:
@@ -20,7 +20,7 @@ def exp_map(v: np.ndarray) -> np.ndarray:
     """(N, 3, 3) rotations exp([v]x) of rotation vectors (N, 3) (Rodrigues' formula)."""
     v = np.asarray(v, float)
     th = np.linalg.norm(v, axis=1)
-    small = th < _SMALL_ANGLE
+    small = th < SMALL_ANGLE
     ths = np.where(small, 1.0, th)
     th2 = th * th
     a = np.where(small, 1.0 - th2 / 6.0 + th2 * th2 / 120.0, np.sin(ths) / ths)
@@ -35,7 +35,7 @@ def exp_map_tangent(v: np.ndarray) -> np.ndarray:
     v = np.asarray(v, float)
     th2 = (v * v).sum(1)
     th = np.sqrt(th2)
-    small = th < _SMALL_ANGLE
+    small = th < SMALL_ANGLE
     ths = np.where(small, 1.0, th)
     a = np.where(small, 1.0 - th2 / 6.0 + th2 * th2 / 120.0, np.sin(ths) / ths)
     b = np.where(small, 0.5 - th2 / 24.0 + th2 * th2 / 720.0, (1.0 - np.cos(ths)) / (ths * ths))
@@ -56,7 +56,7 @@ def quat_from_rotvec(v: np.ndarray) -> np.ndarray:
     v = np.asarray(v, float)
     th = np.sqrt((v * v).sum(1))
     half = 0.5 * th
-    small = th < _SMALL_ANGLE
+    small = th < SMALL_ANGLE
     s = np.where(small, 0.5 - th * th / 48.0, np.sin(half) / np.where(small, 1.0, th))
     return np.column_stack([np.cos(half), s[:, None] * v])
 
