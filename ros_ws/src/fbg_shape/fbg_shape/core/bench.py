@@ -1,9 +1,9 @@
 """Reconstruction time per sample (``gwnav fbg bench``): the call ``fbg_shape_node`` makes per FBG sample
 (``reconstruct_shape``, with the lumen where the design has it), timed on simulated wire states.
 
-The evaluation (:mod:`.evaluation`) times each state once, beside its other work; this times each state
-``repeats`` times in a row on one core and keeps the per-state median, so that a figure is not one noisy pass:
-the bar (:data:`.evaluation.RECONSTRUCTION_MS_BAR`, 2 ms) is on the median over the states.
+The evaluation (:mod:`.evaluation`) times each state with a few calls, beside its other work; this times each
+state ``repeats`` times in a row on one pinned CPU and keeps the per-state median: the bar
+(:data:`.evaluation.RECONSTRUCTION_MS_BAR`, 2 ms) is on the median over the states.
 """
 from __future__ import annotations
 
