@@ -16,7 +16,8 @@
 #      carm_sim_node       binning:=2 (128 x 128 32FC1 frames = the motion network's input), 15 Hz of sim time
 #      nav_policy_node     the shipped policy on the simulator's truth (tip_shape:=shape_truth,
 #                          centerlines:=centerlines_truth): it drives the wire; its commands are not recorded
-#      guidewire_sim_node  liver, breathing, FBG on, episode 0 from sim time 0 (started last: it is the clock)
+#      guidewire_sim_node  liver, breathing, FBG on (the dense legacy-dense fibre, which tests/test_replay.py
+#                          pins fbg_shape_node to), episode 0 from sim time 0 (started last: it is the clock)
 #    and records with `gwnav bag record` the device and truth topics (TOPICS below) into a raw bag.
 # 2. Writes DIR from the raw bag: the same topics, QoS profiles, definitions and serialized bytes (nothing is
 #    re-encoded); the messages of S s of sim time from the first step at which every topic has begun (the
@@ -109,7 +110,7 @@ wait_ready nav_policy_node
 rec=$!
 pids+=($rec)
 sleep 8      # the recorder's interpreter start (under load); step 2 trims to the steps every topic has
-start guidewire_sim_node -p "rate_factor:=$rate_factor"; wait_ready guidewire_sim_node
+start guidewire_sim_node -p "rate_factor:=$rate_factor" -p fbg_sensor:=legacy-dense; wait_ready guidewire_sim_node
 if ! wait "$rec"; then echo "record_reference_bag: the recorder failed:" >&2; cat "$logs/bag_record.log" >&2; exit 1; fi
 cat "$logs/bag_record.log"
 grep -h "episode" "$logs/guidewire_sim_node.log" | sed 's/^/  /' || true

@@ -53,6 +53,10 @@ def graph(start_process, ros_node, tmp_path):
     return g
 
 
+def _stamp_s(msg) -> float:
+    return msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+
+
 def _values(msgs, key='state'):
     return [kv.value for m in msgs for s in m.status for kv in s.values if kv.key == key]
 
@@ -77,9 +81,14 @@ def test_every_node_killed_and_restarted_mid_episode(graph):
     n = len(g.got['device'])
     spin_until(lambda: 'watchdog' in _values(g.got['device'][n:]), timeout_s=20, node=g.node,
                what='the device watchdog while the controller is gone')
-    j = len(g.got['joints'])
-    spin_until(lambda: len(g.got['joints']) > j + 20, timeout_s=10, node=g.node, what='joint states')
-    assert all(js.velocity[0] == 0.0 for js in g.got['joints'][j:]), 'the wire moved without a controller'
+    # judged by the stamps (sim time): joint states published before the watchdog may still be in flight
+    # (a loaded machine delivers them after the diagnostic); every step after it has zero velocity
+    watchdog_s = min(_stamp_s(m) for m in g.got['device'][n:] if 'watchdog' in _values([m]))
+    spin_until(lambda: sum(_stamp_s(js) > watchdog_s for js in g.got['joints']) > 20, timeout_s=10, node=g.node,
+               what='joint states after the watchdog')
+    after = [js for js in g.got['joints'] if _stamp_s(js) > watchdog_s]
+    assert all(js.velocity[0] == 0.0 and js.velocity[1] == 0.0 for js in after), \
+        'the wire moved without a controller'
     c = len(g.got['commands'])
     g.start('nav_policy_node')
     spin_until(lambda: len(_moving(g, c)) > 20, timeout_s=60, node=g.node, what='commands after the restart')

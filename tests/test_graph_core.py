@@ -5,6 +5,7 @@ reference, the run plan of each option, and the monitor's stamp reading."""
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -177,7 +178,7 @@ def test_shape_from_the_introducer_pose_matches_the_simulators_reference():
     sim.reset(0.7)
     for _ in range(250):
         sim.step(15.0, 1.0)
-    layout = sensor_config('legacy-dense').layout()          # the graph's default sensor
+    layout = sensor_config('legacy-dense').layout()   # dense: the check is the stream's geometry, not the fibre
     m = FbgSensor(layout, scene.wire, SensorConfig(noise_pm=0.0, drift_std_k=0.0, seed=0)).measure(sim.state)
     cal = FibreCalibration.from_layout(layout)
     own = reconstruct_shape(m.wavelength_shift_pm, m.arc_length_mm, cal,
@@ -254,7 +255,8 @@ def test_plan_of_each_condition(kw, nodes, remaps, motion):
 @pytest.mark.parametrize('kw, match', [
     (dict(anatomy='kidney'), 'anatomy'), (dict(condition='fast'), 'condition'), (dict(rate_factor=0.0), 'rate'),
     (dict(anatomy='/nonexistent/tree.json'), 'does not exist'), (dict(catch_up_backlog_s=float('nan')), 'backlog'),
-    (dict(catch_up_backlog_s=11.0), 'backlog'),
+    (dict(catch_up_backlog_s=11.0), 'backlog'), (dict(fbg_sensor='fbg'), 'fbg sensor'),
+    (dict(fbg_reconstruction='spline'), 'fbg reconstruction'),
 ])
 def test_bad_options_are_refused(kw, match):
     from guidewire_bringup.core.graph_scenario import GraphOptions, ScenarioError
@@ -285,6 +287,51 @@ def test_biplane_plan_adds_a_second_carm_on_fluoro_b_and_the_biplane_network(tmp
     assert 'carm_b_sim_node' not in plan_graph(GraphOptions()).nodes
     with pytest.raises(ScenarioError, match='predicted centerlines'):
         plan_graph(GraphOptions(biplane=True, centerlines='truth'))
+
+
+@pytest.mark.parametrize('sensor', ['fbg-array', 'ofdr', 'legacy-dense'])
+def test_fbg_sensor_option_sets_the_simulated_fibre_and_the_shape_nodes_calibration_together(sensor):
+    from guidewire_bringup.core.graph_scenario import GraphOptions, plan_graph
+    for anatomy in ('liver', 'heart', 'ybif'):
+        plan = plan_graph(GraphOptions(anatomy=anatomy, fbg_sensor=sensor, fbg_reconstruction='mechanics'))
+        shape = plan.params['fbg_shape_node']
+        assert plan.params['guidewire_sim_node']['fbg_sensor'] == shape['sensor'] == sensor
+        assert shape['reconstruction'] == 'mechanics'
+    default = plan_graph(GraphOptions())
+    assert default.params['fbg_shape_node']['sensor'] == default.params['guidewire_sim_node']['fbg_sensor']
+
+
+def test_a_scenario_file_whose_fibres_differ_is_refused(monkeypatch):
+    from guidewire_bringup.core import graph_scenario as gs
+    files = gs.scenario_defaults('liver')
+    files['fbg_shape_node']['sensor'] = 'ofdr' if files['guidewire_sim_node']['fbg_sensor'] != 'ofdr' else 'fbg-array'
+    monkeypatch.setattr(gs, 'scenario_defaults', lambda anatomy: files)
+    with pytest.raises(gs.ScenarioError, match='differ'):
+        gs.plan_graph(gs.GraphOptions())
+    assert gs.plan_graph(gs.GraphOptions(fbg_sensor='ofdr')).params['fbg_shape_node']['sensor'] == 'ofdr'
+
+
+def test_the_shape_nodes_wire_is_the_simulators(tmp_path):
+    """The mechanics model needs the simulated wire: a named scene's (its scenario file), a file's by its root
+    diameter (this validation tree's 6.8 mm root takes the liver wire; the Y's file the heart wire)."""
+    from guidewire_bringup.core.graph_scenario import GraphOptions, ScenarioError, plan_graph
+    from guidewire_sim.core.scenes import SCENE_WIRE
+    for name, wire in SCENE_WIRE.items():
+        assert plan_graph(GraphOptions(anatomy=name, condition='static')).params['fbg_shape_node']['wire'] == wire
+    wide = (Path(__file__).resolve().parents[1] / 'docs' / 'results' / 'learned_insertion' / 'old_generator'
+            / 'random-validation-9.json')
+    assert plan_graph(GraphOptions(anatomy=str(wide), condition='static')).params['fbg_shape_node']['wire'] == 'liver'
+    broken = tmp_path / 'tree.json'
+    broken.write_text('{"format": "guidewire-anatomy/1", "branches": ')
+    with pytest.raises(ScenarioError, match='cannot choose the wire'):
+        plan_graph(GraphOptions(anatomy=str(broken), condition='static'))
+
+
+def test_the_plans_fibre_names_are_the_packages():
+    from fbg_shape.core.reconstruct import METHODS
+    from guidewire_bringup.core.graph_scenario import FBG_RECONSTRUCTIONS, FBG_SENSORS
+    from guidewire_sim.core.sensors.models import SENSORS
+    assert set(FBG_SENSORS) == set(SENSORS) and set(FBG_RECONSTRUCTIONS) == set(METHODS)
 
 
 # ------------------------------------------------------------------------------------------------ monitor

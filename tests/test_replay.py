@@ -39,6 +39,8 @@ import yaml
 ROOT = Path(__file__).resolve().parents[1]
 BAG = ROOT / 'tests' / 'data' / 'bags' / 'liver_reference'
 PARAMS = ROOT / 'ros_ws' / 'src' / 'guidewire_bringup' / 'guidewire_bringup' / 'config' / 'liver.yaml'
+#: the fibre the bag was recorded with (tests/data/bags/README.md): the dense 4-core one of the first evaluation
+BAG_FIBRE = ('-p', 'sensor:=legacy-dense', '-p', 'reconstruction:=interpolation')
 GWNAV = [sys.executable, '-m', 'guidewire_bringup.cli']
 NODE_READY_S = 240.0        # node start on a loaded 2-core machine (torch, the CT-based liver tree)
 MAX_BAG_BYTES = 5_000_000
@@ -339,9 +341,10 @@ def test_fbg_shape_replay_tip_error_below_half_a_millimetre(start_process, ros_n
     from guidewire_common.ros import qos
     from nav_policy.ros.conversions import shape_mm
 
-    good = start_node(start_process, domain, 'fbg_shape_node', '--params-file', str(PARAMS), name='fbg_shape')
+    good = start_node(start_process, domain, 'fbg_shape_node', '--params-file', str(PARAMS), *BAG_FIBRE,
+                      name='fbg_shape')
     # a wrong calibration (outer cores assumed at 45 um instead of 35 um): the curvature is scaled by 35/45
-    wrong = start_node(start_process, domain, 'fbg_shape_node', '--params-file', str(PARAMS),
+    wrong = start_node(start_process, domain, 'fbg_shape_node', '--params-file', str(PARAMS), *BAG_FIBRE,
                        '-r', '__node:=fbg_shape_wrong', '-p', 'core_offset_um:=45.0',
                        '-r', 'guidewire/tip_shape:=guidewire/tip_shape_wrong',
                        '-r', 'fbg_shape/diagnostics:=fbg_shape/diagnostics_wrong', name='fbg_shape_wrong')
@@ -384,7 +387,8 @@ def replay_commands(start_process, ros_node_factory, domain: int) -> tuple[np.nd
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
     from std_msgs.msg import Float64MultiArray
 
-    procs = [start_node(start_process, domain, n, '--params-file', str(PARAMS)) for n in
+    procs = [start_node(start_process, domain, n, '--params-file', str(PARAMS),
+                        *(BAG_FIBRE if n == 'fbg_shape_node' else ())) for n in
              ('fluoro_motion_node', 'fbg_shape_node', 'nav_policy_node')]
     node = ros_node_factory(domain_id=domain)
     commands = []

@@ -38,7 +38,7 @@ class RunError(RuntimeError):
 
 
 def parse_args(argv):
-    from guidewire_bringup.core.graph_scenario import CENTERLINES, CONDITIONS, SHAPES
+    from guidewire_bringup.core.graph_scenario import CENTERLINES, CONDITIONS, FBG_RECONSTRUCTIONS, FBG_SENSORS, SHAPES
     p = argparse.ArgumentParser(prog='run_graph.sh', description=__doc__.split('\n\n')[0].replace('\n', ' '),
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument('--anatomy', default='liver', help='heart | liver | ybif | FILE.json (guidewire-anatomy/1)')
@@ -68,6 +68,13 @@ def parse_args(argv):
                                                        "the tree's growth (0: Table I's trees)")
     p.add_argument('--biplane', action='store_true',
                    help='a second C-arm (frontal, fluoro_b/*) and the biplane motion network (predicted centerlines)')
+    p.add_argument('--fbg-sensor', default=None, choices=FBG_SENSORS,
+                   help="the shape-sensing fibre, in the simulator and fbg_shape_node: fbg-array (7 cores, 4 mm "
+                        "gratings every 5 mm), ofdr (distributed sensing), legacy-dense (1 mm gratings every 1 mm) "
+                        "(default: the scenario file's)")
+    p.add_argument('--fbg-reconstruction', default=None, choices=FBG_RECONSTRUCTIONS,
+                   help="fbg_shape_node's reconstruction: mechanics (the wire's rest shape and stiffness between "
+                        "the gratings) or interpolation (default: the scenario file's)")
     p.add_argument('--policy', default=None, help='policy of nav_policy_node (default: the shipped one)')
     p.add_argument('--driver', default=None, help='insertion driver of nav_policy_node (default: its default)')
     p.add_argument('--out', default='out/graph', help='output folder')
@@ -105,7 +112,8 @@ def main(argv=None) -> int:
         options = GraphOptions(anatomy=a.anatomy, condition=a.condition, shape=a.shape, centerlines=a.centerlines,
                                rate_factor=a.rate_factor, catch_up_steps=a.catch_up_steps,
                                catch_up_backlog_s=a.catch_up_backlog, seed=a.seed,
-                               policy=a.policy, driver=a.driver, biplane=a.biplane)
+                               policy=a.policy, driver=a.driver, biplane=a.biplane, fbg_sensor=a.fbg_sensor,
+                               fbg_reconstruction=a.fbg_reconstruction)
         plan = plan_graph(options)
     except ScenarioError as exc:
         print(f'run_graph: {exc}', file=sys.stderr)

@@ -98,3 +98,13 @@ def test_run_graph_refuses_priorities_out_of_range(args, capsys):
         run_graph.parse_args(args)
     assert exc.value.code == 2
     assert 'nice must be in' in capsys.readouterr().err
+
+
+def test_run_graph_takes_the_fibre_and_refuses_an_unknown_one(capsys):
+    from guidewire_bringup import run_graph
+    a = run_graph.parse_args(['--fbg-sensor', 'ofdr', '--fbg-reconstruction', 'interpolation'])
+    assert (a.fbg_sensor, a.fbg_reconstruction) == ('ofdr', 'interpolation')
+    assert run_graph.parse_args([]).fbg_sensor is None       # the scenario file's
+    with pytest.raises(SystemExit) as exc:
+        run_graph.parse_args(['--fbg-sensor', 'dense'])
+    assert exc.value.code == 2 and 'invalid choice' in capsys.readouterr().err

@@ -15,7 +15,7 @@ guidewire_sim_node:
     command_timeout: 0.5
     max_jammed_steps: 50
     fbg: true
-    fbg_sensor: legacy-dense
+    fbg_sensor: fbg-array
 carm_sim_node:
   ros__parameters:
     use_sim_time: true
@@ -35,8 +35,8 @@ carm_sim_node:
 fbg_shape_node:
   ros__parameters:
     use_sim_time: false
-    sensor: legacy-dense
-    reconstruction: interpolation
+    sensor: fbg-array
+    reconstruction: mechanics
     wire: liver
     reference_depth_mm: 6.0
     step_mm: 0.5

@@ -13,6 +13,11 @@ option              effect
                     remap ``guidewire/tip_shape:=guidewire/shape_truth`` (no shape node)
 ``centerlines``     ``predicted``: ``fluoro_motion_node``'s; ``truth``: remap to ``vessels/centerlines_truth``;
                     ``rest``: remap to a topic nobody publishes (the preoperative tree stays in use)
+``fbg_sensor``      the fibre: ``fbg-array`` (a 7-core array, 4 mm gratings every 5 mm), ``ofdr`` (distributed
+                    sensing) or ``legacy-dense`` (1 mm gratings every 1 mm, none on the market): the simulator's
+                    ``fbg_sensor`` and ``fbg_shape_node``'s ``sensor`` together (None: the scenario file's)
+``fbg_reconstruction``  ``fbg_shape_node``'s ``reconstruction``: ``mechanics`` or ``interpolation`` (None: the
+                    scenario file's); its ``wire`` is the simulator's (a file's: chosen by its root diameter)
 ``biplane``         with predicted centerlines: a second C-arm (``carm_b_sim_node``: ``carm_sim_node`` at LAO
                     ``BIPLANE_LAO_DEG``, remapped to ``fluoro_b/*``) and the shipped biplane network in
                     ``fluoro_motion_node`` (``model_biplane``)
@@ -35,6 +40,10 @@ NAMED = ('ybif', 'heart', 'liver')
 CONDITIONS = ('static', 'dynamic', 'dynamic-update')
 SHAPES = ('fbg', 'truth')
 CENTERLINES = ('predicted', 'truth', 'rest')
+#: guidewire_sim.core.sensors.models.SENSORS and fbg_shape.core.reconstruct.METHODS (a test keeps them equal;
+#: not imported: planning a graph loads neither package)
+FBG_SENSORS = ('fbg-array', 'ofdr', 'legacy-dense')
+FBG_RECONSTRUCTIONS = ('interpolation', 'mechanics')
 #: anatomies with a motion network (the shipped one: the liver's lateral view)
 PREDICTED_CENTERLINES = ('liver',)
 START_ORDER = ('fluoro_motion_node', 'fbg_shape_node', 'carm_sim_node', 'carm_b_sim_node', 'nav_policy_node',
@@ -75,8 +84,15 @@ class GraphOptions:
     policy: str | None = None
     driver: str | None = None
     biplane: bool = False
+    fbg_sensor: str | None = None           #: None: the scenario file's
+    fbg_reconstruction: str | None = None   #: None: the scenario file's
 
     def __post_init__(self) -> None:
+        if self.fbg_sensor is not None and self.fbg_sensor not in FBG_SENSORS:
+            raise ScenarioError(f'fbg sensor must be one of {FBG_SENSORS}, got {self.fbg_sensor!r}')
+        if self.fbg_reconstruction is not None and self.fbg_reconstruction not in FBG_RECONSTRUCTIONS:
+            raise ScenarioError(f'fbg reconstruction must be one of {FBG_RECONSTRUCTIONS}, '
+                                f'got {self.fbg_reconstruction!r}')
         if self.condition not in CONDITIONS:
             raise ScenarioError(f'condition must be one of {CONDITIONS}, got {self.condition!r}')
         if self.shape not in SHAPES:
@@ -151,6 +167,16 @@ def scenario_defaults(anatomy: str) -> dict[str, dict]:
     return {node: dict(v['ros__parameters']) for node, v in data.items()}
 
 
+def _file_wire(path: str, wire: str) -> str:
+    """The wire the simulator takes for a ``guidewire-anatomy/1`` file (``wire`` 'auto': by the root's diameter),
+    which ``fbg_shape_node``'s mechanics model must know."""
+    from guidewire_sim.core.scenes import build_tree, choose_wire
+    try:
+        return choose_wire(path, build_tree(path) if wire in ('auto', '', None) else None, wire)[0]
+    except (OSError, ValueError, KeyError) as exc:
+        raise ScenarioError(f'cannot choose the wire of {path}: {exc}') from exc
+
+
 def plan_graph(options: GraphOptions) -> GraphPlan:
     """The nodes, parameters and remaps of a run (module docstring)."""
     defaults = copy.deepcopy(scenario_defaults(options.anatomy))
@@ -183,6 +209,17 @@ def plan_graph(options: GraphOptions) -> GraphPlan:
     plan.params['guidewire_sim_node']['rate_factor'] = float(options.rate_factor)
     plan.params['guidewire_sim_node']['max_catch_up_steps'] = int(options.catch_up_steps)
     plan.params['guidewire_sim_node']['max_catch_up_backlog'] = float(options.catch_up_backlog_s)
+    sim, shape = plan.params['guidewire_sim_node'], plan.params['fbg_shape_node']
+    if options.fbg_sensor is not None:
+        sim['fbg_sensor'] = shape['sensor'] = options.fbg_sensor
+    if options.fbg_reconstruction is not None:
+        shape['reconstruction'] = options.fbg_reconstruction
+    if options.anatomy.endswith('.json'):
+        shape['wire'] = _file_wire(options.anatomy, sim.get('wire', 'auto'))
+    # the shape node's calibration must be the fibre the simulator measures with
+    if sim.get('fbg_sensor', 'legacy-dense') != shape.get('sensor', 'legacy-dense'):
+        raise ScenarioError(f"the scenario file's guidewire_sim_node fbg_sensor ({sim.get('fbg_sensor')}) and "
+                            f"fbg_shape_node sensor ({shape.get('sensor')}) differ")
     if options.policy:
         plan.params['nav_policy_node']['policy'] = options.policy
     if options.driver:
