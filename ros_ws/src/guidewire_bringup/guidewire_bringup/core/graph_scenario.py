@@ -214,7 +214,7 @@ def plan_graph(options: GraphOptions) -> GraphPlan:
         sim['fbg_sensor'] = shape['sensor'] = options.fbg_sensor
     if options.fbg_reconstruction is not None:
         shape['reconstruction'] = options.fbg_reconstruction
-    if options.anatomy.endswith('.json'):
+    if options.anatomy.endswith('.json') and options.shape == 'fbg':     # (no shape node with the true shape)
         shape['wire'] = _file_wire(options.anatomy, sim.get('wire', 'auto'))
     # the shape node's calibration must be the fibre the simulator measures with
     if sim.get('fbg_sensor', 'legacy-dense') != shape.get('sensor', 'legacy-dense'):
